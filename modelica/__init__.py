@@ -1,1 +1,133 @@
+"""Modelica version of the R4 plant (package ``R4`` in the folder ``R4/``).
 
+``R4.SimplifiedPlant`` has the variable names of the C FMU ``R4Simplified`` (PLANT_CONTRACT.md).
+This module keeps the tool-specific glue: where the package lives, and how to simulate a model
+that uses it with rumoca (the Modelica compiler on PyPI, optional dependency ``r4cosim[modelica]``).
+``export_fmu.mos`` (beside this file) exports the same model as an FMU with OpenModelica.
+
+rumoca 0.10.2 facts that shape this module (TOOL_NOTES.md):
+- it has no ``inputs=`` option for simulate(): drive the plant's inputs from a small wrapper model
+  whose equations give them as functions of ``time`` (see :func:`wrapper_source`);
+- it bundles no Modelica Standard Library: the R4 package is self-contained;
+- its session reads sibling .mo files of a loaded file, so wrappers are compiled from a string
+  (``Session.loads``) with the package folder as a library root, never written next to ``R4/``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+
+MODELICA_DIR: Path = Path(__file__).resolve().parent
+"""The folder that holds the Modelica package folder ``R4/`` (the library root for tools)."""
+
+PACKAGE_DIR: Path = MODELICA_DIR / "R4"
+"""The package folder ``R4/`` itself (package.mo, package.order, one file per class)."""
+
+EXPORT_SCRIPT: Path = MODELICA_DIR / "export_fmu.mos"
+"""OpenModelica script that exports ``R4.SimplifiedPlant`` as the FMU ``R4Simplified_OM``."""
+
+#: Tight tolerances: rumoca's defaults gave about 4e-7 m of plate-position error over 0.2 s.
+DEFAULT_RTOL = 1e-12
+DEFAULT_ATOL = 1e-14
+
+
+def rumoca_available() -> bool:
+    """True if the rumoca Modelica compiler can be imported."""
+    try:
+        import rumoca  # noqa: F401
+    except Exception:
+        return False
+    return True
+
+
+def _fmt(value: float) -> str:
+    return repr(float(value))
+
+
+def wrapper_source(
+    amplitudes: Sequence[float],
+    frequencies: Sequence[float],
+    phases: Sequence[float],
+    *,
+    m_payload: float = 0.0,
+    parameters: Mapping[str, float | Sequence[float]] | None = None,
+    name: str = "R4SineDrive",
+    instance: str = "plant",
+) -> str:
+    """Modelica source of a wrapper that drives ``R4.SimplifiedPlant`` with sinusoidal torques.
+
+    tau[i] = amplitudes[i] * sin(2 pi frequencies[i] time + phases[i]) (N.m, Hz, rad),
+    m_payload constant. ``parameters`` are modifiers of the plant (e.g. ``{"x_start": [...]}``).
+    The plant's variables appear in the result as ``<instance>.x[1]`` etc.
+    """
+    if not (len(amplitudes) == len(frequencies) == len(phases) == 4):
+        raise ValueError("need four amplitudes, frequencies and phases (one per motor)")
+    mods = []
+    for key, val in (parameters or {}).items():
+        if np.ndim(val) == 0:
+            mods.append(f"{key} = {_fmt(val)}")  # type: ignore[arg-type]
+        else:
+            mods.append(f"{key} = {{{', '.join(_fmt(v) for v in val)}}}")  # type: ignore[union-attr]
+    modifier = f"({', '.join(mods)})" if mods else ""
+    vec = lambda xs: "{" + ", ".join(_fmt(v) for v in xs) + "}"  # noqa: E731
+    return f"""model {name} "Drives R4.SimplifiedPlant with sinusoidal torques of time"
+  parameter Real A[4](each unit = "N.m") = {vec(amplitudes)};
+  parameter Real f[4](each unit = "Hz") = {vec(frequencies)};
+  parameter Real phi[4](each unit = "rad") = {vec(phases)};
+  R4.SimplifiedPlant {instance}{modifier};
+equation
+  for i in 1:4 loop
+    {instance}.tau[i] = A[i]*sin(2*R4.pi*f[i]*time + phi[i]);
+  end for;
+  {instance}.m_payload = {_fmt(m_payload)};
+end {name};
+"""
+
+
+def simulate_with_rumoca(
+    source: str,
+    stop_time: float,
+    *,
+    model: str | None = None,
+    dt: float = 1e-3,
+    rtol: float = DEFAULT_RTOL,
+    atol: float = DEFAULT_ATOL,
+    solver: str | None = None,
+    names: Sequence[str] | None = None,
+) -> dict[str, np.ndarray]:
+    """Compile a Modelica model that uses the R4 package and simulate it with rumoca.
+
+    ``source`` is the model text (typically from :func:`wrapper_source`); ``model`` its name
+    (default: the name after the first ``model`` keyword). Returns ``{"time": t, name: values}``
+    for every result variable (or only ``names``), sampled every ``dt`` from 0 to ``stop_time``.
+    Raises ImportError if rumoca is missing and rumoca's own errors (CompileError,
+    SimulationError) with their diagnostics if the model fails.
+    """
+    import rumoca as rm
+
+    if model is None:
+        tokens = source.split()
+        model = tokens[tokens.index("model") + 1]
+    session = rm.Session(roots=[str(MODELICA_DIR)])
+    compiled = session.loads(source, model=model, filename=f"{model}.mo")
+    config = rm.SimConfig(rtol=rtol, atol=atol, dt=dt, solver=solver)
+    result = compiled.simulate(t=(0.0, float(stop_time)), dt=dt, config=config)
+    out: dict[str, np.ndarray] = {"time": np.asarray(result.time, dtype=float)}
+    for key in (names if names is not None else result.names):
+        out[key] = np.asarray(result[key], dtype=float)
+    return out
+
+
+__all__ = [
+    "MODELICA_DIR",
+    "PACKAGE_DIR",
+    "EXPORT_SCRIPT",
+    "DEFAULT_RTOL",
+    "DEFAULT_ATOL",
+    "rumoca_available",
+    "wrapper_source",
+    "simulate_with_rumoca",
+]

@@ -1,0 +1,56 @@
+"""Numba helpers the dual-space laws share: the measurement step of Secs. III-C and V-A.
+
+Each period a controller that reads only encoders computes X = FK(q) (Gauss-Newton warm-started
+from its previous estimate), Jm at that measured configuration and H = pinv(Jm) (eq. 2).
+"""
+
+import numpy as np
+from numba import njit
+
+from r4cosim.controllers.kinematics import fk_into, ik_into, jacobian_into, jdot_xdot_into
+
+FK_ITER = 20
+FK_TOL = 1e-12
+
+
+@njit(cache=True, nogil=True)
+def measure(q, geo, X_est, Jm, H):
+    """Update X_est (3,) = FK(q), Jm (4x3) and H = (Jm^T Jm)^-1 Jm^T (3x4) in place.
+
+    Returns 0, or 1 if FK did not converge, 3 if Jm^T Jm is singular.
+    """
+    X = np.empty(3)
+    if fk_into(q, geo, X_est, X, FK_ITER, FK_TOL) < 0:
+        return 1
+    X_est[:] = X
+    jacobian_into(X_est, q, geo, Jm)
+    JtJ = Jm.T @ Jm
+    if abs(np.linalg.det(JtJ)) < 1e-12:
+        return 3
+    H[:, :] = np.linalg.solve(JtJ, Jm.T)
+    return 0
+
+
+@njit(cache=True, nogil=True)
+def joint_reference(ref, geo, qd, qdd_d):
+    """qd = IK(Xd) and qdd_d = Jm(Xd) Xdd_d + Jm_dot(Xd, Xd_dot) Xd_dot (R4_PAPER.md 4.2).
+
+    Returns 0, or 2 if Xd is out of reach.
+    """
+    Xd = ref[0:3]
+    if ik_into(Xd, geo, qd) != 0:
+        return 2
+    Jd = np.empty((4, 3))
+    jacobian_into(Xd, qd, geo, Jd)
+    jdot_xdot_into(Xd, qd, ref[3:6], geo, qdd_d)
+    for i in range(4):
+        qdd_d[i] += Jd[i, 0] * ref[6] + Jd[i, 1] * ref[7] + Jd[i, 2] * ref[8]
+    return 0
+
+
+@njit(cache=True, nogil=True)
+def backward_difference(ec, ec_prev, first, h, out):
+    """d(ec)/dt over one period; on the first sample the previous value is the present one."""
+    for i in range(3):
+        out[i] = 0.0 if first else (ec[i] - ec_prev[i]) / h
+        ec_prev[i] = ec[i]

@@ -1,0 +1,144 @@
+"""Dual-space adaptive controller (Fig. 7, eqs. 11-14).
+
+    ec = Xd - X,  X = FK(q);  ec_dot = backward difference of ec over one period
+    qdd_d = Jm(Xd) Xdd_d + Jm_dot(Xd, Xd_dot) Xd_dot
+    Y = [Xdd_d, Jm^T qdd_d]  (3 x 2, Jm at the measured configuration),  theta_hat = [Mtot_hat, Itot_hat]
+    tau = H^T (Mtot_hat Xdd_d + Kp ec + Kd ec_dot) + Itot_hat qdd_d          (eqs. 11-12)
+    s = ec_dot + lambda(ec) ec,  lambda(ec) = lambda0 / (1 + |ec|)            (eq. 13)
+    phi = Y^T s, and for each i the projection of eq. 14:
+      theta_i' = gamma_i phi_i                                 inside [a_i, b_i], or moving inward
+      theta_i' = gamma_i (1 + (b_i - theta_i)/delta) phi_i     if theta_i >= b_i and phi_i >= 0
+      theta_i' = gamma_i (1 + (theta_i - a_i)/delta) phi_i     if theta_i <= a_i and phi_i <= 0
+
+Interpretations (R4_PAPER.md 4.3 and 5b): the PD acts on the Cartesian error, as eq. 12 and
+Theorem 1 have it; no integral term (Table V); the law is integrated by explicit Euler once per
+period after the torque is computed; |ec| is the Euclidean norm in m. Explicit Euler can step
+past the continuous projection's band, so after each step theta_hat is clamped to
+[a_i - delta, b_i + delta] and the clamp events are counted (signal ``clamps``).
+theta_hat(0) = (0.725, 0.012) in every scenario unless configured.
+"""
+
+import math
+
+import numpy as np
+from numba import cfunc, carray, njit
+
+from r4cosim.controllers._core import backward_difference, joint_reference, measure
+from r4cosim.controllers.base import Controller, GainError, STEP_SIGNATURE
+
+__all__ = ["DualSpaceAdaptive", "projection_rate"]
+
+# params: geometry (4), h, Kp, Kd, lambda0, gamma (2), delta, a (2), b (2)
+N_PARAMS = 15
+# state: X estimate (3), previous ec (3), first flag, theta_hat (2), clamp count
+N_STATE = 10
+N_SIG = 3
+
+
+@njit(cache=True, nogil=True)
+def projection_rate(theta, phi, gamma, a, b, delta):
+    """Eq. 14 for one parameter: the rate of theta_hat."""
+    if theta >= b and phi >= 0.0:
+        return gamma * (1.0 + (b - theta) / delta) * phi
+    if theta <= a and phi <= 0.0:
+        return gamma * (1.0 + (theta - a) / delta) * phi
+    return gamma * phi
+
+
+@njit(cache=True, nogil=True)
+def adaptive_law(k, t, q, ref, params, state, tau, sig):
+    geo = params[0:4]
+    h, Kp, Kd, lambda0 = params[4], params[5], params[6], params[7]
+    gamma, delta, a, b = params[8:10], params[10], params[11:13], params[13:15]
+    X_est, ec_prev, theta = state[0:3], state[3:6], state[7:9]
+    Jm = np.empty((4, 3)); H = np.empty((3, 4))
+    st = measure(q, geo, X_est, Jm, H)
+    if st:
+        return st
+    qd = np.empty(4); qdd_d = np.empty(4)
+    if joint_reference(ref[0:9], geo, qd, qdd_d):
+        return 2
+    Xdd_d = ref[6:9]
+    ec = ref[0:3] - X_est
+    ec_dot = np.empty(3)
+    backward_difference(ec, ec_prev, state[6] != 0.0, h, ec_dot)
+    state[6] = 0.0
+    F = theta[0] * Xdd_d + Kp * ec + Kd * ec_dot
+    tau[:] = H.T @ F + theta[1] * qdd_d                              # eqs. 11-12
+    # adaptation (eqs. 13-14), after the torque: explicit Euler over one period
+    lam = lambda0 / (1.0 + math.sqrt(ec[0] ** 2 + ec[1] ** 2 + ec[2] ** 2))
+    s = ec_dot + lam * ec
+    JtQ = Jm.T @ qdd_d
+    phi0 = Xdd_d[0] * s[0] + Xdd_d[1] * s[1] + Xdd_d[2] * s[2]       # phi = Y^T s
+    phi1 = JtQ[0] * s[0] + JtQ[1] * s[1] + JtQ[2] * s[2]
+    theta[0] += h * projection_rate(theta[0], phi0, gamma[0], a[0], b[0], delta)
+    theta[1] += h * projection_rate(theta[1], phi1, gamma[1], a[1], b[1], delta)
+    for i in range(2):
+        lo, hi = a[i] - delta, b[i] + delta
+        if theta[i] < lo or theta[i] > hi:
+            theta[i] = min(max(theta[i], lo), hi)
+            state[9] += 1.0
+    sig[0] = theta[0]
+    sig[1] = theta[1]
+    sig[2] = state[9]
+    return 0
+
+
+@cfunc(STEP_SIGNATURE, cache=True)
+def adaptive_step(k, t, q, ref, params, state, tau, sig):
+    return adaptive_law(k, t, carray(q, 4), carray(ref, 18), carray(params, N_PARAMS),
+                        carray(state, N_STATE), carray(tau, 4), carray(sig, N_SIG))
+
+
+class DualSpaceAdaptive(Controller):
+    """Dual-space adaptive controller of eqs. 11-14 with Table V's gains (compiled)."""
+
+    name = "adaptive"
+    GAINS = {"Kp": (8000.0, "N/m", "Cartesian proportional gain Kpc (Table V)"),
+             "Kd": (40.0, "N s/m", "Cartesian derivative gain Kdc (Table V)"),
+             "lambda0": (100.0, "1/s", "lambda(ec) = lambda0 / (1 + |ec|) (eq. 13)"),
+             "gamma": ((0.2, 1.5e-4), "-", "adaptation gains for Mtot_hat, Itot_hat"),
+             "delta": (1e-4, "-", "width of the projection's boundary layer (eq. 14)"),
+             "Mtot_bounds": ((0.525, 1.0), "kg", "[a_1, b_1] for Mtot_hat"),
+             "Itot_bounds": ((0.006, 0.018), "kg m^2", "[a_2, b_2] for Itot_hat"),
+             "theta0": ((0.725, 0.012), "kg, kg m^2", "initial Mtot_hat, Itot_hat")}
+    signal_names = ("Mtot_hat", "Itot_hat", "clamps")
+    compiled_step = adaptive_step
+
+    def validate(self):
+        super().validate()
+        g = self.gains
+        if g["delta"] <= 0:
+            raise GainError("gain delta of controller 'adaptive' must be > 0")
+        for name in ("Mtot_bounds", "Itot_bounds"):
+            lo, hi = g[name]
+            if not lo < hi:
+                raise GainError(f"gain {name} of controller 'adaptive' needs lower < upper, got {g[name]}")
+
+    def reset(self, h=1e-4, geometry=None, X0=None):
+        super().reset(h, geometry, X0)
+        g = self.gains
+        a = (g["Mtot_bounds"][0], g["Itot_bounds"][0])
+        b = (g["Mtot_bounds"][1], g["Itot_bounds"][1])
+        self.params = np.r_[self.geometry, self.h, g["Kp"], g["Kd"], g["lambda0"], g["gamma"], g["delta"],
+                            a, b].astype(np.float64)
+        self.state = np.zeros(N_STATE)
+        self.state[0:3] = self.X0
+        self.state[6] = 1.0
+        self.state[7:9] = g["theta0"]
+
+    def finalize_metrics(self, result):
+        """Final and settled estimates (settled: mean over the last 10 % of the window)."""
+        Mh, Ih = result.signals["Mtot_hat"], result.signals["Itot_hat"]
+        if Mh.size == 0:
+            return {}
+        t = result.t
+        t0, t1 = result.metadata["trajectory"]["window_s"]
+        sel = (t >= t1 - 0.1 * (t1 - t0)) & (t <= t1)
+        if not sel.any():
+            sel = slice(None)
+        return {"theta_hat_final": [float(Mh[-1]), float(Ih[-1])],
+                "theta_hat_settled": [float(np.mean(Mh[sel])), float(np.mean(Ih[sel]))],
+                "theta_hat_range": {"Mtot_hat": [float(Mh.min()), float(Mh.max())],
+                                    "Itot_hat": [float(Ih.min()), float(Ih.max())]},
+                "projection_clamps": int(result.signals["clamps"][-1])}

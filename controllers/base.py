@@ -1,0 +1,147 @@
+"""The controller interface the host knows (and nothing else of any controller).
+
+A controller is configured with its gains, then ``reset`` for a run, then called once per
+0.1 ms period through one C-callable step function::
+
+    status = step(k, t, q, ref, params, state, tau, sig)
+
+    k       sample number (t = k h)
+    t       time, s
+    q       measured arm angles (4,), rad
+    ref     desired Xd, Xd_dot, Xd_ddot at t_k (9 values, m, m/s, m/s^2), followed by the
+            same 9 values at t_{k+1}
+    params  the controller's constants (float64 array, see ``params_layout``)
+    state   the controller's memory (float64 array, owned by the controller, kept across steps)
+    tau     output: commanded motor torques (4,), N.m
+    sig     output: the signals the controller exposes (``signal_names``), recorded by the host
+    status  0 = ok; anything else stops the run (the host reports the code's meaning)
+
+A compiled controller gives that function as a numba ``cfunc`` of :data:`STEP_SIGNATURE`, so
+the host's compiled loop calls it directly (a few ns per call). A plain Python controller
+implements :meth:`Controller.step` on numpy arrays instead; the host wraps it in a ctypes
+callback and the same loop calls it (about 1.5 us of overhead per call). Controllers import
+neither the host nor fmpy: each law is testable on arrays alone.
+"""
+
+import ctypes
+import math
+
+import numpy as np
+from numba import types
+
+from r4cosim.controllers.kinematics import GEOMETRY_NOMINAL, inverse_kinematics
+
+__all__ = ["Controller", "STEP_SIGNATURE", "STEP_PROTOTYPE", "N_REF", "GainError",
+           "STATUS_MESSAGES"]
+
+_p = types.CPointer(types.float64)
+#: numba signature of a compiled controller step (see the module docstring).
+STEP_SIGNATURE = types.int32(types.int64, types.float64, _p, _p, _p, _p, _p, _p)
+#: the same as a ctypes prototype, for the host's loop.
+STEP_PROTOTYPE = ctypes.CFUNCTYPE(ctypes.c_int32, ctypes.c_int64, ctypes.c_double,
+                                  *([ctypes.c_void_p] * 6))
+#: values of ``ref`` the step may read (this sample and the next).
+N_REF = 18
+
+#: meaning of the non-zero status codes every controller shares
+STATUS_MESSAGES = {
+    1: "forward kinematics of the measured arm angles did not converge",
+    2: "the desired position is outside the workspace",
+    3: "the measured configuration is singular (Jm^T Jm cannot be inverted)",
+    9: "the Python controller raised an exception",
+}
+
+
+class GainError(ValueError):
+    """A gain name or value the controller does not accept."""
+
+
+class Controller:
+    """Base class: gains by the paper's names, validated once, then a fixed-size params array.
+
+    Subclasses set ``name``, ``GAINS`` (name -> (default, unit, description)), ``signal_names``
+    and either ``compiled_step`` (a numba cfunc) or override :meth:`step`; they fill
+    ``self.params`` and ``self.state`` in :meth:`reset`.
+    """
+
+    name = "base"
+    GAINS = {}
+    signal_names = ()
+    compiled_step = None
+
+    def __init__(self, **gains):
+        unknown = sorted(set(gains) - set(self.GAINS))
+        if unknown:
+            raise GainError(f"controller '{self.name}' has no gain {', '.join(unknown)}; "
+                            f"its gains are {', '.join(self.GAINS)}")
+        self.gains = {k: v[0] for k, v in self.GAINS.items()}
+        for k, v in gains.items():
+            self.gains[k] = self._check_gain(k, v)
+        self.validate()
+        self.params = None
+        self.state = None
+        self.geometry = GEOMETRY_NOMINAL.copy()
+        self.h = 1e-4
+        self._callback = None
+
+    def _check_gain(self, name, value):
+        default = self.GAINS[name][0]
+        if isinstance(default, (tuple, list)):
+            try:
+                vals = tuple(float(x) for x in (value.split(",") if isinstance(value, str) else value))
+            except (TypeError, ValueError):
+                raise GainError(f"gain {name} of controller '{self.name}' needs {len(default)} numbers, "
+                                f"got '{value}'") from None
+            if len(vals) != len(default) or not all(math.isfinite(x) for x in vals):
+                raise GainError(f"gain {name} of controller '{self.name}' needs {len(default)} finite "
+                                f"numbers, got '{value}'")
+            return vals
+        try:
+            val = float(value)
+        except (TypeError, ValueError):
+            raise GainError(f"gain {name} of controller '{self.name}' needs a number, got '{value}'") from None
+        if not math.isfinite(val):
+            raise GainError(f"gain {name} of controller '{self.name}' must be finite, got {value}")
+        return val
+
+    def validate(self):
+        """Check relations between gains; raise GainError. Default: every scalar gain >= 0."""
+        for k, v in self.gains.items():
+            vals = v if isinstance(v, tuple) else (v,)
+            if any(x < 0 for x in vals):
+                raise GainError(f"gain {k} of controller '{self.name}' must not be negative, got {v}")
+
+    # -------------------------------------------------------------- per run
+    def reset(self, h=1e-4, geometry=None, X0=None):
+        """Prepare params and state for a run with period h (s) starting at plate position X0."""
+        self.h = float(h)
+        self.geometry = GEOMETRY_NOMINAL.copy() if geometry is None else np.asarray(geometry, float).copy()
+        self.X0 = np.array([0.0, 0.0, -0.55] if X0 is None else X0, dtype=np.float64)
+        inverse_kinematics(self.X0, self.geometry)  # refuse an unreachable start early
+
+    def config(self):
+        """What the run's metadata records of this controller."""
+        return {"name": self.name, "gains": dict(self.gains), "signals": list(self.signal_names),
+                "compiled": self.compiled_step is not None}
+
+    def step(self, k, t, q, ref, tau, sig):
+        """Python path: write tau (4,) and sig from q (4,) and ref (18,); return a status."""
+        raise NotImplementedError(f"controller '{self.name}' has neither a compiled step nor step()")
+
+    # -------------------------------------------------------------- for the host
+    def c_function(self, q_buf, ref, tau_buf, sig_buf):
+        """The ctypes function the loop calls. For a Python controller, the arrays the loop
+        passes (its own buffers) are bound here once, so no view is made per step."""
+        if self.compiled_step is not None:
+            return STEP_PROTOTYPE(self.compiled_step.address)
+        ctrl = self
+
+        def callback(k, t, q_p, ref_p, params_p, state_p, tau_p, sig_p):
+            try:
+                return int(ctrl.step(k, t, q_buf[:4], ref[k], tau_buf, sig_buf) or 0)
+            except BaseException as e:  # noqa: BLE001 - also KeyboardInterrupt: stop cleanly
+                ctrl.error = e
+                return 9
+        self.error = None
+        self._callback = STEP_PROTOTYPE(callback)  # keep a reference while the loop runs
+        return self._callback

@@ -1,0 +1,287 @@
+"""R4 kinematics in Python (R4_PAPER.md section 1), the controllers' model of the robot.
+
+The same geometry lives in C inside the plant FMU (``fmu/src/r4_kinematics.c``); the tests
+check that the two agree. Conventions (the project's interpretation, the paper gives none):
+
+* leg i (0-based here, 1-based in FMU names) lies in the vertical plane at alpha_i = i pi/2,
+  u_i = (cos alpha_i, sin alpha_i, 0);
+* base joint A0_i = rb u_i; elbow A_i = A0_i + l (cos q_i u_i - sin q_i e_z), q_i measured
+  downward from the horizontal, in rad;
+* plate joint B_i = X + rtp u_i; the forearm constraint is |B_i - A_i| = L;
+* inverse Jacobian Jm (4 x 3): qdot = Jm Xdot, and qdd = Jm Xdd + Jm_dot Xdot.
+
+All lengths in m, angles in rad. The functions ending in ``_into`` are numba-compiled, write
+into caller-owned arrays and return a status instead of raising, so that the 10 kHz loop can
+call them without allocating; the plain-named wrappers below them allocate and raise.
+"""
+
+import math
+
+import numpy as np
+from numba import njit
+
+__all__ = [
+    "GEOMETRY_NOMINAL", "GEOMETRY_FIELDS", "geometry", "WorkspaceError",
+    "inverse_kinematics", "forward_kinematics", "jacobian", "jacobian_dot_times",
+    "pseudo_inverse", "min_singular_value", "cartesian_mass_matrix",
+    "ik_into", "jacobian_into", "jdot_xdot_into", "fk_into", "check_pose", "internal_torque",
+]
+
+#: Field order of a geometry vector: base radius, plate radius, arm length, forearm length (m).
+GEOMETRY_FIELDS = ("rb", "rtp", "l_arm", "L_forearm")
+#: Table I of the paper.
+GEOMETRY_NOMINAL = np.array([0.135, 0.05, 0.2, 0.53])
+
+_ALPHA = np.array([0.0, 0.5 * math.pi, math.pi, 1.5 * math.pi])
+_CA = np.cos(_ALPHA)
+_SA = np.sin(_ALPHA)
+# cos(pi/2) is 6e-17, not 0: snap so that legs 2 and 4 are exactly in their planes.
+_CA[np.abs(_CA) < 1e-15] = 0.0
+_SA[np.abs(_SA) < 1e-15] = 0.0
+
+
+class WorkspaceError(ValueError):
+    """A plate position that a leg cannot reach (or too close to a singularity)."""
+
+
+def geometry(rb=0.135, rtp=0.05, l_arm=0.2, L_forearm=0.53):
+    """Geometry vector (m) in the order of :data:`GEOMETRY_FIELDS`."""
+    return np.array([rb, rtp, l_arm, L_forearm], dtype=np.float64)
+
+
+@njit(cache=True, nogil=True)
+def ik_into(X, geo, q_out):
+    """Closed-form inverse kinematics, elbow-out branch.
+
+    Per leg, E cos q + F sin q = G with P = X + (rtp - rb) u_i, E = P . u_i, F = -P_z,
+    G = (|P|^2 + l^2 - L^2) / (2 l); q = atan2(F, E) - acos(G / sqrt(E^2 + F^2)).
+    Returns 0 on success, else the 1-based number of the first leg that cannot reach X.
+    """
+    rb, rtp, l, L = geo[0], geo[1], geo[2], geo[3]
+    for i in range(4):
+        px = X[0] + (rtp - rb) * _CA[i]
+        py = X[1] + (rtp - rb) * _SA[i]
+        pz = X[2]
+        E = px * _CA[i] + py * _SA[i]
+        F = -pz
+        G = (px * px + py * py + pz * pz + l * l - L * L) / (2.0 * l)
+        rho = math.sqrt(E * E + F * F)
+        if not (rho > 0.0) or abs(G) > rho:
+            return i + 1
+        q_out[i] = math.atan2(F, E) - math.acos(G / rho)
+    return 0
+
+
+@njit(cache=True, nogil=True)
+def _leg_vectors(X, q, geo, i, d, r):
+    """d = B_i - A_i and r = dA_i/dq_i for leg i (written into d, r)."""
+    rb, rtp, l = geo[0], geo[1], geo[2]
+    c, s = math.cos(q[i]), math.sin(q[i])
+    d[0] = X[0] + (rtp - rb - l * c) * _CA[i]
+    d[1] = X[1] + (rtp - rb - l * c) * _SA[i]
+    d[2] = X[2] + l * s
+    r[0] = -l * s * _CA[i]
+    r[1] = -l * s * _SA[i]
+    r[2] = -l * c
+
+
+@njit(cache=True, nogil=True)
+def jacobian_into(X, q, geo, Jm_out):
+    """Inverse Jacobian Jm (4 x 3), row i = d_i^T / (d_i . r_i), at a consistent (X, q)."""
+    d = np.empty(3)
+    r = np.empty(3)
+    for i in range(4):
+        _leg_vectors(X, q, geo, i, d, r)
+        dr = d[0] * r[0] + d[1] * r[1] + d[2] * r[2]
+        for k in range(3):
+            Jm_out[i, k] = d[k] / dr
+
+
+@njit(cache=True, nogil=True)
+def jdot_xdot_into(X, q, V, geo, out):
+    """Jm_dot Xdot (4,), from differentiating the constraint d_i . (Xdot - r_i qdot_i) = 0 twice:
+
+    (Jm_dot Xdot)_i = (|d_i'|^2 - (d_i . s_i) qdot_i^2) / (d_i . r_i),
+    d_i' = Xdot - r_i qdot_i, s_i = d^2 A_i / dq_i^2 = l (-cos q_i u_i + sin q_i e_z).
+    """
+    l = geo[2]
+    d = np.empty(3)
+    r = np.empty(3)
+    for i in range(4):
+        _leg_vectors(X, q, geo, i, d, r)
+        dr = d[0] * r[0] + d[1] * r[1] + d[2] * r[2]
+        qd = (d[0] * V[0] + d[1] * V[1] + d[2] * V[2]) / dr
+        e0 = V[0] - r[0] * qd
+        e1 = V[1] - r[1] * qd
+        e2 = V[2] - r[2] * qd
+        c, s = math.cos(q[i]), math.sin(q[i])
+        ds = (d[0] * _CA[i] + d[1] * _SA[i]) * (-l * c) + d[2] * (l * s)
+        out[i] = (e0 * e0 + e1 * e1 + e2 * e2 - ds * qd * qd) / dr
+
+
+@njit(cache=True, nogil=True)
+def fk_into(q, geo, X_guess, X_out, max_iter, tol):
+    """Forward kinematics: Gauss-Newton least squares over the four constraints.
+
+    Residuals f_i(X) = |B_i - A_i(q_i)|^2 - L^2, gradient 2 d_i^T; warm-started from X_guess
+    (the previous sample in the control loop, where two iterations suffice). With four legs and
+    three unknowns the solution is the least-squares compromise when the measured q are not
+    exactly consistent (encoder noise, geometry errors), as on the real robot.
+    Returns the number of iterations used, or -1 if it did not converge.
+    """
+    rb, rtp, l, L = geo[0], geo[1], geo[2], geo[3]
+    for k in range(3):
+        X_out[k] = X_guess[k]
+    JtJ = np.empty((3, 3))
+    Jtf = np.empty(3)
+    for it in range(max_iter):
+        JtJ[:, :] = 0.0
+        Jtf[:] = 0.0
+        for i in range(4):
+            c, s = math.cos(q[i]), math.sin(q[i])
+            d0 = X_out[0] + (rtp - rb - l * c) * _CA[i]
+            d1 = X_out[1] + (rtp - rb - l * c) * _SA[i]
+            d2 = X_out[2] + l * s
+            f = d0 * d0 + d1 * d1 + d2 * d2 - L * L
+            g0, g1, g2 = 2.0 * d0, 2.0 * d1, 2.0 * d2
+            JtJ[0, 0] += g0 * g0
+            JtJ[0, 1] += g0 * g1
+            JtJ[0, 2] += g0 * g2
+            JtJ[1, 1] += g1 * g1
+            JtJ[1, 2] += g1 * g2
+            JtJ[2, 2] += g2 * g2
+            Jtf[0] += g0 * f
+            Jtf[1] += g1 * f
+            Jtf[2] += g2 * f
+        JtJ[1, 0] = JtJ[0, 1]
+        JtJ[2, 0] = JtJ[0, 2]
+        JtJ[2, 1] = JtJ[1, 2]
+        dx = np.linalg.solve(JtJ, Jtf)
+        X_out[0] -= dx[0]
+        X_out[1] -= dx[1]
+        X_out[2] -= dx[2]
+        step = math.sqrt(dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2])
+        if not (step == step):
+            return -1
+        if step < tol:
+            return it + 1
+    return -1
+
+
+# ---------------------------------------------------------------- allocating wrappers
+
+def _as_geo(geo):
+    return GEOMETRY_NOMINAL if geo is None else np.asarray(geo, dtype=np.float64)
+
+
+def inverse_kinematics(X, geo=None):
+    """Arm angles q (4,) in rad for plate position X (3,) in m; raises WorkspaceError."""
+    X = np.asarray(X, dtype=np.float64)
+    q = np.empty(4)
+    leg = ik_into(X, _as_geo(geo), q)
+    if leg:
+        raise WorkspaceError(
+            f"plate position {tuple(float(v) for v in X)} m is outside the workspace: "
+            f"leg {leg} cannot reach it")
+    return q
+
+
+def forward_kinematics(q, X_guess=(0.0, 0.0, -0.55), geo=None, max_iter=50, tol=1e-13):
+    """Plate position X (3,) in m from arm angles q (4,) in rad (Gauss-Newton, four legs)."""
+    X = np.empty(3)
+    n = fk_into(np.asarray(q, dtype=np.float64), _as_geo(geo),
+                np.asarray(X_guess, dtype=np.float64), X, max_iter, tol)
+    if n < 0:
+        raise WorkspaceError(f"forward kinematics did not converge for q = {list(q)} rad")
+    return X
+
+
+def jacobian(X, geo=None):
+    """Inverse Jacobian Jm (4 x 3) in rad/m at plate position X."""
+    geo = _as_geo(geo)
+    X = np.asarray(X, dtype=np.float64)
+    q = inverse_kinematics(X, geo)
+    Jm = np.empty((4, 3))
+    jacobian_into(X, q, geo, Jm)
+    return Jm
+
+
+def jacobian_dot_times(X, V, geo=None):
+    """Jm_dot Xdot (4,) in rad/s^2 at plate position X (m) and velocity V (m/s)."""
+    geo = _as_geo(geo)
+    X = np.asarray(X, dtype=np.float64)
+    q = inverse_kinematics(X, geo)
+    out = np.empty(4)
+    jdot_xdot_into(X, q, np.asarray(V, dtype=np.float64), geo, out)
+    return out
+
+
+def pseudo_inverse(Jm):
+    """H = pinv(Jm) = (Jm^T Jm)^-1 Jm^T (3 x 4): Cartesian error from joint error (eq. 2)."""
+    return np.linalg.pinv(Jm)
+
+
+def min_singular_value(Jm):
+    """Smallest singular value of Jm (rad/m): how far the pose is from losing rank."""
+    return float(np.linalg.svd(Jm, compute_uv=False)[-1])
+
+
+def cartesian_mass_matrix(X, Mtot, Itot, geo=None):
+    """Meq = Mtot I3 + Itot Jm^T Jm (kg), the Cartesian mass matrix of eq. 1."""
+    Jm = jacobian(X, geo)
+    return Mtot * np.eye(3) + Itot * Jm.T @ Jm
+
+
+#: Documented guards for trajectories (R4 near-singularity bounds, checked before a run).
+SIGMA_MIN_BOUND = 1.0          # rad/m: smallest singular value of Jm
+TRANSMISSION_BOUND = 0.1       # |cos| of the angle between forearm and elbow path
+
+
+@njit(cache=True, nogil=True)
+def _transmission(X, q, geo):
+    """Smallest |d . r| / (|d| |r|) over the legs: 0 where Jm blows up (forearm along arm path)."""
+    d = np.empty(3)
+    r = np.empty(3)
+    worst = 1.0
+    for i in range(4):
+        _leg_vectors(X, q, geo, i, d, r)
+        num = abs(d[0] * r[0] + d[1] * r[1] + d[2] * r[2])
+        den = math.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2) * math.sqrt(r[0] ** 2 + r[1] ** 2 + r[2] ** 2)
+        worst = min(worst, num / den)
+    return worst
+
+
+def check_pose(X, geo=None, sigma_min_bound=SIGMA_MIN_BOUND, transmission_bound=TRANSMISSION_BOUND):
+    """Return None if X is reachable and far enough from singularities, else the reason (str)."""
+    geo = _as_geo(geo)
+    X = np.asarray(X, dtype=np.float64)
+    if not np.all(np.isfinite(X)):
+        return "position is not finite"
+    q = np.empty(4)
+    leg = ik_into(X, geo, q)
+    if leg:
+        return f"leg {leg} cannot reach it"
+    tr = _transmission(X, q, geo)
+    if tr < transmission_bound:
+        return f"a forearm is within {tr:.3f} (|cos|) of the arm's path, bound {transmission_bound}"
+    Jm = np.empty((4, 3))
+    jacobian_into(X, q, geo, Jm)
+    smin = min_singular_value(Jm)
+    if smin < sigma_min_bound:
+        return f"smallest singular value of Jm {smin:.3f} rad/m is below the bound {sigma_min_bound}"
+    return None
+
+
+def internal_torque(Jm, tau):
+    """Signed size (N.m) of the part of tau in the null space of Jm^T.
+
+    That part produces no plate force (Jm^T tau_int = 0): with actuation redundancy it only
+    loads the structure (Sec. II-C). The unit null vector comes from the SVD of Jm^T; its sign
+    is fixed so that its first non-zero entry is positive.
+    """
+    _, _, vt = np.linalg.svd(Jm.T)
+    n = vt[-1]
+    j = int(np.argmax(np.abs(n) > 1e-12))
+    if n[j] < 0:
+        n = -n
+    return float(n @ tau)

@@ -1,0 +1,119 @@
+"""Cartesian PID (eq. 3, Fig. 5): F = Kp ec + Ki int(ec) dt + Kd d(ec)/dt, tau = H^T F.
+
+ec = H (qd - q) is the small-error map of eq. 2 with qd = IK(Xd) and H = pinv(Jm) at the
+measured configuration (R4_PAPER.md 5b). Gains of Table III, read as SI (N/m, N/(m s), N s/m).
+"""
+
+import numpy as np
+from numba import cfunc, carray, njit
+
+from r4cosim.controllers._core import backward_difference, measure
+from r4cosim.controllers.base import Controller, STEP_SIGNATURE
+from r4cosim.controllers.kinematics import ik_into, inverse_kinematics
+
+__all__ = ["CartesianPID", "CartesianPIDNumpy", "pid_force"]
+
+# params: geometry (4), h, Kp, Ki, Kd
+N_PARAMS = 8
+# state: X estimate (3), integral of ec (3), previous ec (3), first-sample flag
+N_STATE = 10
+N_SIG = 3
+
+
+@njit(cache=True, nogil=True)
+def pid_force(q, ref, params, state, Jm, H, F, ec):
+    """The PID part shared by eqs. 3 and 8: fills Jm, H (measured), ec (eq. 2) and F (eq. 3).
+
+    params[0:8] and state[0:10] follow this module's layout. Returns a status (0 = ok).
+    """
+    geo = params[0:4]
+    h, Kp, Ki, Kd = params[4], params[5], params[6], params[7]
+    X_est, integ, ec_prev = state[0:3], state[3:6], state[6:9]
+    st = measure(q, geo, X_est, Jm, H)
+    if st:
+        return st
+    qd = np.empty(4)
+    if ik_into(ref[0:3], geo, qd):
+        return 2
+    ec[:] = H @ (qd - q)                                # eq. 2
+    dec = np.empty(3)
+    backward_difference(ec, ec_prev, state[9] != 0.0, h, dec)
+    state[9] = 0.0
+    for i in range(3):
+        integ[i] += ec[i] * h                           # rectangular sum from the start
+        F[i] = Kp * ec[i] + Ki * integ[i] + Kd * dec[i]  # eq. 3
+    return 0
+
+
+@njit(cache=True, nogil=True)
+def pid_law(k, t, q, ref, params, state, tau, sig):
+    Jm = np.empty((4, 3)); H = np.empty((3, 4)); F = np.empty(3); ec = np.empty(3)
+    st = pid_force(q, ref, params, state, Jm, H, F, ec)
+    if st:
+        return st
+    tau[:] = H.T @ F                                    # tau = H^T F
+    sig[0:3] = ec
+    return 0
+
+
+@cfunc(STEP_SIGNATURE, cache=True)
+def pid_step(k, t, q, ref, params, state, tau, sig):
+    return pid_law(k, t, carray(q, 4), carray(ref, 18), carray(params, N_PARAMS),
+                   carray(state, N_STATE), carray(tau, 4), carray(sig, N_SIG))
+
+
+class CartesianPID(Controller):
+    """Cartesian PID of eq. 3 with Table III's gains (compiled)."""
+
+    name = "pid"
+    GAINS = {"Kp": (8000.0, "N/m", "proportional gain"),
+             "Ki": (600.0, "N/(m s)", "integral gain"),
+             "Kd": (40.0, "N s/m", "derivative gain")}
+    signal_names = ("ec_x", "ec_y", "ec_z")
+    compiled_step = pid_step
+
+    def pid_params(self):
+        g = self.gains
+        return np.r_[self.geometry, self.h, g["Kp"], g.get("Ki", 0.0), g["Kd"]].astype(np.float64)
+
+    def pid_state(self):
+        s = np.zeros(N_STATE)
+        s[0:3] = self.X0
+        s[9] = 1.0
+        return s
+
+    def reset(self, h=1e-4, geometry=None, X0=None):
+        super().reset(h, geometry, X0)
+        self.params = self.pid_params()
+        self.state = self.pid_state()
+
+
+class CartesianPIDNumpy(CartesianPID):
+    """The same law as a plain Python/numpy controller (pinv every step).
+
+    It is what a user would write first; the host runs it through its Python path, and the
+    benchmark compares it with the compiled law. Not for production: it is much slower.
+    """
+
+    name = "pid-numpy"
+    compiled_step = None
+
+    def reset(self, h=1e-4, geometry=None, X0=None):
+        super().reset(h, geometry, X0)
+        self._X = self.X0.copy()
+        self._integ = np.zeros(3)
+        self._ec_prev = None
+
+    def step(self, k, t, q, ref, tau, sig):
+        from r4cosim.controllers.kinematics import forward_kinematics, jacobian
+        geo = self.geometry
+        self._X = forward_kinematics(q, self._X, geo, max_iter=20, tol=1e-12)
+        H = np.linalg.pinv(jacobian(self._X, geo))
+        ec = H @ (inverse_kinematics(ref[0:3], geo) - q)
+        dec = np.zeros(3) if self._ec_prev is None else (ec - self._ec_prev) / self.h
+        self._ec_prev = ec
+        self._integ += ec * self.h
+        g = self.gains
+        tau[:] = H.T @ (g["Kp"] * ec + g["Ki"] * self._integ + g["Kd"] * dec)
+        sig[:3] = ec
+        return 0

@@ -1,0 +1,19 @@
+/* config.h of R4Simplified: the model's identity, sizes and data, for the shared glue.
+ * The value references (enum ValueReference, VR_tau_1 ...) and the GUID are generated into
+ * R4Simplified_vars.h from variables.py at build time, together with modelDescription.xml. */
+#ifndef R4SIMPLIFIED_CONFIG_H
+#define R4SIMPLIFIED_CONFIG_H
+
+#define MODEL_NAME "R4Simplified"
+
+#include "R4Simplified_vars.h"
+
+#define NX 6   /* continuous states: plate position x[1..3], velocity v[1..3] */
+#define NAUX 4 /* RK4-averaged per stage: torques applied after the envelope */
+
+typedef struct {
+    double r[N_VR]; /* Real variables by value reference */
+    int i[N_VR];    /* Integer variables by value reference */
+} ModelData;
+
+#endif /* R4SIMPLIFIED_CONFIG_H */

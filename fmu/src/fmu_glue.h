@@ -1,0 +1,116 @@
+/* fmu_glue.h: what the shared FMI glue (fmi2_glue.c) and a model file agree on.
+ *
+ * The glue owns everything FMI: the state machine, argument checks, logging, get/set by value
+ * reference, FMU states, the co-simulation RK4 loop and the model-exchange calls. A model
+ * (models/<Model>/<Model>.c, with its config.h) provides only its physics through the
+ * model_* functions declared at the end of this file.
+ *
+ * config.h (one per model folder) must define NX (continuous states), NAUX (per-stage
+ * quantities that the RK4 loop averages with the RK4 weights, e.g. applied torques),
+ * include the generated <Model>_vars.h and define ModelData (at least double r[N_VR] and
+ * int i[N_VR]: the values of Real and Integer variables, indexed by value reference).
+ */
+#ifndef FMU_GLUE_H
+#define FMU_GLUE_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#ifdef FMI2_FUNCTION_PREFIX /* the .so must export plain fmi2DoStep etc. */
+#undef FMI2_FUNCTION_PREFIX
+#endif
+#include "fmi2Functions.h"
+
+typedef enum { VT_NONE = 0, VT_REAL, VT_INTEGER } VarType;
+typedef enum { CAUS_PARAMETER = 1, CAUS_CALCULATED_PARAMETER, CAUS_INPUT, CAUS_OUTPUT, CAUS_LOCAL } VarCausality;
+typedef enum { VAR_CONSTANT = 1, VAR_FIXED, VAR_TUNABLE, VAR_DISCRETE, VAR_CONTINUOUS } VarVariability;
+
+typedef struct {
+    VarType type;
+    VarCausality causality;
+    VarVariability variability;
+    int is_state;  /* a continuous state (its derivative is declared) */
+    int has_start;
+    double start;
+    const char *name;
+} VarInfo;
+
+#include "config.h"
+
+/* FMI 2 states of an instance, as bits so that a set of allowed states is one mask */
+typedef enum {
+    ST_INSTANTIATED = 1 << 0,
+    ST_INITIALIZATION = 1 << 1,
+    ST_STEP_COMPLETE = 1 << 2, /* co-simulation */
+    ST_EVENT = 1 << 3,         /* model exchange */
+    ST_CONTINUOUS = 1 << 4,    /* model exchange */
+    ST_TERMINATED = 1 << 5,
+    ST_ERROR = 1 << 6
+} ModelState;
+
+/* Everything an FMU state (fmi2GetFMUstate) saves and restores. */
+typedef struct {
+    ModelState state;
+    double start_time;
+    double stop_time;
+    int stop_time_defined;
+    double time;          /* start_time + n_steps * h_internal in co-simulation; set by fmi2SetTime in ME */
+    uint64_t n_steps;     /* internal steps since start_time (co-simulation) */
+    int dirty;            /* outputs must be recomputed from states and inputs before they are read */
+    int params_dirty;     /* a parameter changed: validate before the next use */
+    ModelData d;
+} SimData;
+
+typedef struct {
+    char *name;
+    fmi2Type type;
+    fmi2CallbackLogger logger;
+    fmi2CallbackAllocateMemory allocate;
+    fmi2CallbackFreeMemory free_memory;
+    fmi2ComponentEnvironment env;
+    int logging_on;
+    SimData s;
+} ModelInstance;
+
+/* logging, usable by models: errors and warnings always reach the logger, info only when
+ * debug logging is on. Messages must not contain a percent sign. */
+void fmu_log_error(const ModelInstance *c, const char *fmt, ...)
+#ifdef __GNUC__
+    __attribute__((format(printf, 2, 3)))
+#endif
+    ;
+void fmu_log_info(const ModelInstance *c, const char *fmt, ...)
+#ifdef __GNUC__
+    __attribute__((format(printf, 2, 3)))
+#endif
+    ;
+
+/* name of a variable by value reference ("?" if unknown) */
+const char *fmu_var_name(unsigned vr);
+
+/* ---- provided by the model ---- */
+
+/* check every parameter; update calculated parameters. Log and return fmi2Error if one is bad. */
+fmi2Status model_validate_parameters(ModelInstance *c);
+/* check inputs before a step or an evaluation; log the variable and value if one is bad */
+fmi2Status model_check_inputs(ModelInstance *c);
+/* the state set by the start parameters (plate at rest at x_start), into x */
+void model_start_states(const ModelInstance *c, double x[NX]);
+void model_get_states(const ModelInstance *c, double x[NX]);
+void model_set_states(ModelInstance *c, const double x[NX]);
+/* right-hand side at state x with the present inputs: dx, and aux (quantities averaged over the
+ * step with the RK4 weights); *flags is OR-ed with model flags (e.g. clipped motors).
+ * Returns 0, or nonzero after logging why (e.g. the state left the workspace). */
+int model_rhs(const ModelInstance *c, const double x[NX], double dx[NX], double aux[NAUX], unsigned *flags);
+/* co-simulation: write all outputs for the end state x of a step; aux_mean and flags are the
+ * step's averaged aux and OR-ed flags. Returns 0 or nonzero after logging. */
+int model_step_outputs(ModelInstance *c, const double x[NX], const double aux_mean[NAUX], unsigned flags);
+/* model exchange (and initialization): write all outputs and derivatives at the present state
+ * and inputs. Returns 0 or nonzero after logging. */
+int model_eval(ModelInstance *c);
+/* nominal values of the states */
+void model_nominals(const ModelInstance *c, double nominal[NX]);
+/* value reference of the internal step parameter (co-simulation) */
+double model_internal_step(const ModelInstance *c);
+
+#endif /* FMU_GLUE_H */

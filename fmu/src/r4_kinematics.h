@@ -1,0 +1,52 @@
+/* r4_kinematics.h: closed-form kinematics of the R4 robot (R4_PAPER.md Sec. 1), shared by plants.
+ *
+ * Leg i (0-based here, 1-based in names and messages) lies in the vertical plane at
+ * alpha_i = i pi/2: u_i = (cos alpha_i, sin alpha_i, 0), base joint A0_i = rb u_i,
+ * elbow A_i = A0_i + l (cos q_i u_i - sin q_i e_z) (q_i measured downward from horizontal),
+ * plate joint B_i = X + rtp u_i, constraint |B_i - A_i| = L.
+ *
+ * Inverse kinematics: with P = X + (rtp - rb) u_i, E = P.u_i, F = -P_z,
+ * G = (|P|^2 + l^2 - L^2) / (2 l), the constraint reads E cos q + F sin q = G; the elbow-out
+ * branch is q = atan2(F, E) - acos(G / sqrt(E^2 + F^2)). cos q and sin q are computed without
+ * trigonometric functions: with R2 = E^2 + F^2 and S = sqrt(R2 - G^2),
+ * cos q = (E G + F S) / R2, sin q = (F G - E S) / R2.
+ *
+ * Velocities: d_i = B_i - A_i, r_i = dA_i/dq_i = l (-sin q u_i - cos q e_z),
+ * s_i = d2A_i/dq_i2 = l (-cos q u_i + sin q e_z). Jm row i = d_i^T / (d_i . r_i),
+ * qdot_i = d_i . v / (d_i . r_i), ddot_i = v - r_i qdot_i,
+ * (Jm_dot Xdot)_i = (|ddot_i|^2 - (d_i . s_i) qdot_i^2) / (d_i . r_i).
+ */
+#ifndef R4_KINEMATICS_H
+#define R4_KINEMATICS_H
+
+#define R4_NLEGS 4
+
+typedef struct {
+    double rb;  /* base radius, m */
+    double rtp; /* traveling-plate radius, m */
+    double l;   /* arm length, m */
+    double L;   /* forearm length, m */
+} R4Geometry;
+
+typedef struct {
+    double c[R4_NLEGS], s[R4_NLEGS]; /* cos q_i, sin q_i */
+    double Jm[R4_NLEGS][3];          /* inverse Jacobian, qdot = Jm Xdot */
+    double w[R4_NLEGS];              /* arm speeds qdot = Jm v, rad/s */
+    double jdv[R4_NLEGS];            /* (Jm_dot Xdot)_i, rad/s2 */
+} R4Kinematics;
+
+enum { R4_KIN_OK = 0, R4_KIN_UNREACHABLE = 1, R4_KIN_SINGULAR = 2 };
+
+/* cos q, sin q of leg i (0-based) at plate position X; R4_KIN_UNREACHABLE if |G| > sqrt(E^2+F^2)
+ * or X is not finite. */
+int r4_leg_ik(const R4Geometry *g, int i, const double X[3], double *cq, double *sq);
+
+/* IK of all legs, Jm, w = Jm V and Jm_dot V at (X, V). On failure returns R4_KIN_UNREACHABLE
+ * or R4_KIN_SINGULAR (d_i . r_i = 0: forearm tangent to the arm's circle) and *bad_leg = the
+ * 1-based leg. */
+int r4_kinematics(const R4Geometry *g, const double X[3], const double V[3], R4Kinematics *k, int *bad_leg);
+
+/* the arm angle q from cos q, sin q */
+double r4_angle(double cq, double sq);
+
+#endif /* R4_KINEMATICS_H */

@@ -1,0 +1,210 @@
+"""One table of variables per model, from which both modelDescription.xml and the C header of
+value references and start values are generated, so the two can never disagree.
+
+A model's ``variables.py`` (``fmu/models/<Model>/variables.py``) defines
+
+- ``MODEL_NAME``: the model identifier (also the name of the shared library),
+- ``DESCRIPTION``: one line for modelDescription.xml,
+- ``VARIABLES``: a list of :class:`Var`, in the order of ``<ModelVariables>``,
+
+built with the helpers :func:`real` and :func:`integer` of this module. Value references are
+explicit and unique over all types (FMI 2 only asks for uniqueness per type; unique overall is
+safer for importers). A state derivative names its state with ``derivative_of``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+import uuid
+from dataclasses import dataclass
+from xml.sax.saxutils import quoteattr
+
+__all__ = ["Var", "real", "integer", "UNITS", "model_guid", "model_description_xml", "c_header"]
+
+#: Unit name -> SI base-unit exponents (FMI 2 <BaseUnit> attributes).
+UNITS = {
+    "m": {"m": 1},
+    "rad": {"rad": 1},
+    "rad/s": {"rad": 1, "s": -1},
+    "m/s": {"m": 1, "s": -1},
+    "m/s2": {"m": 1, "s": -2},
+    "N.m": {"kg": 1, "m": 2, "s": -2},
+    "kg": {"kg": 1},
+    "kg.m2": {"kg": 1, "m": 2},
+    "s": {"s": 1},
+}
+
+
+@dataclass(frozen=True)
+class Var:
+    """One scalar variable.
+
+    ``type`` is ``"Real"`` or ``"Integer"``; ``initial`` is None where FMI 2 forbids it (inputs);
+    ``start`` is None where FMI 2 forbids it (initial="calculated").
+    """
+
+    name: str
+    vr: int
+    type: str
+    causality: str
+    variability: str
+    initial: str | None
+    start: float | int | None
+    unit: str | None
+    description: str
+    derivative_of: str | None = None
+
+    @property
+    def c_name(self) -> str:
+        """C identifier of the value reference: ``tau[1]`` -> ``VR_tau_1``, ``der(x[2])`` -> ``VR_der_x_2``."""
+        s = re.sub(r"[^0-9A-Za-z]+", "_", self.name).strip("_")
+        return "VR_" + s
+
+
+def real(name, vr, causality, variability, initial=None, start=None, unit=None, description="",
+         derivative_of=None) -> Var:
+    """A Real variable (see :class:`Var`)."""
+    return Var(name, vr, "Real", causality, variability, initial,
+               None if start is None else float(start), unit, description, derivative_of)
+
+
+def integer(name, vr, causality, variability, initial=None, start=None, description="") -> Var:
+    """An Integer variable (see :class:`Var`)."""
+    return Var(name, vr, "Integer", causality, variability, initial,
+               None if start is None else int(start), None, description)
+
+
+def _check(variables: list[Var]) -> None:
+    names, vrs = set(), set()
+    for v in variables:
+        if v.name in names:
+            raise ValueError(f"variable name {v.name!r} appears twice")
+        if v.vr in vrs:
+            raise ValueError(f"value reference {v.vr} of {v.name!r} is used twice")
+        if v.unit is not None and v.unit not in UNITS:
+            raise ValueError(f"unit {v.unit!r} of {v.name!r} is not in vartable.UNITS")
+        names.add(v.name)
+        vrs.add(v.vr)
+    for v in variables:
+        if v.derivative_of is not None and v.derivative_of not in names:
+            raise ValueError(f"{v.name!r} is the derivative of unknown variable {v.derivative_of!r}")
+
+
+def _fmt(x) -> str:
+    return repr(x) if isinstance(x, float) else str(x)
+
+
+def model_guid(model_name: str, variables: list[Var]) -> str:
+    """A GUID derived from the variable table: the same table gives the same GUID."""
+    text = model_name + "\n" + "\n".join(repr(v) for v in variables)
+    return "{" + str(uuid.UUID(hashlib.sha256(text.encode()).hexdigest()[:32])) + "}"
+
+
+def model_description_xml(model_name: str, description: str, variables: list[Var], source_files: list[str],
+                          version: str = "0.1.0", stop_time: float = 1.0, step_size: float = 1e-4) -> str:
+    """The FMI 2.0 modelDescription.xml (Co-Simulation and Model Exchange) for the table."""
+    _check(variables)
+    guid = model_guid(model_name, variables)
+    index = {v.name: i + 1 for i, v in enumerate(variables)}  # ScalarVariable index, 1-based
+    derivatives = [v for v in variables if v.derivative_of is not None]
+    states = {v.derivative_of for v in derivatives}
+    sources = "\n".join(f'      <File name="{f}"/>' for f in source_files)
+    common = ('canGetAndSetFMUstate="true" canSerializeFMUstate="false" '
+              'providesDirectionalDerivative="true"')
+    out = [
+        '<?xml version="1.0" encoding="UTF-8"?>',
+        f'<fmiModelDescription fmiVersion="2.0" modelName="{model_name}" guid="{guid}"',
+        f'  description={quoteattr(description)}',
+        f'  generationTool="r4cosim.fmu.build" version="{version}"',
+        f'  variableNamingConvention="structured" numberOfEventIndicators="0">',
+        f'  <ModelExchange modelIdentifier="{model_name}" {common} completedIntegratorStepNotNeeded="true">',
+        '    <SourceFiles>', sources, '    </SourceFiles>',
+        '  </ModelExchange>',
+        f'  <CoSimulation modelIdentifier="{model_name}" {common}',
+        '    canHandleVariableCommunicationStepSize="true" canInterpolateInputs="false"'
+        ' maxOutputDerivativeOrder="0">',
+        '    <SourceFiles>', sources, '    </SourceFiles>',
+        '  </CoSimulation>',
+        '  <UnitDefinitions>',
+    ]
+    for name, exps in UNITS.items():
+        attrs = " ".join(f'{k}="{e}"' for k, e in exps.items())
+        out.append(f'    <Unit name="{name}"><BaseUnit {attrs}/></Unit>')
+    out += [
+        '  </UnitDefinitions>',
+        '  <LogCategories>',
+        '    <Category name="logStatusError" description="errors: the call failed and says why"/>',
+        '    <Category name="logStatusWarning" description="warnings"/>',
+        '    <Category name="logEvents" description="mode changes and function calls (debug)"/>',
+        '  </LogCategories>',
+        f'  <DefaultExperiment startTime="0" stopTime="{_fmt(float(stop_time))}" stepSize="{_fmt(float(step_size))}"/>',
+        '  <ModelVariables>',
+    ]
+    for v in variables:
+        attrs = [f'name="{v.name}"', f'valueReference="{v.vr}"', f'causality="{v.causality}"',
+                 f'variability="{v.variability}"']
+        if v.initial is not None:
+            attrs.append(f'initial="{v.initial}"')
+        attrs.append(f"description={quoteattr(v.description)}")
+        inner = []
+        if v.unit is not None:
+            inner.append(f'unit="{v.unit}"')
+        if v.start is not None:
+            inner.append(f'start="{_fmt(v.start)}"')
+        if v.derivative_of is not None:
+            inner.append(f'derivative="{index[v.derivative_of]}"')
+        out.append(f'    <!-- index {index[v.name]} -->')
+        out.append(f'    <ScalarVariable {" ".join(attrs)}>')
+        out.append(f'      <{v.type} {" ".join(inner)}/>' if inner else f'      <{v.type}/>')
+        out.append('    </ScalarVariable>')
+    out += ['  </ModelVariables>', '  <ModelStructure>', '    <Outputs>']
+    out += [f'      <Unknown index="{index[v.name]}"/>' for v in variables if v.causality == "output"]
+    out += ['    </Outputs>', '    <Derivatives>']
+    out += [f'      <Unknown index="{index[v.name]}"/>' for v in derivatives]
+    out += ['    </Derivatives>', '    <InitialUnknowns>']
+    initial_unknowns = [
+        v for v in variables
+        if (v.causality == "output" and v.initial in ("approx", "calculated"))
+        or v.causality == "calculatedParameter"
+        or ((v.name in states or v.derivative_of is not None) and v.initial in ("approx", "calculated"))
+    ]
+    out += [f'      <Unknown index="{index[v.name]}"/>' for v in initial_unknowns]
+    out += ['    </InitialUnknowns>', '  </ModelStructure>', '</fmiModelDescription>', '']
+    return "\n".join(out)
+
+
+_CAUSALITY = {"parameter": "CAUS_PARAMETER", "calculatedParameter": "CAUS_CALCULATED_PARAMETER",
+              "input": "CAUS_INPUT", "output": "CAUS_OUTPUT", "local": "CAUS_LOCAL"}
+_VARIABILITY = {"constant": "VAR_CONSTANT", "fixed": "VAR_FIXED", "tunable": "VAR_TUNABLE",
+                "discrete": "VAR_DISCRETE", "continuous": "VAR_CONTINUOUS"}
+
+
+def c_header(model_name: str, variables: list[Var]) -> str:
+    """The generated C header: GUID, value-reference enum, and (under FMU_DEFINE_VAR_TABLE) the
+    table of type / causality / variability / start value per value reference used by the glue."""
+    _check(variables)
+    guard = f"{model_name.upper()}_VARS_H"
+    n_vr = max(v.vr for v in variables) + 1
+    out = [
+        f"/* {model_name}_vars.h: GENERATED by r4cosim.fmu.build from models/{model_name}/variables.py.",
+        "   Do not edit: edit the table and rebuild. */",
+        f"#ifndef {guard}", f"#define {guard}", "",
+        f'#define MODEL_GUID "{model_guid(model_name, variables)}"',
+        f"#define N_VR {n_vr}  /* value references are 0 .. N_VR-1 (sparse) */", "",
+        "typedef enum {",
+    ]
+    out += [f"    {v.c_name} = {v.vr},  /* {v.name} */" for v in variables]
+    out += ["} ValueReference;", "",
+            "#ifdef FMU_DEFINE_VAR_TABLE",
+            "/* indexed by value reference; type VT_NONE marks an unused reference */",
+            "static const VarInfo VAR_INFO[N_VR] = {"]
+    states = {v.derivative_of for v in variables if v.derivative_of is not None}
+    for v in variables:
+        typ = "VT_REAL" if v.type == "Real" else "VT_INTEGER"
+        has_start = 1 if v.start is not None else 0
+        start = _fmt(float(v.start)) if v.start is not None else "0.0"
+        out.append(f'    [{v.c_name}] = {{{typ}, {_CAUSALITY[v.causality]}, {_VARIABILITY[v.variability]}, '
+                   f'{int(v.name in states)}, {has_start}, {start}, "{v.name}"}},')
+    out += ["};", "#endif /* FMU_DEFINE_VAR_TABLE */", "", f"#endif /* {guard} */", ""]
+    return "\n".join(out)

@@ -1,0 +1,54 @@
+"""Gains from a config file and from ``--gain NAME=VALUE``, under the paper's names.
+
+The file is JSON (``{"Kp": 8000, "Kffc": 0.825}``) or TOML (top-level keys or a ``[gains]``
+table). Command-line gains override the file. Values are checked by the controller itself
+(names it does not know and non-finite numbers are refused there, with its list of gains).
+"""
+
+import json
+import os
+
+from r4cosim.host.errors import ConfigError
+
+__all__ = ["load_gains"]
+
+
+def _read_file(path):
+    if not os.path.isfile(path):
+        raise ConfigError(f"config file '{path}' not found")
+    try:
+        with open(path, "rb") as f:
+            raw = f.read()
+    except OSError as e:
+        raise ConfigError(f"config file '{path}' cannot be read: {e.strerror}") from None
+    if path.lower().endswith(".toml"):
+        import tomllib
+        try:
+            data = tomllib.loads(raw.decode("utf-8"))
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+            raise ConfigError(f"config file '{path}' is not valid TOML: {e}") from None
+    else:
+        try:
+            data = json.loads(raw.decode("utf-8"))
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise ConfigError(f"config file '{path}' is not valid JSON: {e}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"config file '{path}' must hold a table of gains by name")
+    if "gains" in data:
+        if not isinstance(data["gains"], dict):
+            raise ConfigError(f"config file '{path}': 'gains' must be a table of NAME = VALUE")
+        data = data["gains"]
+    return data
+
+
+def load_gains(config_path=None, gain_items=()):
+    """Merge a config file and NAME=VALUE strings into one dict of gains (strings or numbers)."""
+    gains = {}
+    if config_path:
+        gains.update(_read_file(config_path))
+    for item in gain_items or ():
+        if "=" not in item:
+            raise ConfigError(f"--gain needs NAME=VALUE, got '{item}'")
+        k, v = item.split("=", 1)
+        gains[k.strip()] = v.strip()
+    return gains

@@ -1,0 +1,129 @@
+"""The stepping loop: the only one in the product, and its hot path.
+
+One numba function steps the FMU through its C entry points and calls the controller's C step
+(a compiled cfunc, or a ctypes callback wrapping a Python controller: the same loop serves
+both). It allocates nothing per step, logs nothing, and records into arrays the caller owns.
+The caller runs it in chunks, so that progress is shown and Ctrl-C is honoured between chunks.
+
+Timing convention (R4_PAPER.md 5b): at t_k = k h the loop reads the plant's outputs y(t_k),
+the controller computes tau_k from q(t_k), and tau_k is held over [t_k, t_k+1] (zero-order
+hold), the FMU stepping from t_k to t_k+1. With ``delay`` = d > 0 the torque applied over
+[t_k, t_k+1] is tau_{k-d} (zero before), as on a target PC whose computation takes a period.
+"""
+
+import numpy as np
+from numba import njit
+
+from r4cosim.controllers.kinematics import fk_into
+
+__all__ = ["step_chunk", "STATUS", "GUARD_NAMES"]
+
+#: loop status codes (the controller's own codes come back as 100 + code)
+STATUS = {
+    0: "ok",
+    1: "the controller commanded a non-finite torque",
+    2: "fmi2SetReal failed",
+    3: "fmi2DoStep returned an error",
+    4: "fmi2DoStep returned discard",
+    5: "fmi2GetReal failed",
+    6: "the plant returned a non-finite output",
+    7: "forward kinematics of the measured q did not converge",
+    8: "emergency stop",
+}
+#: order of the guards array, and the index the loop reports as the tripped guard
+GUARD_NAMES = ("torque_limit_Nm", "workspace_radius_m", "z_min_m", "z_max_m", "tracking_error_m")
+
+
+@njit(cache=True)
+def step_chunk(k0, k1, h, comp, set_real, get_real, do_step, get_int,
+               vr_in, u, vr_out, y, vr_int, yi, n_int,
+               ctrl, ref, params, state, tau, sig,
+               payload, delay, tau_hist,
+               i_x, i_w, i_ta, geo, X_meas,
+               guards, trip,
+               rec_X, rec_q, rec_tau, rec_ta, rec_w, rec_pl, rec_sig, rec_clip):
+    """Run steps k0 <= k < k1. Returns (status, k) where k is the first step not completed.
+
+    y (and X_meas) must hold the outputs at t_k0 on entry; they hold those at t_k1 on return.
+    ``u`` is tau (4) followed by m_payload when the FMU has it (len(vr_in) == 5).
+    ``trip`` receives (guard index, value) when a guard stops the run.
+    """
+    n_in = vr_in.size
+    n_out = vr_out.size
+    n_sig = sig.size
+    nh = delay + 1
+    for k in range(k0, k1):
+        t = k * h
+        # -- measurement at t_k (outputs read at the end of the previous step)
+        if i_x >= 0:
+            for j in range(3):
+                X_meas[j] = y[i_x + j]
+        elif fk_into(y[0:4], geo, X_meas, X_meas, 20, 1e-12) < 0:
+            return 7, k
+        for j in range(3):
+            rec_X[k, j] = X_meas[j]
+        for j in range(4):
+            rec_q[k, j] = y[j]
+        # -- guards on the measurement (0 or non-finite disables a guard)
+        rxy = np.sqrt(X_meas[0] ** 2 + X_meas[1] ** 2)
+        if guards[1] > 0.0 and rxy > guards[1]:
+            trip[0] = 1; trip[1] = rxy
+            return 8, k
+        if X_meas[2] < guards[2]:
+            trip[0] = 2; trip[1] = X_meas[2]
+            return 8, k
+        if X_meas[2] > guards[3]:
+            trip[0] = 3; trip[1] = X_meas[2]
+            return 8, k
+        if guards[4] > 0.0:
+            e = np.sqrt((ref[k, 0] - X_meas[0]) ** 2 + (ref[k, 1] - X_meas[1]) ** 2
+                        + (ref[k, 2] - X_meas[2]) ** 2)
+            if e > guards[4]:
+                trip[0] = 4; trip[1] = e
+                return 8, k
+        # -- control law
+        st = ctrl(k, t, y.ctypes, ref[k].ctypes, params.ctypes, state.ctypes, tau.ctypes, sig.ctypes)
+        if st != 0:
+            return 100 + st, k
+        for j in range(4):
+            if not np.isfinite(tau[j]):
+                return 1, k
+            rec_tau[k, j] = tau[j]
+            if guards[0] > 0.0 and abs(tau[j]) > guards[0]:
+                trip[0] = 0; trip[1] = tau[j]
+                return 8, k
+        for j in range(n_sig):
+            rec_sig[k, j] = sig[j]
+        # -- torque to the plant: held (and optionally delayed) over [t_k, t_k+1]
+        slot = k % nh
+        for j in range(4):
+            tau_hist[slot, j] = tau[j]
+        if k >= delay:
+            src = (k - delay) % nh
+            for j in range(4):
+                u[j] = tau_hist[src, j]
+        else:
+            for j in range(4):
+                u[j] = 0.0
+        if n_in == 5:
+            u[4] = payload[k]
+        rec_pl[k] = payload[k]
+        if set_real(comp, vr_in.ctypes, n_in, u.ctypes) > 1:
+            return 2, k
+        s = do_step(comp, t, h, 1)
+        if s == 2:
+            return 4, k
+        if s > 1:
+            return 3, k
+        if get_real(comp, vr_out.ctypes, n_out, y.ctypes) > 1:
+            return 5, k
+        if n_int > 0:
+            get_int(comp, vr_int.ctypes, n_int, yi.ctypes)
+            rec_clip[k] = yi[0]
+        for j in range(n_out):
+            if not np.isfinite(y[j]):
+                return 6, k + 1
+        for j in range(4):
+            rec_ta[k, j] = y[i_ta + j] if i_ta >= 0 else u[j]
+            rec_w[k, j] = y[i_w + j] if i_w >= 0 else np.nan
+    return 0, k1

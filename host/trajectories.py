@@ -1,0 +1,255 @@
+"""The paper's desired trajectories (R4_PAPER.md section 5), with analytic derivatives.
+
+Every trajectory is sampled on the host's grid t_k = k h and returns a :class:`Trajectory`
+holding Xd, Xd_dot, Xd_ddot (m, m/s, m/s^2) as (N, 3) arrays, plus the metric window and, for
+pick-and-place, an optional payload schedule. User trajectories come from CSV files; their
+derivatives are computed by a smoothing differentiator (Savitzky-Golay) and flagged as such.
+"""
+
+from dataclasses import dataclass, field
+import math
+
+import numpy as np
+
+from r4cosim.controllers.kinematics import check_pose
+from r4cosim.host.errors import R4Error
+
+__all__ = ["Trajectory", "TrajectoryError", "spiral", "pick_and_place", "vertical",
+           "from_csv", "build", "check_workspace", "kmod", "NAMES", "G", "PNP_MOVE_TIMES_S"]
+
+G = 9.81  # m/s^2, for quoting accelerations in G
+HOME = (0.0, 0.0, -0.55)
+NAMES = ("spiral", "pick_and_place", "vertical")
+#: move times of Figs. 30-33 and their paper labels in G
+PNP_MOVE_TIMES_S = {0.08: 30.0, 0.1: 20.0, 0.125: 12.5, 0.15: 8.0}
+
+
+class TrajectoryError(R4Error, ValueError):
+    """A trajectory that cannot be run (bad file, leaves the workspace, ...)."""
+
+
+@dataclass
+class Trajectory:
+    name: str
+    t: np.ndarray            # (N,) s
+    Xd: np.ndarray           # (N, 3) m
+    Xd_dot: np.ndarray       # (N, 3) m/s
+    Xd_ddot: np.ndarray      # (N, 3) m/s^2
+    window: tuple            # (t0, t1) s, where the metrics are taken
+    paper_label_G: float | None = None
+    payload_kg: np.ndarray | None = None   # (N,) schedule, or None for a constant payload
+    numerical_derivatives: bool = False
+    info: dict = field(default_factory=dict)
+
+    @property
+    def peak_accel_G(self):
+        return float(np.max(np.linalg.norm(self.Xd_ddot, axis=1)) / G)
+
+    @property
+    def start(self):
+        return self.Xd[0].copy()
+
+    def describe(self):
+        d = {"name": self.name, "t_end_s": float(self.t[-1]), "window_s": list(self.window),
+             "peak_accel_G": round(self.peak_accel_G, 2), "paper_label_G": self.paper_label_G,
+             "numerical_derivatives": self.numerical_derivatives}
+        d.update(self.info)
+        return d
+
+
+def _grid(t_end, h):
+    n = int(round(t_end / h))
+    return np.arange(n + 1) * h
+
+
+def kmod(t):
+    """Eq. 41's modulation: 0.5 (1 + sin(2 pi t/15 + 11 pi/10)) on [3, 18] s, 0 outside.
+
+    Interpretation (the extracted text lost the offset): it is exactly 0 with zero slope at
+    3 s and 18 s and 1 at 10.5 s. Returns (K, K', K'').
+    """
+    w = 2.0 * math.pi / 15.0
+    ph = w * t + 1.1 * math.pi
+    on = (t >= 3.0) & (t <= 18.0)
+    K = np.where(on, 0.5 * (1.0 + np.sin(ph)), 0.0)
+    K1 = np.where(on, 0.5 * w * np.cos(ph), 0.0)
+    K2 = np.where(on, -0.5 * w * w * np.sin(ph), 0.0)
+    return K, K1, K2
+
+
+def spiral(h=1e-4, t_end=20.0, radius_m=0.125, f_hz=6.5, z_m=-0.55):
+    """Eq. 41: xd = Kmod R sin(2 pi f t), yd = Kmod R sin(2 pi f t + pi/2), zd constant."""
+    t = _grid(t_end, h)
+    K, K1, K2 = kmod(t)
+    w = 2.0 * math.pi * f_hz
+    s, c = np.sin(w * t), np.cos(w * t)
+    X = np.zeros((t.size, 3)); V = np.zeros_like(X); A = np.zeros_like(X)
+    # x = K R sin(wt); y = K R cos(wt) (sin(wt + pi/2) = cos(wt))
+    X[:, 0] = K * radius_m * s
+    X[:, 1] = K * radius_m * c
+    X[:, 2] = z_m
+    V[:, 0] = radius_m * (K1 * s + K * w * c)
+    V[:, 1] = radius_m * (K1 * c - K * w * s)
+    A[:, 0] = radius_m * (K2 * s + 2 * K1 * w * c - K * w * w * s)
+    A[:, 1] = radius_m * (K2 * c - 2 * K1 * w * s - K * w * w * c)
+    return Trajectory("spiral", t, X, V, A, (3.0, 18.0), paper_label_G=20.0,
+                      info={"f_hz": f_hz, "radius_m": radius_m})
+
+
+def vertical(h=1e-4, t_end=20.0, amplitude_m=0.05, f_hz=22.0, z_m=-0.55):
+    """Eq. 44, the 100G experiment: zd = z0 + Kmod A sin(2 pi f t), xd = yd = 0."""
+    t = _grid(t_end, h)
+    K, K1, K2 = kmod(t)
+    w = 2.0 * math.pi * f_hz
+    s, c = np.sin(w * t), np.cos(w * t)
+    X = np.zeros((t.size, 3)); V = np.zeros_like(X); A = np.zeros_like(X)
+    X[:, 2] = z_m + K * amplitude_m * s
+    V[:, 2] = amplitude_m * (K1 * s + K * w * c)
+    A[:, 2] = amplitude_m * (K2 * s + 2 * K1 * w * c - K * w * w * s)
+    return Trajectory("vertical", t, X, V, A, (3.0, 18.0), paper_label_G=100.0,
+                      info={"f_hz": f_hz, "amplitude_m": amplitude_m})
+
+
+def _quintic(s):
+    """r(s) = 10 s^3 - 15 s^4 + 6 s^5 and its first two derivatives in s (eq. 43)."""
+    return (10 * s**3 - 15 * s**4 + 6 * s**5,
+            30 * s**2 - 60 * s**3 + 30 * s**4,
+            60 * s - 180 * s**2 + 120 * s**3)
+
+
+PNP_POINTS_XY = ((-0.1, 0.1), (0.1, -0.1), (0.1, 0.1), (-0.1, -0.1), (-0.1, 0.1))
+
+
+def pick_and_place(h=1e-4, t_move=0.08, cycles=2, height_m=0.025, z_m=-0.55, t_end=None,
+                   payload_schedule_kg=None):
+    """Eqs. 42-43: quintic moves through the four corners, ``cycles`` times, no dwell.
+
+    Interpretation: z rises by ``height_m`` with a quintic over the first half of each move and
+    falls with one over the second half. ``payload_schedule_kg`` (a mass) attaches the payload
+    at each pick point and releases it at each place point: moves 1, 3, 5, 7 carry it.
+    The run lasts ``t_end`` (default: the moves plus 0.1 s of hold), metrics over the moves.
+    """
+    n_moves = 4 * cycles
+    t_moves = n_moves * t_move
+    if t_end is None:
+        t_end = t_moves + 0.1
+    if t_end < t_moves:
+        raise TrajectoryError(f"t_end {t_end} s is shorter than the {n_moves} moves ({t_moves:g} s)")
+    t = _grid(t_end, h)
+    X = np.zeros((t.size, 3)); V = np.zeros_like(X); A = np.zeros_like(X)
+    # move index per sample; after the last move the plate holds the final point
+    k = np.minimum((t / t_move).astype(np.int64), n_moves - 1)
+    k = np.where(t >= t_moves, n_moves - 1, k)
+    s = np.clip(t / t_move - k, 0.0, 1.0)
+    s = np.where(t >= t_moves, 1.0, s)
+    # t / t_move can land a hair below an integer: snap to keep sample k*t_move at s = 0
+    s = np.where(np.abs(s - 1.0) < 1e-9, 1.0, s)
+    pts = np.array(PNP_POINTS_XY)
+    seq = np.array([pts[i % 4] for i in range(n_moves + 1)])   # the circuit closes on its start
+    P0 = seq[k]; P1 = seq[k + 1]
+    r, r1, r2 = _quintic(s)
+    X[:, :2] = P0 + (P1 - P0) * r[:, None]
+    V[:, :2] = (P1 - P0) * (r1 / t_move)[:, None]
+    A[:, :2] = (P1 - P0) * (r2 / t_move**2)[:, None]
+    # vertical bump: up over s in [0, 1/2], down over [1/2, 1]
+    up = s < 0.5
+    su = np.where(up, 2 * s, 2 * s - 1.0)
+    rz, rz1, rz2 = _quintic(su)
+    half = 0.5 * t_move
+    X[:, 2] = z_m + height_m * np.where(up, rz, 1.0 - rz)
+    V[:, 2] = height_m * np.where(up, rz1, -rz1) / half
+    A[:, 2] = height_m * np.where(up, rz2, -rz2) / half**2
+    hold = t >= t_moves
+    V[hold] = 0.0; A[hold] = 0.0
+    payload = None
+    if payload_schedule_kg is not None:
+        payload = np.where((k % 2 == 0) & ~hold, float(payload_schedule_kg), 0.0)
+    label = PNP_MOVE_TIMES_S.get(round(t_move, 6))
+    return Trajectory("pick_and_place", t, X, V, A, (0.0, t_moves), paper_label_G=label,
+                      payload_kg=payload,
+                      info={"t_move_s": t_move, "cycles": cycles, "height_m": height_m,
+                            "payload_schedule_kg": payload_schedule_kg})
+
+
+def from_csv(path, h=1e-4, window_s=51):
+    """User trajectory from a CSV file with columns t, x, y, z (s, m); header optional.
+
+    Samples are interpolated linearly onto the host grid; velocity and acceleration come from a
+    Savitzky-Golay smoothing differentiator (scipy.signal.savgol_filter, cubic, ``window_s``
+    samples), so the trajectory is flagged ``numerical_derivatives``.
+    """
+    from scipy.signal import savgol_filter
+    try:
+        with open(path, "r", encoding="utf-8") as f:
+            first = f.readline()
+        skip = 0 if _is_number_row(first) else 1
+        data = np.loadtxt(path, delimiter=",", skiprows=skip, ndmin=2)
+    except OSError as e:
+        raise TrajectoryError(f"cannot read trajectory file {path}: {e.strerror}") from None
+    except ValueError as e:
+        raise TrajectoryError(f"trajectory file {path} is not a CSV of numbers t,x,y,z: {e}") from None
+    if data.size == 0 or data.shape[0] < 2:
+        raise TrajectoryError(f"trajectory file {path} has fewer than two rows: give t,x,y,z samples")
+    if data.shape[1] != 4:
+        raise TrajectoryError(f"trajectory file {path} has {data.shape[1]} columns; expected 4 (t, x, y, z)")
+    bad = ~np.all(np.isfinite(data), axis=1)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise TrajectoryError(f"trajectory file {path}: row {i + 1 + skip} has a non-finite value: {data[i].tolist()}")
+    tt = data[:, 0]
+    if np.any(np.diff(tt) <= 0):
+        i = int(np.argmax(np.diff(tt) <= 0))
+        raise TrajectoryError(f"trajectory file {path}: time is not strictly increasing at row {i + 2 + skip} "
+                              f"(t = {tt[i + 1]} after {tt[i]})")
+    if tt[0] != 0.0:
+        raise TrajectoryError(f"trajectory file {path}: time must start at 0 s (starts at {tt[0]})")
+    t = _grid(tt[-1], h)
+    X = np.column_stack([np.interp(t, tt, data[:, j]) for j in (1, 2, 3)])
+    w = min(window_s if window_s % 2 else window_s + 1, t.size if t.size % 2 else t.size - 1)
+    if w >= 5:
+        V = savgol_filter(X, w, 3, deriv=1, delta=h, axis=0, mode="interp")
+        A = savgol_filter(X, w, 3, deriv=2, delta=h, axis=0, mode="interp")
+    else:
+        V = np.gradient(X, h, axis=0); A = np.gradient(V, h, axis=0)
+    return Trajectory(f"csv:{path}", t, X, V, A, (0.0, float(t[-1])), numerical_derivatives=True,
+                      info={"source": str(path), "derivatives": f"Savitzky-Golay, cubic, {w} samples"})
+
+
+def _is_number_row(line):
+    try:
+        [float(v) for v in line.strip().split(",")]
+        return True
+    except ValueError:
+        return False
+
+
+def build(name, h=1e-4, t_move=None, t_end=None, payload_schedule_kg=None):
+    """Trajectory by command-line name (one of :data:`NAMES`) or a path to a CSV file."""
+    if name == "spiral":
+        return spiral(h, t_end=20.0 if t_end is None else t_end)
+    if name == "vertical":
+        return vertical(h, t_end=20.0 if t_end is None else t_end)
+    if name in ("pick_and_place", "pnp", "pick-and-place"):
+        return pick_and_place(h, t_move=0.08 if t_move is None else t_move, t_end=t_end,
+                              payload_schedule_kg=payload_schedule_kg)
+    if name.lower().endswith(".csv"):
+        tr = from_csv(name, h)
+        if t_end is not None:
+            raise TrajectoryError("--t-end does not apply to a CSV trajectory: its last time sets the end")
+        return tr
+    raise TrajectoryError(f"unknown trajectory '{name}': choose one of {', '.join(NAMES)} or a CSV file (t,x,y,z)")
+
+
+def check_workspace(traj, geo=None, stride=10):
+    """Refuse a trajectory that leaves the workspace or nears a singularity.
+
+    Checks every ``stride``-th sample (and the last); raises TrajectoryError naming the first
+    offending time and point.
+    """
+    idx = np.unique(np.r_[np.arange(0, traj.t.size, stride), traj.t.size - 1])
+    for i in idx:
+        why = check_pose(traj.Xd[i], geo)
+        if why:
+            p = ", ".join(f"{v:.4f}" for v in traj.Xd[i])
+            raise TrajectoryError(f"trajectory {traj.name} leaves the workspace at t = {traj.t[i]:.4f} s, "
+                                  f"X = ({p}) m: {why}")

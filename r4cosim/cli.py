@@ -1,0 +1,194 @@
+"""The ``r4`` command. Every subcommand is a thin layer over a documented Python call.
+
+Errors are one line on stderr (``r4: error: ...``) with a non-zero exit code and no traceback
+(set R4_DEBUG=1 to see the traceback of an unexpected error).
+"""
+
+import argparse
+import json
+import math
+import os
+import sys
+
+__all__ = ["main"]
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        # argparse prints usage + message over several lines; the brief asks for one line
+        raise _UsageError(f"{message} (see r4 {self.prog.split(' ', 1)[-1] if ' ' in self.prog else ''} --help)"
+                          .replace("r4  --help", "r4 --help"))
+
+
+class _UsageError(Exception):
+    pass
+
+
+def _finite(s):
+    try:
+        v = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{s}' is not a number") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"'{s}' is not a finite number")
+    return v
+
+
+def _add_plant(p):
+    p.add_argument("--plant", default="simplified",
+                   help="simplified (default), highfidelity, or the path of any FMU that meets the plant contract")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="plant parameter by its FMU name (repeatable), e.g. --param l_arm=0.2005")
+
+
+def _add_gains(p):
+    p.add_argument("--gain", action="append", default=[], metavar="NAME=VALUE",
+                   help="controller gain by the paper's name (repeatable), e.g. --gain Kffc=0.825")
+    p.add_argument("--config", metavar="FILE",
+                   help="JSON or TOML file of gains ({\"Kp\": 8000, ...}, or a [gains] table)")
+
+
+def _gains(args):
+    from r4cosim.host.config import load_gains
+    return load_gains(args.config, args.gain)
+
+
+def _build_parser():
+    from r4cosim.controllers import CONTROLLERS
+    p = _Parser(prog="r4", description="R4 parallel robot co-simulation (plant FMU + 10 kHz host + controllers)")
+    sub = p.add_subparsers(dest="cmd", parser_class=_Parser)
+
+    f = sub.add_parser("fmu", help="build the plant FMUs from their C sources")
+    fsub = f.add_subparsers(dest="fmu_cmd", parser_class=_Parser)
+    fb = fsub.add_parser("build", help="build R4Simplified.fmu (and the other plants) from source")
+    fb.add_argument("--model", default="all", help="model name or 'all' (default)")
+    fb.add_argument("--out", help="output folder (default: build/fmu in a checkout, else the user cache)")
+    fb.add_argument("--force", action="store_true", help="rebuild even when up to date")
+
+    r = sub.add_parser("run", help="one closed-loop co-simulation run")
+    r.add_argument("trajectory", help="spiral, pick_and_place, vertical, or a CSV file with columns t,x,y,z")
+    r.add_argument("--controller", default="pid", help=f"one of {', '.join(CONTROLLERS)}")
+    _add_plant(r)
+    _add_gains(r)
+    r.add_argument("--payload", type=_finite, default=0.0, metavar="KG", help="constant payload (kg)")
+    r.add_argument("--payload-schedule", type=_finite, default=None, metavar="KG",
+                   help="pick_and_place: attach this payload at each pick point, release it at each place point")
+    r.add_argument("--t-move", type=_finite, default=None, metavar="S", help="pick_and_place move time (s), default 0.08")
+    r.add_argument("--t-end", type=_finite, default=None, metavar="S", help="run length (s)")
+    r.add_argument("--delay", type=int, default=0, metavar="N",
+                   help="apply the torque N samples later (default 0: held over [t_k, t_k+1])")
+    r.add_argument("--out", help="folder for run.npz, run.csv, run.json")
+    r.add_argument("--json", action="store_true", help="print one JSON object (the summary) on stdout")
+    r.add_argument("--quiet", action="store_true", help="no progress on stderr")
+
+    b = sub.add_parser("bench", help="speed of the 10 kHz loop, side by side in one process")
+    b.add_argument("--t-end", type=_finite, default=2.0, metavar="S", help="simulated seconds per row (default 2)")
+    b.add_argument("--json", action="store_true")
+    _add_plant(b)
+    return p
+
+
+def _cmd_fmu(args):
+    from r4cosim.fmu.build import MODELS, build_fmu
+    if args.fmu_cmd != "build":
+        raise _UsageError("r4 fmu needs a subcommand: build")
+    models = MODELS if args.model == "all" else (args.model,)
+    for m in models:
+        if m not in MODELS:
+            raise _UsageError(f"unknown FMU model '{m}': choose one of {', '.join(MODELS)} or all")
+        path = build_fmu(m, out_dir=args.out, force=args.force)
+        print(path)
+    return 0
+
+
+def _cmd_run(args):
+    from r4cosim.host.run import run
+    res = run(args.trajectory, controller=args.controller, plant=args.plant, payload_kg=args.payload,
+              t_move=args.t_move, t_end=args.t_end, params=args.param, gains=_gains(args), delay=args.delay,
+              payload_schedule_kg=args.payload_schedule, out=args.out,
+              progress=not (args.quiet or args.json))
+    s = res.summary()
+    from r4cosim.host.run import _jsonable
+    if args.json:
+        print(json.dumps(_jsonable(s)))
+    else:
+        print(format_summary(s))
+    if not res.completed:
+        print(f"r4: error: run stopped: {res.status}" + (f"; recorded data kept in {args.out}" if args.out else ""),
+              file=sys.stderr)
+        return 3
+    return 0
+
+
+def format_summary(s):
+    m = s.get("metrics", {})
+    tr = s.get("trajectory") or {}
+    lines = [
+        f"trajectory  {tr.get('name')}: peak desired acceleration {tr.get('peak_accel_G')} G "
+        f"(paper label {tr.get('paper_label_G')} G)",
+        f"controller  {s['controller']['name']}  gains {s['controller']['gains']}",
+        f"plant       {s['plant']['modelName']} ({s['plant']['path']}); X from {s['x_source']}",
+        f"status      {s['status']}",
+        f"window      {m.get('window_s')} s",
+        f"RMSE        {s['rmse_mm']:.4f} mm   per axis {m.get('rmse_axis_mm')}",
+        "peaks       " + "  ".join(f"{ax} [{v[0]:+.3f}, {v[1]:+.3f}] mm" for ax, v in s["peaks_mm"].items()),
+        "torque      peak " + ", ".join(f"{v:.1f}" for v in s["tau_peak_Nm"]) + " N.m "
+        f"({max(m.get('tau_peak_fraction', [0])) * 100:.0f} % of 127 N.m), clipped steps {s['clipped_steps']}",
+        f"speed       {s['steps']} steps, {s['sim_time_s']:.3f} s simulated in {s['wall_time_s']:.3f} s "
+        f"(real-time factor {s['realtime_factor']:.1f})",
+    ]
+    if "crest_rmse_mm" in m:
+        lines.insert(6, f"crest       RMSE {m['crest_rmse_mm']:.4f} mm over {m['crest_window_s']} s")
+    for k in ("theta_hat_final", "theta_hat_settled"):
+        if k in m:
+            lines.append(f"{k:<11} {m[k]}")
+    return "\n".join(lines)
+
+
+def _cmd_bench(args):
+    from r4cosim.bench import run_bench, format_bench
+    rows = run_bench(t_end=args.t_end, plant=args.plant)
+    if args.json:
+        print(json.dumps(rows))
+    else:
+        print(format_bench(rows))
+    return 0
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else argv
+    from r4cosim.host.errors import R4Error
+    from r4cosim.controllers.kinematics import WorkspaceError
+    try:
+        parser = _build_parser()
+        args = parser.parse_args(argv)
+        if args.cmd is None:
+            parser.print_help()
+            return 2
+        handler = {"fmu": _cmd_fmu, "run": _cmd_run, "bench": _cmd_bench}.get(args.cmd)
+        if handler is None:
+            handler = _extra_commands()[args.cmd]
+        return handler(args)
+    except _UsageError as e:
+        print(f"r4: error: {e}", file=sys.stderr)
+        return 2
+    except (R4Error, WorkspaceError) as e:
+        print(f"r4: error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("r4: interrupted", file=sys.stderr)
+        return 130
+    except Exception as e:  # noqa: BLE001 - the brief: one line, no traceback
+        if os.environ.get("R4_DEBUG"):
+            raise
+        msg = str(e).strip().splitlines()[0] if str(e).strip() else ""
+        print(f"r4: error: {type(e).__name__}: {msg} (set R4_DEBUG=1 for the traceback)", file=sys.stderr)
+        return 1
+
+
+def _extra_commands():
+    return {}
+
+
+if __name__ == "__main__":
+    sys.exit(main())
