@@ -176,14 +176,18 @@ def from_csv(path, h=1e-4, window_s=51):
 
     Samples are interpolated linearly onto the host grid; velocity and acceleration come from a
     Savitzky-Golay smoothing differentiator (scipy.signal.savgol_filter, cubic, ``window_s``
-    samples), so the trajectory is flagged ``numerical_derivatives``.
+    samples, widened to five input intervals), so the trajectory is flagged
+    ``numerical_derivatives``.
     """
     from scipy.signal import savgol_filter
+    import warnings
     try:
         with open(path, "r", encoding="utf-8") as f:
             first = f.readline()
         skip = 0 if _is_number_row(first) else 1
-        data = np.loadtxt(path, delimiter=",", skiprows=skip, ndmin=2)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")    # an empty file is reported below, not warned about
+            data = np.loadtxt(path, delimiter=",", skiprows=skip, ndmin=2)
     except OSError as e:
         raise TrajectoryError(f"cannot read trajectory file {path}: {e.strerror}") from None
     except ValueError as e:
@@ -205,7 +209,11 @@ def from_csv(path, h=1e-4, window_s=51):
         raise TrajectoryError(f"trajectory file {path}: time must start at 0 s (starts at {tt[0]})")
     t = _grid(tt[-1], h)
     X = np.column_stack([np.interp(t, tt, data[:, j]) for j in (1, 2, 3)])
-    w = min(window_s if window_s % 2 else window_s + 1, t.size if t.size % 2 else t.size - 1)
+    # the window spans at least five input intervals, so the kinks of the linear resampling
+    # are smoothed out instead of differentiated
+    w = max(window_s, int(5 * np.median(np.diff(tt)) / h))
+    w = w if w % 2 else w + 1
+    w = min(w, t.size if t.size % 2 else t.size - 1)
     if w >= 5:
         V = savgol_filter(X, w, 3, deriv=1, delta=h, axis=0, mode="interp")
         A = savgol_filter(X, w, 3, deriv=2, delta=h, axis=0, mode="interp")
