@@ -5,17 +5,24 @@ Nothing here imports the host or fmpy.
 """
 
 from r4cosim.controllers.base import Controller, GainError
-from r4cosim.controllers.pid import CartesianPID, CartesianPIDNumpy
+from r4cosim.controllers.pid import CartesianPID
 from r4cosim.controllers.feedforward import DualSpaceFeedforward
 from r4cosim.controllers.adaptive import DualSpaceAdaptive
 from r4cosim.controllers.joint_pid import JointPID
+from r4cosim.controllers.open_loop import ZeroTorque
+from r4cosim.controllers.reference import (CartesianPIDNumpy, CartesianPIDPython,
+                                           DualSpaceFeedforwardNumpy, DualSpaceAdaptiveNumpy)
 
 CONTROLLERS = {
     "pid": CartesianPID,
     "ff": DualSpaceFeedforward,
     "adaptive": DualSpaceAdaptive,
     "joint-pid": JointPID,
+    "zero": ZeroTorque,
     "pid-numpy": CartesianPIDNumpy,
+    "pid-python": CartesianPIDPython,
+    "ff-numpy": DualSpaceFeedforwardNumpy,
+    "adaptive-numpy": DualSpaceAdaptiveNumpy,
 }
 
 __all__ = ["Controller", "GainError", "CONTROLLERS", "make_controller"]

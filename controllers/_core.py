@@ -7,7 +7,7 @@ from its previous estimate), Jm at that measured configuration and H = pinv(Jm) 
 import numpy as np
 from numba import njit
 
-from r4cosim.controllers.kinematics import fk_into, ik_into, jacobian_into, jdot_xdot_into
+from r4cosim.controllers.kinematics import fk_into, ik_into, inv3_into, jacobian_into, jdot_xdot_into
 
 FK_ITER = 20
 FK_TOL = 1e-12
@@ -19,15 +19,20 @@ def measure(q, geo, X_est, Jm, H):
 
     Returns 0, or 1 if FK did not converge, 3 if Jm^T Jm is singular.
     """
-    X = np.empty(3)
-    if fk_into(q, geo, X_est, X, FK_ITER, FK_TOL) < 0:
+    if fk_into(q, geo, X_est, X_est, FK_ITER, FK_TOL) < 0:
         return 1
-    X_est[:] = X
     jacobian_into(X_est, q, geo, Jm)
-    JtJ = Jm.T @ Jm
-    if abs(np.linalg.det(JtJ)) < 1e-12:
+    JtJ = np.zeros((3, 3))
+    for i in range(4):
+        for r in range(3):
+            for c in range(3):
+                JtJ[r, c] += Jm[i, r] * Jm[i, c]
+    M = np.empty((3, 3))
+    if abs(inv3_into(JtJ, M)) < 1e-12:
         return 3
-    H[:, :] = np.linalg.solve(JtJ, Jm.T)
+    for r in range(3):
+        for c in range(4):
+            H[r, c] = M[r, 0] * Jm[c, 0] + M[r, 1] * Jm[c, 1] + M[r, 2] * Jm[c, 2]
     return 0
 
 
@@ -54,3 +59,11 @@ def backward_difference(ec, ec_prev, first, h, out):
     for i in range(3):
         out[i] = 0.0 if first else (ec[i] - ec_prev[i]) / h
         ec_prev[i] = ec[i]
+
+
+@njit(cache=True, nogil=True)
+def transpose_times(H, F, tau):
+    """tau (4,) = H^T F for H (3 x 4): written out, since numba sends ``@`` to BLAS, whose call
+    overhead is most of the cost at this size."""
+    for i in range(4):
+        tau[i] = H[0, i] * F[0] + H[1, i] * F[1] + H[2, i] * F[2]

@@ -23,7 +23,7 @@ import math
 import numpy as np
 from numba import cfunc, carray, njit
 
-from r4cosim.controllers._core import backward_difference, joint_reference, measure
+from r4cosim.controllers._core import backward_difference, joint_reference, measure, transpose_times
 from r4cosim.controllers.base import Controller, GainError, STEP_SIGNATURE
 
 __all__ = ["DualSpaceAdaptive", "projection_rate"]
@@ -59,18 +59,27 @@ def adaptive_law(k, t, q, ref, params, state, tau, sig):
     if joint_reference(ref[0:9], geo, qd, qdd_d):
         return 2
     Xdd_d = ref[6:9]
-    ec = ref[0:3] - X_est
+    ec = np.empty(3)
+    for i in range(3):
+        ec[i] = ref[i] - X_est[i]
     ec_dot = np.empty(3)
     backward_difference(ec, ec_prev, state[6] != 0.0, h, ec_dot)
     state[6] = 0.0
-    F = theta[0] * Xdd_d + Kp * ec + Kd * ec_dot
-    tau[:] = H.T @ F + theta[1] * qdd_d                              # eqs. 11-12
+    F = np.empty(3)
+    for i in range(3):
+        F[i] = theta[0] * Xdd_d[i] + Kp * ec[i] + Kd * ec_dot[i]
+    transpose_times(H, F, tau)
+    for i in range(4):
+        tau[i] += theta[1] * qdd_d[i]                                # eqs. 11-12
     # adaptation (eqs. 13-14), after the torque: explicit Euler over one period
     lam = lambda0 / (1.0 + math.sqrt(ec[0] ** 2 + ec[1] ** 2 + ec[2] ** 2))
-    s = ec_dot + lam * ec
-    JtQ = Jm.T @ qdd_d
-    phi0 = Xdd_d[0] * s[0] + Xdd_d[1] * s[1] + Xdd_d[2] * s[2]       # phi = Y^T s
-    phi1 = JtQ[0] * s[0] + JtQ[1] * s[1] + JtQ[2] * s[2]
+    phi0 = 0.0
+    phi1 = 0.0
+    for i in range(3):                                               # phi = Y^T s
+        s_i = ec_dot[i] + lam * ec[i]
+        JtQ_i = Jm[0, i] * qdd_d[0] + Jm[1, i] * qdd_d[1] + Jm[2, i] * qdd_d[2] + Jm[3, i] * qdd_d[3]
+        phi0 += Xdd_d[i] * s_i
+        phi1 += JtQ_i * s_i
     theta[0] += h * projection_rate(theta[0], phi0, gamma[0], a[0], b[0], delta)
     theta[1] += h * projection_rate(theta[1], phi1, gamma[1], a[1], b[1], delta)
     for i in range(2):

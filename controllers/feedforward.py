@@ -13,7 +13,7 @@ lag on the simplified plant (R4_PAPER.md 5b). Reported as an addition when used.
 import numpy as np
 from numba import cfunc, carray, njit
 
-from r4cosim.controllers._core import joint_reference
+from r4cosim.controllers._core import joint_reference, transpose_times
 from r4cosim.controllers.base import Controller, STEP_SIGNATURE
 from r4cosim.controllers.pid import CartesianPID, pid_force, N_PARAMS as N_PID_PARAMS, N_STATE
 
@@ -40,7 +40,9 @@ def ff_law(k, t, q, ref, params, state, tau, sig):
         return 2
     for i in range(3):
         F[i] += Kffc * r[6 + i]                          # Cartesian feedforward
-    tau[:] = H.T @ F + Kffa * qdd_d                      # eq. 8
+    transpose_times(H, F, tau)
+    for i in range(4):
+        tau[i] += Kffa * qdd_d[i]                        # eq. 8
     sig[0:3] = ec
     return 0
 

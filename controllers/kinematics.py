@@ -24,7 +24,7 @@ __all__ = [
     "GEOMETRY_NOMINAL", "GEOMETRY_FIELDS", "geometry", "WorkspaceError",
     "inverse_kinematics", "forward_kinematics", "jacobian", "jacobian_dot_times",
     "pseudo_inverse", "min_singular_value", "cartesian_mass_matrix",
-    "ik_into", "jacobian_into", "jdot_xdot_into", "fk_into", "check_pose", "internal_torque",
+    "ik_into", "inv3_into", "jacobian_into", "jdot_xdot_into", "fk_into", "check_pose", "internal_torque",
 ]
 
 #: Field order of a geometry vector: base radius, plate radius, arm length, forearm length (m).
@@ -120,6 +120,33 @@ def jdot_xdot_into(X, q, V, geo, out):
 
 
 @njit(cache=True, nogil=True)
+def inv3_into(A, Ainv):
+    """Inverse of a 3x3 matrix by its adjugate; returns the determinant (0: singular).
+
+    At 3x3 a LAPACK call through numpy costs more than the arithmetic (0.3-0.5 us against
+    20 ns), and the 10 kHz loop does this twice per period, so the hot path uses this kernel;
+    everything outside the loop uses numpy.linalg.
+    """
+    c00 = A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]
+    c01 = A[1, 2] * A[2, 0] - A[1, 0] * A[2, 2]
+    c02 = A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]
+    det = A[0, 0] * c00 + A[0, 1] * c01 + A[0, 2] * c02
+    if det == 0.0 or not math.isfinite(det):
+        return 0.0
+    r = 1.0 / det
+    Ainv[0, 0] = c00 * r
+    Ainv[1, 0] = c01 * r
+    Ainv[2, 0] = c02 * r
+    Ainv[0, 1] = (A[0, 2] * A[2, 1] - A[0, 1] * A[2, 2]) * r
+    Ainv[1, 1] = (A[0, 0] * A[2, 2] - A[0, 2] * A[2, 0]) * r
+    Ainv[2, 1] = (A[0, 1] * A[2, 0] - A[0, 0] * A[2, 1]) * r
+    Ainv[0, 2] = (A[0, 1] * A[1, 2] - A[0, 2] * A[1, 1]) * r
+    Ainv[1, 2] = (A[0, 2] * A[1, 0] - A[0, 0] * A[1, 2]) * r
+    Ainv[2, 2] = (A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]) * r
+    return det
+
+
+@njit(cache=True, nogil=True)
 def fk_into(q, geo, X_guess, X_out, max_iter, tol):
     """Forward kinematics: Gauss-Newton least squares over the four constraints.
 
@@ -133,6 +160,7 @@ def fk_into(q, geo, X_guess, X_out, max_iter, tol):
     for k in range(3):
         X_out[k] = X_guess[k]
     JtJ = np.empty((3, 3))
+    Jinv = np.empty((3, 3))
     Jtf = np.empty(3)
     for it in range(max_iter):
         JtJ[:, :] = 0.0
@@ -156,11 +184,14 @@ def fk_into(q, geo, X_guess, X_out, max_iter, tol):
         JtJ[1, 0] = JtJ[0, 1]
         JtJ[2, 0] = JtJ[0, 2]
         JtJ[2, 1] = JtJ[1, 2]
-        dx = np.linalg.solve(JtJ, Jtf)
-        X_out[0] -= dx[0]
-        X_out[1] -= dx[1]
-        X_out[2] -= dx[2]
-        step = math.sqrt(dx[0] * dx[0] + dx[1] * dx[1] + dx[2] * dx[2])
+        if inv3_into(JtJ, Jinv) == 0.0:
+            return -1
+        step = 0.0
+        for r in range(3):
+            dx = Jinv[r, 0] * Jtf[0] + Jinv[r, 1] * Jtf[1] + Jinv[r, 2] * Jtf[2]
+            X_out[r] -= dx
+            step += dx * dx
+        step = math.sqrt(step)
         if not (step == step):
             return -1
         if step < tol:

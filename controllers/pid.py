@@ -7,11 +7,11 @@ measured configuration (R4_PAPER.md 5b). Gains of Table III, read as SI (N/m, N/
 import numpy as np
 from numba import cfunc, carray, njit
 
-from r4cosim.controllers._core import backward_difference, measure
+from r4cosim.controllers._core import backward_difference, measure, transpose_times
 from r4cosim.controllers.base import Controller, STEP_SIGNATURE
 from r4cosim.controllers.kinematics import ik_into, inverse_kinematics
 
-__all__ = ["CartesianPID", "CartesianPIDNumpy", "pid_force"]
+__all__ = ["CartesianPID", "pid_force"]
 
 # params: geometry (4), h, Kp, Ki, Kd
 N_PARAMS = 8
@@ -35,7 +35,9 @@ def pid_force(q, ref, params, state, Jm, H, F, ec):
     qd = np.empty(4)
     if ik_into(ref[0:3], geo, qd):
         return 2
-    ec[:] = H @ (qd - q)                                # eq. 2
+    for r in range(3):                                  # eq. 2: ec = H (qd - q)
+        ec[r] = (H[r, 0] * (qd[0] - q[0]) + H[r, 1] * (qd[1] - q[1])
+                 + H[r, 2] * (qd[2] - q[2]) + H[r, 3] * (qd[3] - q[3]))
     dec = np.empty(3)
     backward_difference(ec, ec_prev, state[9] != 0.0, h, dec)
     state[9] = 0.0
@@ -51,7 +53,7 @@ def pid_law(k, t, q, ref, params, state, tau, sig):
     st = pid_force(q, ref, params, state, Jm, H, F, ec)
     if st:
         return st
-    tau[:] = H.T @ F                                    # tau = H^T F
+    transpose_times(H, F, tau)                          # tau = H^T F
     sig[0:3] = ec
     return 0
 
@@ -86,34 +88,3 @@ class CartesianPID(Controller):
         super().reset(h, geometry, X0)
         self.params = self.pid_params()
         self.state = self.pid_state()
-
-
-class CartesianPIDNumpy(CartesianPID):
-    """The same law as a plain Python/numpy controller (pinv every step).
-
-    It is what a user would write first; the host runs it through its Python path, and the
-    benchmark compares it with the compiled law. Not for production: it is much slower.
-    """
-
-    name = "pid-numpy"
-    compiled_step = None
-
-    def reset(self, h=1e-4, geometry=None, X0=None):
-        super().reset(h, geometry, X0)
-        self._X = self.X0.copy()
-        self._integ = np.zeros(3)
-        self._ec_prev = None
-
-    def step(self, k, t, q, ref, tau, sig):
-        from r4cosim.controllers.kinematics import forward_kinematics, jacobian
-        geo = self.geometry
-        self._X = forward_kinematics(q, self._X, geo, max_iter=20, tol=1e-12)
-        H = np.linalg.pinv(jacobian(self._X, geo))
-        ec = H @ (inverse_kinematics(ref[0:3], geo) - q)
-        dec = np.zeros(3) if self._ec_prev is None else (ec - self._ec_prev) / self.h
-        self._ec_prev = ec
-        self._integ += ec * self.h
-        g = self.gains
-        tau[:] = H.T @ (g["Kp"] * ec + g["Ki"] * self._integ + g["Kd"] * dec)
-        sig[:3] = ec
-        return 0

@@ -32,9 +32,8 @@ class Instance:
     def get(self, *names):
         return self.fmu.getReal(self.refs(*names))
 
-    def set(self, **values):
-        for k, v in values.items():
-            self.fmu.setReal([self.vr[k.replace("__", "[").replace("_I", "]")]], [v])
+    def set(self, names, values):
+        self.fmu.setReal(self.refs(*names), [float(x) for x in values])
 
 
 _cache = {}

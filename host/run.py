@@ -34,7 +34,7 @@ PREPOSITION_MOVE_S = 0.5
 PREPOSITION_SETTLE_S = 0.5
 #: emergency-stop bounds (see GUARD_NAMES); 0 disables a guard.
 DEFAULT_GUARDS = {"torque_limit_Nm": 0.0, "workspace_radius_m": 0.45, "z_min_m": -0.9,
-                  "z_max_m": -0.25, "tracking_error_m": 0.05}
+                  "z_max_m": -0.25, "tracking_error_m": 0.1}
 CHUNK = 5000
 
 

@@ -127,14 +127,13 @@ def pick_and_place(h=1e-4, t_move=0.08, cycles=2, height_m=0.025, z_m=-0.55, t_e
     Interpretation: z rises by ``height_m`` with a quintic over the first half of each move and
     falls with one over the second half. ``payload_schedule_kg`` (a mass) attaches the payload
     at each pick point and releases it at each place point: moves 1, 3, 5, 7 carry it.
-    The run lasts ``t_end`` (default: the moves plus 0.1 s of hold), metrics over the moves.
+    The run lasts ``t_end`` (default: the moves plus 0.1 s of hold), metrics over the moves
+    (cut at ``t_end`` if that is shorter).
     """
     n_moves = 4 * cycles
     t_moves = n_moves * t_move
     if t_end is None:
         t_end = t_moves + 0.1
-    if t_end < t_moves:
-        raise TrajectoryError(f"t_end {t_end} s is shorter than the {n_moves} moves ({t_moves:g} s)")
     t = _grid(t_end, h)
     X = np.zeros((t.size, 3)); V = np.zeros_like(X); A = np.zeros_like(X)
     # move index per sample; after the last move the plate holds the final point
@@ -165,7 +164,7 @@ def pick_and_place(h=1e-4, t_move=0.08, cycles=2, height_m=0.025, z_m=-0.55, t_e
     if payload_schedule_kg is not None:
         payload = np.where((k % 2 == 0) & ~hold, float(payload_schedule_kg), 0.0)
     label = PNP_MOVE_TIMES_S.get(round(t_move, 6))
-    return Trajectory("pick_and_place", t, X, V, A, (0.0, t_moves), paper_label_G=label,
+    return Trajectory("pick_and_place", t, X, V, A, (0.0, min(t_moves, float(t[-1]))), paper_label_G=label,
                       payload_kg=payload,
                       info={"t_move_s": t_move, "cycles": cycles, "height_m": height_m,
                             "payload_schedule_kg": payload_schedule_kg})

@@ -41,10 +41,26 @@ static int plate_acceleration(const ModelInstance *c, const double X[3], const d
     int leg = 0, i, j, st;
 
     st = r4_kinematics(&g, X, V, k, &leg);
+    if (st == R4_KIN_UNREACHABLE) {
+        char legs[32] = "";
+        int n = 0;
+        for (i = 0; i < 4; i++) {
+            double cq, sq;
+            if (r4_leg_ik(&g, i, X, &cq, &sq) != R4_KIN_OK) {
+                legs[2 * n] = (char)('1' + i);
+                legs[2 * n + 1] = ' ';
+                n++;
+            }
+        }
+        if (n > 0)
+            legs[2 * n - 1] = '\0';
+        fmu_log_error(c, "plate position x = (%.6g, %.6g, %.6g) m: %s %s cannot reach it (outside the reachable "
+                         "workspace, or not finite)", X[0], X[1], X[2], n > 1 ? "legs" : "leg", legs);
+        return -1;
+    }
     if (st != R4_KIN_OK) {
-        fmu_log_error(c, "plate position x = (%.6g, %.6g, %.6g) m: leg %d %s", X[0], X[1], X[2], leg,
-                      st == R4_KIN_UNREACHABLE ? "cannot reach it (outside the reachable workspace, or not finite)"
-                                               : "is singular there (forearm tangent to the arm's circle)");
+        fmu_log_error(c, "plate position x = (%.6g, %.6g, %.6g) m: leg %d is singular there (forearm tangent to the "
+                         "arm's circle)", X[0], X[1], X[2], leg);
         return -1;
     }
     for (i = 0; i < 4; i++) {
