@@ -162,14 +162,22 @@ def fk_into(q, geo, X_guess, X_out, max_iter, tol):
     JtJ = np.empty((3, 3))
     Jinv = np.empty((3, 3))
     Jtf = np.empty(3)
+    # the elbow-to-plate offsets do not depend on X: hoist the trigonometry out of the iterations
+    ox = np.empty(4)
+    oy = np.empty(4)
+    oz = np.empty(4)
+    for i in range(4):
+        radial = rtp - rb - l * math.cos(q[i])
+        ox[i] = radial * _CA[i]
+        oy[i] = radial * _SA[i]
+        oz[i] = l * math.sin(q[i])
     for it in range(max_iter):
         JtJ[:, :] = 0.0
         Jtf[:] = 0.0
         for i in range(4):
-            c, s = math.cos(q[i]), math.sin(q[i])
-            d0 = X_out[0] + (rtp - rb - l * c) * _CA[i]
-            d1 = X_out[1] + (rtp - rb - l * c) * _SA[i]
-            d2 = X_out[2] + l * s
+            d0 = X_out[0] + ox[i]
+            d1 = X_out[1] + oy[i]
+            d2 = X_out[2] + oz[i]
             f = d0 * d0 + d1 * d1 + d2 * d2 - L * L
             g0, g1, g2 = 2.0 * d0, 2.0 * d1, 2.0 * d2
             JtJ[0, 0] += g0 * g0

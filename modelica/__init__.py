@@ -52,6 +52,7 @@ def wrapper_source(
     frequencies: Sequence[float],
     phases: Sequence[float],
     *,
+    offsets: Sequence[float] = (0.0, 0.0, 0.0, 0.0),
     m_payload: float = 0.0,
     parameters: Mapping[str, float | Sequence[float]] | None = None,
     name: str = "R4SineDrive",
@@ -59,12 +60,12 @@ def wrapper_source(
 ) -> str:
     """Modelica source of a wrapper that drives ``R4.SimplifiedPlant`` with sinusoidal torques.
 
-    tau[i] = amplitudes[i] * sin(2 pi frequencies[i] time + phases[i]) (N.m, Hz, rad),
-    m_payload constant. ``parameters`` are modifiers of the plant (e.g. ``{"x_start": [...]}``).
+    tau[i] = offsets[i] + amplitudes[i] * sin(2 pi frequencies[i] time + phases[i])
+    (N.m, Hz, rad), m_payload constant (kg). ``parameters`` are modifiers of the plant (e.g. ``{"x_start": [...]}``).
     The plant's variables appear in the result as ``<instance>.x[1]`` etc.
     """
-    if not (len(amplitudes) == len(frequencies) == len(phases) == 4):
-        raise ValueError("need four amplitudes, frequencies and phases (one per motor)")
+    if not (len(amplitudes) == len(frequencies) == len(phases) == len(offsets) == 4):
+        raise ValueError("need four amplitudes, frequencies, phases and offsets (one per motor)")
     mods = []
     for key, val in (parameters or {}).items():
         if np.ndim(val) == 0:
@@ -77,10 +78,11 @@ def wrapper_source(
   parameter Real A[4](each unit = "N.m") = {vec(amplitudes)};
   parameter Real f[4](each unit = "Hz") = {vec(frequencies)};
   parameter Real phi[4](each unit = "rad") = {vec(phases)};
+  parameter Real tau0[4](each unit = "N.m") = {vec(offsets)};
   R4.SimplifiedPlant {instance}{modifier};
 equation
   for i in 1:4 loop
-    {instance}.tau[i] = A[i]*sin(2*R4.pi*f[i]*time + phi[i]);
+    {instance}.tau[i] = tau0[i] + A[i]*sin(2*R4.pi*f[i]*time + phi[i]);
   end for;
   {instance}.m_payload = {_fmt(m_payload)};
 end {name};

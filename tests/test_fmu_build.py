@@ -86,7 +86,7 @@ def test_sources_rebuild_the_binary(fmu, tmp_path):
     """sources/ is complete: the C files alone (with fmpy's FMI headers) give a working binary."""
     d = extract(str(fmu), unzipdir=str(tmp_path / "x"))
     md = read_model_description(str(fmu))
-    srcs = [f"{d}/sources/{f}" for f in md.coSimulation.sourceFiles]
+    srcs = [f"{d}/sources/{f}" for f in md.buildConfigurations[0].sourceFileSets[0].sourceFiles]
     lib = tmp_path / "rebuilt.so"
     subprocess.run(["cc", *build.CFLAGS, "-I", f"{d}/sources", "-I", str(build.fmi_include_dir()), *srcs,
                     "-o", str(lib), "-lm"], check=True, capture_output=True)

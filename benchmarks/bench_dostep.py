@@ -1,0 +1,147 @@
+"""Cost of one 0.1 ms plant step of the R4Simplified FMU (target: doStep < 1 us).
+
+    python benchmarks/bench_dostep.py [--fmu PATH] [--steps N]
+
+1. A small C driver (written to a temporary folder, compiled with cc -O2) dlopens the FMU's
+   shared library and times N steps of (a) fmi2DoStep alone and (b) a closed loop
+   set tau[1..4] + fmi2DoStep + get q[1..4], w[1..4] with a joint PD around a moving
+   reference, so the plate moves and the envelope code runs.
+2. The same closed loop from Python through ctypes with preallocated arrays (fmpy's raw
+   functions), for reference.
+Prints a table in microseconds per step. Not part of the test suite.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import math
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+DRIVER = r"""
+#include <dlfcn.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <time.h>
+#include "fmi2FunctionTypes.h"
+
+static void logger(fmi2ComponentEnvironment e, fmi2String n, fmi2Status s, fmi2String c, fmi2String m, ...)
+{ (void)e; (void)c; fprintf(stderr, "[%s %d] %s\n", n, (int)s, m); }
+
+static double now(void) { struct timespec t; clock_gettime(CLOCK_MONOTONIC, &t); return t.tv_sec + 1e-9 * t.tv_nsec; }
+
+#define LOAD(name) fmi2##name##TYPE *name = (fmi2##name##TYPE *)dlsym(h, "fmi2" #name); \
+    if (!name) { fprintf(stderr, "missing fmi2" #name "\n"); return 2; }
+
+int main(int argc, char **argv)
+{
+    const char *so = argv[1], *guid = argv[2];
+    long n = atol(argv[3]), k;
+    unsigned vt[4], vq[4], vw[4];
+    int i;
+    for (i = 0; i < 4; i++) { vt[i] = (unsigned)atoi(argv[4 + i]); vq[i] = (unsigned)atoi(argv[8 + i]); vw[i] = (unsigned)atoi(argv[12 + i]); }
+    void *h = dlopen(so, RTLD_NOW | RTLD_LOCAL);
+    if (!h) { fprintf(stderr, "%s\n", dlerror()); return 2; }
+    LOAD(Instantiate) LOAD(SetupExperiment) LOAD(EnterInitializationMode) LOAD(ExitInitializationMode)
+    LOAD(SetReal) LOAD(GetReal) LOAD(DoStep) LOAD(FreeInstance) LOAD(Reset)
+    fmi2CallbackFunctions cb = {logger, calloc, free, NULL, NULL};
+    fmi2Component c = Instantiate("bench", fmi2CoSimulation, guid, "", &cb, fmi2False, fmi2False);
+    if (!c) return 3;
+    const double hstep = 1e-4;
+    double tau[4] = {0, 0, 0, 0}, q[4], w[4], q0[4], t0, t1, t2;
+    /* (a) doStep alone, plate at rest, zero torque */
+    SetupExperiment(c, fmi2False, 0, 0, fmi2False, 0); EnterInitializationMode(c); ExitInitializationMode(c);
+    t0 = now();
+    for (k = 0; k < n; k++)
+        if (DoStep(c, k * hstep, hstep, fmi2True) != fmi2OK) return 4;
+    t1 = now();
+    /* (b) closed loop: joint PD around q0 + 0.05 sin(2 pi 2 t) */
+    Reset(c);
+    SetupExperiment(c, fmi2False, 0, 0, fmi2False, 0); EnterInitializationMode(c); ExitInitializationMode(c);
+    GetReal(c, vq, 4, q0);
+    double t_loop0 = now();
+    for (k = 0; k < n; k++) {
+        double qr = 0.05 * sin(2 * M_PI * 2.0 * k * hstep);
+        if (k > 0) for (i = 0; i < 4; i++) tau[i] = 200.0 * (q0[i] + (i % 2 ? -qr : qr) - q[i]) - 2.0 * w[i];
+        SetReal(c, vt, 4, tau);
+        if (DoStep(c, k * hstep, hstep, fmi2True) != fmi2OK) return 5;
+        GetReal(c, vq, 4, q);
+        GetReal(c, vw, 4, w);
+    }
+    t2 = now();
+    printf("%.6f %.6f %.6f\n", (t1 - t0) / n * 1e6, (t2 - t_loop0) / n * 1e6, q[0]);
+    FreeInstance(c);
+    return 0;
+}
+"""
+
+
+def c_driver(fmu, steps):
+    from fmpy import extract, read_model_description
+    from r4cosim.fmu.build import fmi_include_dir
+    md = read_model_description(str(fmu))
+    v = {x.name: x.valueReference for x in md.modelVariables}
+    d = Path(extract(str(fmu)))
+    so = d / "binaries" / "linux64" / "R4Simplified.so"
+    with tempfile.TemporaryDirectory() as tmp:
+        src, exe = Path(tmp) / "drv.c", Path(tmp) / "drv"
+        src.write_text(DRIVER)
+        subprocess.run(["cc", "-O2", "-std=gnu99", "-I", str(fmi_include_dir()), str(src), "-o", str(exe), "-ldl",
+                        "-lm"], check=True)
+        args = [str(exe), str(so), md.guid, str(steps)]
+        args += [str(v[f"tau[{i}]"]) for i in range(1, 5)] + [str(v[f"q[{i}]"]) for i in range(1, 5)]
+        args += [str(v[f"w[{i}]"]) for i in range(1, 5)]
+        out = subprocess.run(args, capture_output=True, text=True, check=True).stdout.split()
+    return float(out[0]), float(out[1])
+
+
+def python_ctypes(fmu, steps):
+    from r4cosim.fmu.testing import open_instance
+    s = open_instance(fmu)
+    dll, comp = s.fmu.dll, s.fmu.component
+    vt = (ctypes.c_uint * 4)(*s.refs(*[f"tau[{i}]" for i in range(1, 5)]))
+    vq = (ctypes.c_uint * 4)(*s.refs(*[f"q[{i}]" for i in range(1, 5)]))
+    vw = (ctypes.c_uint * 4)(*s.refs(*[f"w[{i}]" for i in range(1, 5)]))
+    tau, q, w = (ctypes.c_double * 4)(), (ctypes.c_double * 4)(), (ctypes.c_double * 4)()
+    set_real, get_real, do_step = dll.fmi2SetReal, dll.fmi2GetReal, dll.fmi2DoStep
+    get_real(comp, vq, 4, q)
+    q0 = list(q)
+    h = 1e-4
+    t0 = time.perf_counter()
+    for k in range(steps):
+        qr = 0.05 * math.sin(2 * math.pi * 2.0 * k * h)
+        for i in range(4):
+            tau[i] = 200.0 * (q0[i] + (-qr if i % 2 else qr) - q[i]) - 2.0 * w[i]
+        set_real(comp, vt, 4, tau)
+        do_step(comp, k * h, h, 1)
+        get_real(comp, vq, 4, q)
+        get_real(comp, vw, 4, w)
+    return (time.perf_counter() - t0) / steps * 1e6
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--fmu", default=None, help="FMU to time (default: build / reuse with ensure_fmu)")
+    p.add_argument("--steps", type=int, default=1_000_000, help="steps of the C driver (default 1e6)")
+    args = p.parse_args(argv)
+    if args.fmu is None:
+        from r4cosim.fmu.build import ensure_fmu
+        args.fmu = ensure_fmu()
+    alone, loop = c_driver(args.fmu, args.steps)
+    py = python_ctypes(args.fmu, max(20_000, args.steps // 50))
+    print(f"R4Simplified, one 0.1 ms step = one RK4 step (h_internal 1e-4 s); {args.steps} steps in C")
+    print(f"{'case':58s} {'us/step':>8s}")
+    print(f"{'C driver: fmi2DoStep alone':58s} {alone:8.3f}")
+    print(f"{'C driver: set tau(4) + fmi2DoStep + get q(4), w(4)':58s} {loop:8.3f}")
+    print(f"{'Python ctypes, preallocated arrays: same loop':58s} {py:8.3f}")
+    print("target: fmi2DoStep < 1 us" + ("  -> met" if alone < 1.0 else "  -> NOT met"))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
