@@ -123,6 +123,39 @@ def simulate_with_rumoca(
     return out
 
 
+def plant_interface(model: str = "R4.SimplifiedPlant") -> dict[str, dict[str, object]]:
+    """Interface of a plant model of the package, as rumoca compiles it, in FMI's scalar names.
+
+    Returns ``{"tau[1]": {"causality": "input", "unit": "N.m", "start": None}, ...}`` for every
+    input, output (the states x, v are outputs too) and parameter; ``start`` is the default
+    value of a scalar parameter (None for arrays: rumoca does not report array defaults).
+    """
+    import rumoca as rm
+
+    session = rm.Session(roots=[str(MODELICA_DIR)])
+    compiled = session.load(str(PACKAGE_DIR / "package.mo"), model=model)
+    out: dict[str, dict[str, object]] = {}
+
+    def add(info, causality: str, start=None) -> None:
+        dims = list(info.dims)
+        if not dims:
+            names = [info.name]
+        elif len(dims) == 1:
+            names = [f"{info.name}[{i}]" for i in range(1, dims[0] + 1)]
+        else:
+            raise ValueError(f"{info.name}: interface arrays of rank > 1 are not expected")
+        for name in names:
+            out[name] = {"causality": causality, "unit": info.unit, "start": start}
+
+    for info in compiled.inputs:
+        add(info, "input")
+    for info in list(compiled.outputs) + list(compiled.states):
+        add(info, "output")
+    for info in compiled.parameters:
+        add(info, "parameter", info.value if not info.dims else None)
+    return out
+
+
 __all__ = [
     "MODELICA_DIR",
     "PACKAGE_DIR",
@@ -132,4 +165,5 @@ __all__ = [
     "rumoca_available",
     "wrapper_source",
     "simulate_with_rumoca",
+    "plant_interface",
 ]

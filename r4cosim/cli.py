@@ -81,6 +81,13 @@ def _build_parser():
     r.add_argument("--json", action="store_true", help="print one JSON object (the summary) on stdout")
     r.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
+    rp = sub.add_parser("reproduce", help="the paper's experiments: results.json, report.md and figures")
+    rp.add_argument("--plant", default="simplified", help="simplified (default), highfidelity, or an FMU path")
+    rp.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="plant parameter for every run")
+    rp.add_argument("--out", default="r4_results", help="output folder (default r4_results)")
+    rp.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    rp.add_argument("--quiet", action="store_true", help="no progress on stderr")
+
     b = sub.add_parser("bench", help="speed of the 10 kHz loop, side by side in one process")
     b.add_argument("--t-end", type=_finite, default=2.0, metavar="S", help="simulated seconds per row (default 2)")
     b.add_argument("--json", action="store_true")
@@ -145,6 +152,17 @@ def format_summary(s):
     return "\n".join(lines)
 
 
+def _cmd_reproduce(args):
+    from r4cosim.reproduce import reproduce
+    res = reproduce(plant=args.plant, out=args.out, params=args.param, progress=not args.quiet,
+                    figures=not args.no_figures)
+    print(f"wrote {os.path.join(args.out, 'results.json')}, {os.path.join(args.out, 'report.md')} and "
+          f"{len(res.get('figures', []))} figures in {res['elapsed_s']:.1f} s")
+    for c in res["claims"]:
+        print(f"  [{'reproduced' if c['reproduced'] else 'NOT reproduced':>14}] {c['claim']}")
+    return 0
+
+
 def _cmd_bench(args):
     from r4cosim.bench import run_bench, format_bench
     rows = run_bench(t_end=args.t_end, plant=args.plant)
@@ -165,7 +183,8 @@ def main(argv=None):
         if args.cmd is None:
             parser.print_help()
             return 2
-        handler = {"fmu": _cmd_fmu, "run": _cmd_run, "bench": _cmd_bench}.get(args.cmd)
+        handler = {"fmu": _cmd_fmu, "run": _cmd_run, "bench": _cmd_bench,
+                   "reproduce": _cmd_reproduce}.get(args.cmd)
         if handler is None:
             handler = _extra_commands()[args.cmd]
         return handler(args)

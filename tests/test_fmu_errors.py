@@ -301,3 +301,22 @@ def test_outputs_never_nan_after_errors(fmu):
         s.fmu.setReal([s.vr[name]], [0.0])
     out = s.get(*Q, *XV, "a[1]", "a[2]", "a[3]", "tau_applied[1]")
     assert np.all(np.isfinite(out))
+
+
+def test_percent_signs_in_user_strings_are_safe(fmu):
+    """A user string with printf directives reaches fmpy's formatting logger proxy escaped."""
+    import subprocess
+    import sys
+    code = (
+        "import sys\n"
+        "from fmpy import read_model_description, extract\n"
+        "from fmpy.fmi2 import FMU2Slave\n"
+        "md = read_model_description(sys.argv[1])\n"
+        "s = FMU2Slave(guid=md.guid, unzipDirectory=extract(sys.argv[1]), modelIdentifier='R4Simplified',"
+        " instanceName='p')\n"
+        "s.instantiate()\n"
+        "try:\n    s.setDebugLogging(True, ['log%s%n%s'])\n"
+        "except Exception:\n    print('refused')\n")
+    r = subprocess.run([sys.executable, "-c", code, str(fmu)], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and "refused" in r.stdout, (r.returncode, r.stderr[-300:])
+    assert "log%s%n%s" in r.stdout

@@ -25,31 +25,44 @@ rumoca = pytest.importorskip(
 
 from r4cosim.modelica import simulate_with_rumoca, wrapper_source  # noqa: E402
 
-# ---- the experiment ---------------------------------------------------------------------------
-STOP = 0.2  # s
+# ---- the experiments ---------------------------------------------------------------------------
+# "sine": small sinusoidal torques about a start point near home (0.2 s, ~0.1 m of motion);
+#         no clipping. x_start differs from home so that the parameter is exercised too.
+# "envelope": large constant torques (80-100 N.m) for 14 ms: the arm speeds pass the corner
+#         speed (28.8 rad/s) at about 6 ms and approach 550 rpm, so the torque-speed envelope
+#         clips the torques (checked) inside the dynamics of all three implementations.
+SCENARIOS = {
+    "sine": dict(
+        stop=0.2, amp=[3.0, -2.0, 2.5, 1.5], freq=[4.0, 5.5, 7.0, 3.0], phase=[0.3, 1.1, 2.0, -0.7],
+        offset=[0.0, 0.0, 0.0, 0.0], m_payload=0.1, x_start=[0.01, -0.02, -0.54],
+    ),
+    "envelope": dict(
+        stop=0.014, amp=[0.0, 0.0, 0.0, 0.0], freq=[1.0, 1.0, 1.0, 1.0], phase=[0.0, 0.0, 0.0, 0.0],
+        offset=[100.0, 90.0, 100.0, 80.0], m_payload=0.0, x_start=[0.0, 0.0, -0.55],
+    ),
+}
 GRID_DT = 1e-3  # s, comparison grid
-AMP = np.array([3.0, -2.0, 2.5, 1.5])  # N.m
-FREQ = np.array([4.0, 5.5, 7.0, 3.0])  # Hz
-PHASE = np.array([0.3, 1.1, 2.0, -0.7])  # rad
-M_PAYLOAD = 0.1  # kg
-X_START = np.array([0.01, -0.02, -0.54])  # m, near home, so x_start is exercised too
 TOL = 1e-6  # m, required agreement of plate positions
 
 # FMU stepping. The FMU holds its inputs over each communication step (zero-order hold) while
 # rumoca and scipy see the continuous torque. We step with H = 1e-5 s (h_internal = H, one RK4
 # step per communication step) and sample the torque at the MIDDLE of each step, t_k + H/2.
-# Why the sampling error is far below TOL: over one step the held value tau(t_k + H/2) differs
-# from tau(t) by -tau'(t_mid)(t - t_mid) - tau''(t_mid)(t - t_mid)^2/2 - ...
-#  * the mean of the first term over the step is zero, so the velocity error it leaves at the end
-#    of a step is zero; its first moment leaves a position error of tau' H^3/12 per unit inertia
-#    per step, i.e. at most T F' H^2 / (12 M) after T = 0.2 s. With F' <= |Jm^T| max|tau'|
-#    ~ 3.5 m^-1 * 2 pi 7 Hz * 3 N.m ~ 460 N/s and an effective mass M >= 0.7 kg:
-#    0.2 * 460 * 1e-10 / (12 * 0.7) ~ 1e-9 m.
-#  * the second term has a nonzero mean tau'' H^2/24 ~ (2 pi 7)^2 * 3 * 1e-10 / 24 ~ 2.5e-8 N.m,
-#    a relative torque error of ~1e-8, hence a position error ~1e-8 of the ~0.1 m excursion: 1e-9 m.
+# Why the sampling error is far below TOL (sine case; the envelope case has constant commands):
+# over one step the held value tau(t_mid) differs from tau(t) by
+# -tau'(t_mid)(t - t_mid) - tau''(t_mid)(t - t_mid)^2/2 - ...
+#  * the first term has zero mean over the step, so it leaves no velocity error at the end of a
+#    step; its first moment leaves a position error of F' H^3/(12 M) per step, at most
+#    T F' H^2 / (12 M) after T = 0.2 s. With F' <= |Jm^T| max|tau'| ~ 3.5 m^-1 * 2 pi 7 Hz *
+#    3 N.m ~ 460 N/s and an effective mass M >= 0.7 kg: 0.2 * 460 * 1e-10 / 8.4 ~ 1e-9 m;
+#  * the second term has a mean tau'' H^2/24 ~ (2 pi 7)^2 * 3 * 1e-10 / 24 ~ 2.5e-8 N.m, a
+#    relative torque error ~1e-8, hence ~1e-8 of the ~0.1 m excursion: ~1e-9 m.
 # Held at the start of the step instead (tau(t_k)), the error would be a delay of H/2, about
-# |v| H/2 ~ 0.5 m/s * 5e-6 s ~ 2.5e-6 m: above TOL, hence the mid-step sample.
-# RK4 with H = 1e-5 s has a global error of order (H * 30 /s)^4 * 0.1 m ~ 1e-17 m.
+# |v| H/2 ~ 1.3 m/s * 5e-6 s ~ 7e-6 m: above TOL, hence the mid-step sample.
+# Measured against scipy (sine case), max position error, mid-step / start-of-step sample:
+# H = 1e-4: 3.0e-8 / 6.8e-5 m; 2e-5: 1.2e-9 / 1.4e-5 m; 1e-5: 3.0e-10 / 6.8e-6 m;
+# 5e-6: 7.4e-11 / 3.4e-6 m: O(H^2) and O(H) as argued.
+# RK4 with H = 1e-5 s: global error of order (H * 30 /s)^4 * 0.1 m, negligible, plus O(H^2)
+# local errors at the envelope's corner (one step), ~1e-10 m.
 FMU_H = 1e-5
 
 # ---- geometry and parameters (R4_PAPER.md, identified set; names as in the FMU) ----------------
@@ -61,10 +74,11 @@ U = np.stack([np.cos(ALPHA), np.sin(ALPHA), np.zeros(4)], axis=1)  # (4, 3), row
 EZ = np.array([0.0, 0.0, 1.0])
 
 
-def torque(t):
-    """Commanded torques at time(s) t, shape (..., 4)."""
+def torque(sc, t):
+    """Commanded torques of scenario sc at time(s) t, shape (..., 4)."""
     t = np.asarray(t, dtype=float)[..., None]
-    return AMP * np.sin(2 * np.pi * FREQ * t + PHASE)
+    amp, freq, phase, off = (np.asarray(sc[k]) for k in ("amp", "freq", "phase", "offset"))
+    return off + amp * np.sin(2 * np.pi * freq * t + phase)
 
 
 # ---- independent reference: the equations of the spec, integrated by scipy ---------------------
@@ -84,7 +98,7 @@ def _envelope(tau, w):
     return np.clip(tau, -avail, avail)
 
 
-def _rhs(t, y):
+def _rhs(t, y, sc):
     x, v = y[:3], y[3:]
     q = _ik(x)
     c, s = np.cos(q)[:, None], np.sin(q)[:, None]
@@ -96,37 +110,42 @@ def _rhs(t, y):
     w = jm @ v
     dd = v[None, :] - r * w[:, None]
     jdv = (np.einsum("ij,ij->i", dd, dd) - np.einsum("ij,ij->i", d, ss) * w**2) / dr
-    mtot = M_PLATE + 2 * M_FOREARM + M_PAYLOAD
+    mtot = M_PLATE + 2 * M_FOREARM + sc["m_payload"]
     itot = I_ACT + I_ARM
-    tau_app = _envelope(torque(t), w)
+    tau_app = _envelope(torque(sc, t), w)
     a = np.linalg.solve(mtot * np.eye(3) + itot * jm.T @ jm, jm.T @ (tau_app - itot * jdv))
     return np.concatenate([v, a])
 
 
-@pytest.fixture(scope="module")
-def grid():
-    return np.linspace(0.0, STOP, int(round(STOP / GRID_DT)) + 1)
+@pytest.fixture(scope="module", params=sorted(SCENARIOS))
+def scenario(request):
+    sc = dict(SCENARIOS[request.param], name=request.param)
+    sc["grid"] = np.linspace(0.0, sc["stop"], int(round(sc["stop"] / GRID_DT)) + 1)
+    return sc
 
 
 @pytest.fixture(scope="module")
-def scipy_x(grid):
+def scipy_x(scenario):
     from scipy.integrate import solve_ivp
 
     sol = solve_ivp(
-        _rhs, (0.0, STOP), np.concatenate([X_START, np.zeros(3)]), method="DOP853",
-        t_eval=grid, rtol=1e-12, atol=1e-14,
+        _rhs, (0.0, scenario["stop"]), np.concatenate([scenario["x_start"], np.zeros(3)]),
+        method="DOP853", t_eval=scenario["grid"], rtol=1e-12, atol=1e-14, args=(scenario,),
     )
     assert sol.success, sol.message
     return sol.y[:3].T  # (n, 3)
 
 
 @pytest.fixture(scope="module")
-def rumoca_run(grid):
-    src = wrapper_source(AMP, FREQ, PHASE, m_payload=M_PAYLOAD, parameters={"x_start": X_START})
+def rumoca_run(scenario):
+    src = wrapper_source(
+        scenario["amp"], scenario["freq"], scenario["phase"], offsets=scenario["offset"],
+        m_payload=scenario["m_payload"], parameters={"x_start": scenario["x_start"]},
+    )
     t0 = time.perf_counter()
-    res = simulate_with_rumoca(src, STOP, dt=GRID_DT)  # tight rtol/atol by default
+    res = simulate_with_rumoca(src, scenario["stop"], dt=GRID_DT)  # tight rtol/atol by default
     elapsed = time.perf_counter() - t0
-    assert np.allclose(res["time"], grid, atol=1e-12, rtol=0), "rumoca output grid differs"
+    assert np.allclose(res["time"], scenario["grid"], atol=1e-12, rtol=0), "rumoca's grid differs"
     return res, elapsed
 
 
@@ -137,42 +156,47 @@ def rumoca_x(rumoca_run):
 
 
 @pytest.fixture(scope="module")
-def fmu_x(grid, tmp_path_factory):
+def fmu_path(tmp_path_factory):
     try:
         from r4cosim.fmu.build import build_fmu
     except ImportError as exc:  # the C FMU is built by another part of the project
         pytest.skip(f"r4cosim.fmu.build not available ({exc})")
+    return build_fmu("R4Simplified", out_dir=tmp_path_factory.mktemp("fmu"))
+
+
+@pytest.fixture(scope="module")
+def fmu_x(scenario, fmu_path):
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
 
-    path = build_fmu("R4Simplified", out_dir=tmp_path_factory.mktemp("fmu"))
-    md = read_model_description(str(path))
+    md = read_model_description(str(fmu_path))
     vr = {v.name: v.valueReference for v in md.modelVariables}
-    unzip = extract(str(path))
+    unzip = extract(str(fmu_path))
     fmu = FMU2Slave(
         guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,
         instanceName="crosscheck",
     )
     vr_tau = [vr[f"tau[{i}]"] for i in range(1, 5)]
     vr_x = [vr[f"x[{k}]"] for k in range(1, 4)]
-    n_steps = int(round(STOP / FMU_H))
+    n_steps = int(round(scenario["stop"] / FMU_H))
     every = int(round(GRID_DT / FMU_H))
     out = np.empty((n_steps // every + 1, 3))
+    # all commands at once: tau at the middle of each communication step (see FMU_H)
+    taus = torque(scenario, (np.arange(n_steps) + 0.5) * FMU_H)
     fmu.instantiate()
     try:
         fmu.setupExperiment(startTime=0.0)
         fmu.setReal(
             [vr[f"x_start[{k}]"] for k in range(1, 4)] + [vr["h_internal"], vr["m_payload"]],
-            list(X_START) + [FMU_H, M_PAYLOAD],
+            list(scenario["x_start"]) + [FMU_H, scenario["m_payload"]],
         )
-        fmu.setReal(vr_tau, list(torque(0.5 * FMU_H)))
+        fmu.setReal(vr_tau, list(taus[0]))
         fmu.enterInitializationMode()
         fmu.exitInitializationMode()
         out[0] = fmu.getReal(vr_x)
         for k in range(n_steps):
-            t = k * FMU_H
-            fmu.setReal(vr_tau, list(torque(t + 0.5 * FMU_H)))  # mid-step sample, see FMU_H
-            fmu.doStep(currentCommunicationPoint=t, communicationStepSize=FMU_H)
+            fmu.setReal(vr_tau, list(taus[k]))
+            fmu.doStep(currentCommunicationPoint=k * FMU_H, communicationStepSize=FMU_H)
             if (k + 1) % every == 0:
                 out[(k + 1) // every] = fmu.getReal(vr_x)
         fmu.terminate()
@@ -185,28 +209,74 @@ def _maxdiff(a, b):
     return float(np.max(np.abs(a - b)))
 
 
-def test_rumoca_home_kinematics(rumoca_run):
+def test_rumoca_home_kinematics(rumoca_run, scenario):
     """Sanity: rumoca's IK of the start position matches the spec's closed form (elbow out)."""
     res, _ = rumoca_run
     q0 = np.array([res[f"plant.q[{i}]"][0] for i in range(1, 5)])
-    np.testing.assert_allclose(q0, _ik(X_START), atol=1e-12)
+    np.testing.assert_allclose(q0, _ik(np.asarray(scenario["x_start"])), atol=1e-12)
     np.testing.assert_allclose(_ik(np.array([0.0, 0.0, -0.55])), 0.4675, atol=5e-4)
 
 
-def test_rumoca_vs_scipy(rumoca_x, scipy_x, rumoca_run):
+def test_rumoca_envelope_active(rumoca_run, scenario):
+    """The envelope case must clip (else it checks nothing), the sine case must not."""
+    res, _ = rumoca_run
+    cut = max(
+        float(np.max(np.abs(res[f"plant.tau[{i}]"] - res[f"plant.tau_applied[{i}]"])))
+        for i in range(1, 5)
+    )
+    w_peak = max(float(np.max(np.abs(res[f"plant.w[{i}]"]))) for i in range(1, 5))
+    print(f"[{scenario['name']}] peak |w| = {w_peak:.2f} rad/s, max clipped torque = {cut:.2f} N.m")
+    if scenario["name"] == "envelope":
+        assert w_peak > W_CORNER and cut > 20.0
+    else:
+        assert cut == 0.0
+
+
+def test_rumoca_vs_scipy(rumoca_x, scipy_x, rumoca_run, scenario):
     diff = _maxdiff(rumoca_x, scipy_x)
-    print(f"max |x_rumoca - x_scipy| = {diff:.3e} m (rumoca {rumoca_run[1]:.3f} s)")
-    assert np.max(np.abs(scipy_x - X_START)) > 1e-2, "the test motion is too small to be a check"
+    print(f"[{scenario['name']}] max |x_rumoca - x_scipy| = {diff:.3e} m "
+          f"(rumoca compile+simulate {rumoca_run[1]:.3f} s)")
+    assert np.max(np.abs(scipy_x - scipy_x[0])) > 1e-2, "the test motion is too small to check"
     assert diff < TOL
 
 
-def test_fmu_vs_scipy(fmu_x, scipy_x):
+def test_fmu_vs_scipy(fmu_x, scipy_x, scenario):
     diff = _maxdiff(fmu_x, scipy_x)
-    print(f"max |x_fmu - x_scipy| = {diff:.3e} m")
+    print(f"[{scenario['name']}] max |x_fmu - x_scipy| = {diff:.3e} m")
     assert diff < TOL
 
 
-def test_rumoca_vs_fmu(rumoca_x, fmu_x):
+def test_rumoca_vs_fmu(rumoca_x, fmu_x, scenario):
     diff = _maxdiff(rumoca_x, fmu_x)
-    print(f"max |x_rumoca - x_fmu| = {diff:.3e} m")
+    print(f"[{scenario['name']}] max |x_rumoca - x_fmu| = {diff:.3e} m")
     assert diff < TOL
+
+
+def test_interface_matches_fmu(fmu_path):
+    """Every input, output and parameter of R4.SimplifiedPlant exists in the C FMU with the same
+    causality, unit and default; the FMU may offer more (e.g. h_internal, n_clipped)."""
+    from fmpy import read_model_description
+
+    from r4cosim.modelica import plant_interface
+
+    mo = plant_interface()
+    fmu_vars = {v.name: v for v in read_model_description(str(fmu_path)).modelVariables}
+    problems = []
+    for name, spec in mo.items():
+        var = fmu_vars.get(name)
+        if var is None:
+            problems.append(f"{name}: missing in the FMU")
+            continue
+        if var.causality != spec["causality"]:
+            problems.append(f"{name}: causality {var.causality} in the FMU, {spec['causality']} in Modelica")
+        unit = var.unit or (var.declaredType.unit if var.declaredType is not None else None)
+        if unit != spec["unit"]:
+            problems.append(f"{name}: unit {unit!r} in the FMU, {spec['unit']!r} in Modelica")
+        if spec["start"] is not None and (var.start is None or abs(float(var.start) - spec["start"]) > 1e-15):
+            problems.append(f"{name}: default {var.start} in the FMU, {spec['start']} in Modelica")
+    assert not problems, "\n".join(problems)
+    # array defaults (not reported by rumoca): x_start, seen as the initial plate position
+    res = simulate_with_rumoca(wrapper_source([0.0] * 4, [1.0] * 4, [0.0] * 4), 1e-3, dt=1e-3)
+    x0_mo = [res[f"plant.x[{k}]"][0] for k in (1, 2, 3)]
+    x0_fmu = [float(fmu_vars[f"x_start[{k}]"].start) for k in (1, 2, 3)]
+    assert x0_mo == pytest.approx(x0_fmu, abs=1e-15) == [0.0, 0.0, -0.55]

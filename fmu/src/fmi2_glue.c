@@ -34,12 +34,19 @@ typedef struct {
 
 static void vlog(const ModelInstance *c, fmi2Status status, const char *category, const char *fmt, va_list ap)
 {
-    char buf[1024];
+    char buf[1024], msg[2048];
+    size_t i, j = 0;
     if (!c || !c->logger)
         return;
     vsnprintf(buf, sizeof buf, fmt, ap);
-    /* the message is passed as the format string: messages must not contain a percent sign */
-    c->logger(c->env, c->name ? c->name : "?", status, category, buf);
+    /* the logger treats the message as a printf format: escape any percent sign (user strings) */
+    for (i = 0; buf[i] && j + 2 < sizeof msg; i++) {
+        if (buf[i] == '%')
+            msg[j++] = '%';
+        msg[j++] = buf[i];
+    }
+    msg[j] = '\0';
+    c->logger(c->env, c->name ? c->name : "?", status, category, msg);
 }
 
 void fmu_log_error(const ModelInstance *c, const char *fmt, ...)
@@ -208,20 +215,19 @@ static fmi2Status get_values(ModelInstance *c, const char *fn, const fmi2ValueRe
                              VarType t, fmi2Real *rv, fmi2Integer *iv)
 {
     size_t k;
-    int need_eval = 0;
+    int need_eval = 0, need_params = 0;
     for (k = 0; k < nvr; k++) {
         if (check_vr(c, fn, vr[k], t) != fmi2OK)
             return fmi2Error;
-        if (is_computed(VAR_INFO[vr[k]].causality))
+        if (VAR_INFO[vr[k]].causality == CAUS_CALCULATED_PARAMETER)
+            need_params = 1;
+        else if (is_computed(VAR_INFO[vr[k]].causality))
             need_eval = 1;
     }
-    if (need_eval) {
-        if (VAR_INFO[vr[0]].causality == CAUS_CALCULATED_PARAMETER || c->s.params_dirty)
-            if (ensure_parameters(c) != fmi2OK)
-                return fmi2Error;
-        if (outputs_follow_inputs(c) && ensure_outputs(c, fn) != fmi2OK)
-            return fmi2Error;
-    }
+    if (need_params && ensure_parameters(c) != fmi2OK)
+        return fmi2Error;
+    if (need_eval && outputs_follow_inputs(c) && ensure_outputs(c, fn) != fmi2OK)
+        return fmi2Error;
     for (k = 0; k < nvr; k++) {
         if (t == VT_REAL)
             rv[k] = c->s.d.r[vr[k]];

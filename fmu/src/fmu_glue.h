@@ -73,7 +73,7 @@ typedef struct {
 } ModelInstance;
 
 /* logging, usable by models: errors and warnings always reach the logger, info only when
- * debug logging is on. Messages must not contain a percent sign. */
+ * debug logging is on. A percent sign in the message is escaped for the logger. */
 void fmu_log_error(const ModelInstance *c, const char *fmt, ...)
 #ifdef __GNUC__
     __attribute__((format(printf, 2, 3)))

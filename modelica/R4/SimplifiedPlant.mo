@@ -42,7 +42,9 @@ equation
   der(v) = a;
   // Eq. 1: (Mtot I3 + Itot Jm^T Jm) a = Jm^T (tau_applied - Itot Jm_dot v)
   (Mtot*identity(3) + Itot*transpose(Jm)*Jm)*a = transpose(Jm)*(tau_applied - Itot*jdv);
-  annotation(Documentation(info = "<html>
+  annotation(
+    experiment(StartTime = 0, StopTime = 0.2, Interval = 1e-4, Tolerance = 1e-10),
+    Documentation(info = "<html>
 <p>Hypotheses of eq. 1: no joint friction, forearm inertia neglected (mass split half/half),
 gravity neglected. States: x, v. The arm angles q are the closed-form inverse kinematics of x,
 so the model has no kinematic constraint to solve.</p>

@@ -1,0 +1,363 @@
+"""``r4 reproduce``: the paper's experiments on a chosen plant, beside the paper's tables.
+
+Writes into the output folder:
+
+* ``results.json``: ``{"cells": [...]}``, one cell per (experiment, controller) with the ids of
+  paper_results.json where the paper has the cell, plus cells of our own;
+* ``report.md``: per paper table our numbers beside the paper's, each qualitative claim of the
+  paper marked reproduced or not with the measured ratio, and what limits the errors;
+* ``fig*.png``: tracking errors, torques, torque-speed with the envelope, the 100 G acceleration,
+  the adaptive estimates and the payload-schedule case.
+"""
+
+import json
+import os
+import sys
+import time
+from importlib import resources
+
+import numpy as np
+
+from r4cosim.host import trajectories as trj
+from r4cosim.host.errors import ConfigError
+from r4cosim.host.plant import resolve_plant
+from r4cosim.host.run import run, _jsonable, parse_param_values
+
+__all__ = ["reproduce", "CELLS", "paper_results"]
+
+FF625 = {"Kffc": 0.625}
+FF825 = {"Kffc": 0.825}
+
+# (experiment id, controller id, trajectory, t_move, payload kg, controller, gains, extra)
+# The first block is the paper's own cells (ids of paper_results.json); the rest are ours.
+CELLS = [
+    ("spiral-20g", "cartesian_pid", "spiral", None, 0.0, "pid", {}, {}),
+    ("spiral-20g", "dual_space_ff", "spiral", None, 0.0, "ff", FF625, {}),
+    ("vertical-100g", "dual_space_ff", "vertical", None, 0.0, "ff", FF625, {}),
+    ("pnp-30g-noload", "dual_space_ff_Kffc_0.625", "pick_and_place", 0.08, 0.0, "ff", FF625, {}),
+    ("pnp-30g-noload", "dual_space_ff_Kffc_0.825", "pick_and_place", 0.08, 0.0, "ff", FF825, {}),
+    ("pnp-30g-noload", "dual_space_adaptive", "pick_and_place", 0.08, 0.0, "adaptive", {}, {}),
+    ("pnp-20g-load200g", "dual_space_ff_Kffc_0.625", "pick_and_place", 0.1, 0.2, "ff", FF625, {}),
+    ("pnp-20g-load200g", "dual_space_ff_Kffc_0.825", "pick_and_place", 0.1, 0.2, "ff", FF825, {}),
+    ("pnp-20g-load200g", "dual_space_adaptive", "pick_and_place", 0.1, 0.2, "adaptive", {}, {}),
+    # ours: the adaptive estimates of Figs. 30-33 at the other move times
+    ("pnp-8g-load200g", "dual_space_adaptive", "pick_and_place", 0.15, 0.2, "adaptive", {}, {}),
+    ("pnp-12.5g-load200g", "dual_space_adaptive", "pick_and_place", 0.125, 0.2, "adaptive", {}, {}),
+    ("pnp-12.5g-noload", "dual_space_adaptive", "pick_and_place", 0.125, 0.0, "adaptive", {}, {}),
+    ("pnp-20g-noload", "dual_space_adaptive", "pick_and_place", 0.1, 0.0, "adaptive", {}, {}),
+    # ours: Itot_hat(0) = 0.009 instead of the plant's own 0.012 (R4_PAPER.md 4.3)
+    ("pnp-30g-noload", "dual_space_adaptive_Itot0_0.009", "pick_and_place", 0.08, 0.0, "adaptive",
+     {"theta0": (0.725, 0.009)}, {}),
+    ("pnp-20g-load200g", "dual_space_adaptive_Itot0_0.009", "pick_and_place", 0.1, 0.2, "adaptive",
+     {"theta0": (0.725, 0.009)}, {}),
+    # ours: the payload attached at each pick point and released at each place point
+    ("pnp-20g-schedule200g", "dual_space_ff_Kffc_0.625", "pick_and_place", 0.1, 0.0, "ff", FF625, {"schedule": 0.2}),
+    ("pnp-20g-schedule200g", "dual_space_ff_Kffc_0.825", "pick_and_place", 0.1, 0.0, "ff", FF825, {"schedule": 0.2}),
+    ("pnp-20g-schedule200g", "dual_space_adaptive", "pick_and_place", 0.1, 0.0, "adaptive", {}, {"schedule": 0.2}),
+    # ours: feedforward evaluated at mid-step (an addition, not the paper's form)
+    ("spiral-20g", "dual_space_ff_midstep", "spiral", None, 0.0, "ff", {**FF625, "midstep": 1.0}, {}),
+    ("pnp-30g-noload", "dual_space_ff_Kffc_0.625_midstep", "pick_and_place", 0.08, 0.0, "ff",
+     {**FF625, "midstep": 1.0}, {}),
+]
+
+
+def paper_results():
+    with resources.files("r4cosim").joinpath("data/paper_results.json").open("r", encoding="utf-8") as f:
+        return json.load(f)
+
+
+def _plant_masses(path, params):
+    """The plant's true Mtot (kg, no payload) and Itot from its parameters, when it has them."""
+    from fmpy import read_model_description
+    md = read_model_description(path, validate=False)
+    start = {v.name: v.start for v in md.modelVariables if v.causality == "parameter"}
+    start.update({k: v for k, v in params.items()})
+    try:
+        Mtot = float(start["M_plate"]) + 2.0 * float(start["M_forearm"])
+        Itot = float(start["I_act"]) + float(start["I_arm"])
+        return Mtot, Itot
+    except (KeyError, TypeError, ValueError):
+        return None, None
+
+
+def _value_at(r, name, t):
+    i = int(np.clip(np.searchsorted(r.t, t), 0, r.steps - 1))
+    return float(r.signals[name][i])
+
+
+def reproduce(plant="simplified", out="r4_results", params=None, progress=True, figures=True):
+    """Run every cell of :data:`CELLS` on ``plant``; write results.json, report.md and figures.
+
+    Returns the results dict. ``params`` are plant parameters (NAME=VALUE) for every run.
+    """
+    os.makedirs(out, exist_ok=True)
+    if not os.access(out, os.W_OK):
+        raise ConfigError(f"output folder '{out}' cannot be written: choose another --out")
+    pvals = parse_param_values(params)
+    path = resolve_plant(plant)
+    Mtot0, Itot0 = _plant_masses(path, pvals)
+    paper = {e["id"]: e for e in paper_results()["experiments"]}
+    t0 = time.perf_counter()
+    runs, cells = {}, []
+    for n, (exp, cid, traj, tm, payload, ctrl, gains, extra) in enumerate(CELLS, start=1):
+        if progress:
+            # one line per run when stderr is a file or a pipe, an updating line on a terminal
+            tty = sys.stderr.isatty()
+            print(f"{chr(13) if tty else ''}[{n:2d}/{len(CELLS)}] {exp} / {cid}".ljust(78), end="" if tty else "\n",
+                  file=sys.stderr, flush=True)
+        r = run(traj, ctrl, plant=path, payload_kg=payload, t_move=tm, gains=gains, params=dict(pvals),
+                payload_schedule_kg=extra.get("schedule"))
+        r.metadata["plant_Mtot_kg"] = Mtot0
+        runs[(exp, cid)] = r
+        m = dict(r.metrics)
+        if "Mtot_hat" in r.signals and tm is not None:
+            m["theta_hat_end_of_first_move"] = [_value_at(r, "Mtot_hat", tm), _value_at(r, "Itot_hat", tm)]
+        cell = {"experiment": exp, "controller": cid, "paper_cell": exp in paper and cid in paper[exp]["results"],
+                "trajectory": r.metadata["trajectory"], "payload_kg": payload, "controller_gains": r.metadata["controller"]["gains"],
+                "completed": r.completed, "status": r.status, "metrics": m,
+                "true_Mtot_kg": None if Mtot0 is None else Mtot0 + payload, "true_Itot_kg_m2": Itot0,
+                "realtime_factor": r.summary()["realtime_factor"]}
+        if extra.get("schedule") is not None:
+            cell["payload_schedule_kg"] = extra["schedule"]
+        if cell["paper_cell"]:
+            cell["paper"] = paper[exp]["results"][cid]
+        cells.append(cell)
+    if progress and sys.stderr.isatty():
+        print("\r" + " " * 78 + "\r", end="", file=sys.stderr, flush=True)
+    elapsed = time.perf_counter() - t0
+    claims = evaluate_claims(cells, runs, Mtot0, Itot0)
+    results = {"plant": {"argument": plant, "path": path, "Mtot_kg": Mtot0, "Itot_kg_m2": Itot0,
+                         "parameters_set": pvals},
+               "cells": cells, "claims": claims, "elapsed_s": elapsed}
+    with open(os.path.join(out, "results.json"), "w", encoding="utf-8") as f:
+        json.dump(_jsonable(results), f, indent=1)
+    figs = write_figures(runs, out) if figures else []
+    with open(os.path.join(out, "report.md"), "w", encoding="utf-8") as f:
+        f.write(render_report(results, paper, figs))
+    results["figures"] = figs
+    return results
+
+
+def _cell(cells, exp, cid):
+    for c in cells:
+        if c["experiment"] == exp and c["controller"] == cid:
+            return c
+    raise KeyError((exp, cid))
+
+
+def _rmse(cells, exp, cid):
+    return _cell(cells, exp, cid)["metrics"]["rmse_mm"]
+
+
+def evaluate_claims(cells, runs, Mtot0, Itot0):
+    """Each qualitative claim of R4_PAPER.md section 7 (and the issue's checks), measured."""
+    C = []
+
+    def claim(cid, text, ok, measured, paper=None, note=""):
+        C.append({"id": cid, "claim": text, "reproduced": bool(ok), "measured": measured, "paper": paper,
+                  "note": note})
+
+    pid, ff = _rmse(cells, "spiral-20g", "cartesian_pid"), _rmse(cells, "spiral-20g", "dual_space_ff")
+    claim("spiral_ff_beats_pid", "FF beats the Cartesian PID on the spiral (paper: by 64 % in RMSE)",
+          ff <= 0.5 * pid, {"ff_over_pid": ff / pid, "improvement": 1 - ff / pid}, {"improvement": 0.64},
+          "on the simplified plant FF has an exact model and tracks at the numerical floor: the improvement exceeds the paper's")
+    a, b = _rmse(cells, "pnp-30g-noload", "dual_space_ff_Kffc_0.625"), _rmse(cells, "pnp-30g-noload", "dual_space_ff_Kffc_0.825")
+    claim("noload_mistuned_ff_degrades", "No load, 30 G: FF with Kffc 0.825 (mistuned) is worse than with 0.625",
+          b >= 1.25 * a, {"ratio_0.825_over_0.625": b / a}, {"ratio": 2.4 / 2.1})
+    c, d = _rmse(cells, "pnp-20g-load200g", "dual_space_ff_Kffc_0.625"), _rmse(cells, "pnp-20g-load200g", "dual_space_ff_Kffc_0.825")
+    claim("load_mistuned_ff_degrades", "200 g, 20 G: FF with Kffc 0.625 (mistuned) is worse than with 0.825",
+          c >= 1.25 * d, {"ratio_0.625_over_0.825": c / d}, {"ratio": 2.14 / 1.7})
+    ad0, ad1 = _rmse(cells, "pnp-30g-noload", "dual_space_adaptive"), _rmse(cells, "pnp-20g-load200g", "dual_space_adaptive")
+    claim("adaptive_keeps_performance", "Adaptive, one configuration for both cases: at most 0.5 x the mistuned FF's RMSE in each",
+          ad0 <= 0.5 * b and ad1 <= 0.5 * c, {"noload_adaptive_over_mistuned": ad0 / b, "load_adaptive_over_mistuned": ad1 / c},
+          {"noload": 1.4 / 2.4, "load": 1.33 / 2.14})
+    claim("adaptive_beats_best_ff", "The adaptive controller beats the best-tuned FF in both load cases",
+          ad0 < a and ad1 < d, {"noload_adaptive_over_best": ad0 / a, "load_adaptive_over_best": ad1 / d},
+          {"noload": 1.4 / 2.1, "load": 1.33 / 1.7},
+          "not expected on the simplified plant, where the best-tuned FF has an exact model; the higher-fidelity plant is where it can hold")
+    if Mtot0 is not None:
+        mh0 = _cell(cells, "pnp-30g-noload", "dual_space_adaptive")["metrics"]["theta_hat_end_of_first_move"][0]
+        mh1 = _cell(cells, "pnp-20g-load200g", "dual_space_adaptive")["metrics"]["theta_hat_end_of_first_move"][0]
+        e0, e1 = abs(mh0 - Mtot0) / Mtot0, abs(mh1 - (Mtot0 + 0.2)) / (Mtot0 + 0.2)
+        claim("mtot_converges_first_move", "Mtot_hat within 5 % of the true Mtot by the end of the first move",
+              e0 <= 0.05 and e1 <= 0.05, {"noload_Mtot_hat": mh0, "load_Mtot_hat": mh1, "true_noload": Mtot0,
+                                          "true_load": Mtot0 + 0.2, "rel_err_noload": e0, "rel_err_load": e1},
+              {"noload": 0.625, "load": 0.825})
+    ranges, inside = {}, True
+    for exp in ("pnp-30g-noload", "pnp-20g-load200g", "pnp-8g-load200g", "pnp-12.5g-load200g", "pnp-12.5g-noload", "pnp-20g-noload"):
+        m = _cell(cells, exp, "dual_space_adaptive")["metrics"]
+        lo, hi = m["theta_hat_range"]["Itot_hat"]
+        ranges[exp] = [lo, hi]
+        inside &= (0.006 - 1e-4 <= lo) and (hi <= 0.018 + 1e-4)
+    settled_I = {exp: _cell(cells, exp, "dual_space_adaptive")["metrics"]["theta_hat_settled"][1] for exp in ranges}
+    spread = max(settled_I.values()) - min(settled_I.values())
+    claim("itot_barely_reacts", "Itot_hat stays in its bounds and barely reacts to the payload",
+          inside and spread < 0.1 * 0.012, {"Itot_hat_ranges": ranges, "settled_spread": spread},
+          None, "Itot_hat(0) = 0.012 equals the simplified plant's Itot, so this holds by construction there; "
+                "see the Itot0 = 0.009 cells for a start away from it")
+    v = _cell(cells, "vertical-100g", "dual_space_ff")["metrics"]
+    frac = v["tau_peak_fraction"]
+    spread_tau = (max(frac) - min(frac)) / max(frac)
+    claim("100g_motors_share_load", "At 100 G all four motors share the load and approach their limits",
+          min(frac) > 0.5 and spread_tau < 0.2,
+          {"tau_peak_fraction": frac, "speed_peak_rpm": v.get("speed_peak_rpm"), "clipped_steps": v["clipped_steps"]})
+    pk = max(max(c["metrics"]["tau_peak_fraction"]) for c in cells if c["experiment"].startswith("pnp"))
+    claim("pnp_below_half_peak", "In the pick-and-place runs no motor reaches 50 % of its peak torque",
+          pk < 0.5, {"max_tau_peak_fraction": pk}, {"below": 0.5})
+    s625 = _rmse(cells, "pnp-20g-schedule200g", "dual_space_ff_Kffc_0.625")
+    s825 = _rmse(cells, "pnp-20g-schedule200g", "dual_space_ff_Kffc_0.825")
+    sad = _rmse(cells, "pnp-20g-schedule200g", "dual_space_adaptive")
+    claim("schedule_adaptive_wins", "Payload schedule (ours): the adaptive controller beats FF with either fixed Kffc",
+          sad < min(s625, s825), {"adaptive_over_ff625": sad / s625, "adaptive_over_ff825": sad / s825})
+    return C
+
+
+def _fmt(x, nd=3):
+    if x is None:
+        return "-"
+    if isinstance(x, (list, tuple)):
+        return "[" + ", ".join(_fmt(v, nd) for v in x) + "]"
+    if isinstance(x, float):
+        return f"{x:.{nd}g}" if abs(x) < 1e-2 and x != 0 else f"{x:.{nd}f}"
+    return str(x)
+
+
+TABLES = [
+    ("Table VI: spiral, 20 G", "spiral-20g", ["cartesian_pid", "dual_space_ff", "dual_space_ff_midstep"]),
+    ("Sec. V-C: 100 G vertical", "vertical-100g", ["dual_space_ff"]),
+    ("Tables VII and IX: pick-and-place, no load, 30 G (t_move 0.08 s)", "pnp-30g-noload",
+     ["dual_space_ff_Kffc_0.625", "dual_space_ff_Kffc_0.825", "dual_space_adaptive", "dual_space_adaptive_Itot0_0.009",
+      "dual_space_ff_Kffc_0.625_midstep"]),
+    ("Tables VII and VIII: pick-and-place, 200 g, 20 G (t_move 0.1 s)", "pnp-20g-load200g",
+     ["dual_space_ff_Kffc_0.625", "dual_space_ff_Kffc_0.825", "dual_space_adaptive", "dual_space_adaptive_Itot0_0.009"]),
+    ("Ours: payload attached at each pick, released at each place (t_move 0.1 s, 200 g)", "pnp-20g-schedule200g",
+     ["dual_space_ff_Kffc_0.625", "dual_space_ff_Kffc_0.825", "dual_space_adaptive"]),
+]
+
+
+def render_report(results, paper, figs):
+    cells = results["cells"]
+    L = ["# r4 reproduce: the paper's experiments on our plant", "",
+         f"Plant: `{results['plant']['path']}` (argument `{results['plant']['argument']}`), "
+         f"Mtot = {_fmt(results['plant']['Mtot_kg'])} kg without payload, Itot = {_fmt(results['plant']['Itot_kg_m2'])} kg m^2.",
+         f"{len(cells)} runs in {results['elapsed_s']:.1f} s. Errors are e = Xd - X of the plate's true position, "
+         "RMSE by eqs. 45-46 over the experiment window (spiral and vertical [3, 18] s, pick-and-place the moves).",
+         "Paper numbers are the real robot's (paper_results.json).", ""]
+    L += ["## Summary of the paper's claims", "", "| claim | reproduced | measured | paper |", "|---|---|---|---|"]
+    for c in results["claims"]:
+        L.append(f"| {c['claim']} | {'yes' if c['reproduced'] else 'no'} | {_fmt_dict(c['measured'])} | {_fmt_dict(c['paper'])} |")
+    L.append("")
+    for c in results["claims"]:
+        if c["note"]:
+            L.append(f"- *{c['id']}*: {c['note']}.")
+    L.append("")
+    for title, exp, cids in TABLES:
+        L += [f"## {title}", "", "| controller | RMSE ours (mm) | RMSE paper (mm) | x-y peaks ours (mm) | x-y peaks paper | "
+              "z peaks ours (mm) | z peaks paper | peak torque (% of 127 N.m) | Mtot_hat end of 1st move / settled |",
+              "|---|---|---|---|---|---|---|---|---|"]
+        for cid in cids:
+            try:
+                c = _cell(cells, exp, cid)
+            except KeyError:
+                continue
+            m = c["metrics"]
+            p = c.get("paper", {})
+            th = m.get("theta_hat_end_of_first_move")
+            ths = m.get("theta_hat_settled")
+            est = f"{th[0]:.3f} / {ths[0]:.3f}" if th and ths else "-"
+            L.append(f"| {cid} | {m['rmse_mm']:.4g} | {_fmt(p.get('rmse_mm'))} | {_fmt(m['peaks_xy_mm'])} | "
+                     f"{_fmt(p.get('peaks_xy_mm'))} | {_fmt(m['peaks_mm']['z'])} | {_fmt(p.get('peaks_z_mm'))} | "
+                     f"{100 * max(m['tau_peak_fraction']):.0f} | {est} |")
+        L.append("")
+    v = _cell(cells, "vertical-100g", "dual_space_ff")["metrics"]
+    L += ["## 100 G: torques and speeds", "",
+          f"Peak torque per motor {_fmt(v['tau_peak_Nm'])} N.m, peak speed {_fmt(v.get('speed_peak_rpm'))} rpm "
+          f"(envelope: 127 N.m to 275 rpm, zero at 550 rpm), clipped steps {v['clipped_steps']}. "
+          f"Paper: z error in [-3.31, 3.88] mm; ours {_fmt(v['peaks_mm']['z'])} mm.", ""]
+    L += ["## Adaptive estimates at every move time (Figs. 30-33)", "",
+          "| experiment | Mtot_hat end of first move | settled Mtot_hat | true Mtot | Itot_hat range | RMSE (mm) |",
+          "|---|---|---|---|---|---|"]
+    for c in cells:
+        if c["controller"] == "dual_space_adaptive" and c["experiment"].startswith("pnp"):
+            m = c["metrics"]
+            L.append(f"| {c['experiment']}{' (schedule)' if c.get('payload_schedule_kg') else ''} | "
+                     f"{m['theta_hat_end_of_first_move'][0]:.4f} | {m['theta_hat_settled'][0]:.4f} | "
+                     f"{_fmt(c['true_Mtot_kg'])} | {_fmt(m['theta_hat_range']['Itot_hat'], 4)} | {m['rmse_mm']:.4g} |")
+    L += ["", "## What limits the errors on this plant", "",
+          _limits_text(cells), "", "## Figures", ""]
+    L += [f"- `{os.path.basename(f)}`" for f in figs]
+    L.append("")
+    return "\n".join(L)
+
+
+def _fmt_dict(d):
+    if not d:
+        return "-"
+    return "; ".join(f"{k} {_fmt(v)}" for k, v in d.items() if not isinstance(v, dict))
+
+
+def _limits_text(cells):
+    ff = _rmse(cells, "spiral-20g", "dual_space_ff")
+    mid = _rmse(cells, "spiral-20g", "dual_space_ff_midstep")
+    a = _rmse(cells, "pnp-30g-noload", "dual_space_ff_Kffc_0.625")
+    amid = _rmse(cells, "pnp-30g-noload", "dual_space_ff_Kffc_0.625_midstep")
+    return (f"With Kffc equal to the plant's Mtot the feedforward has an exact model of the simplified plant (eq. 1 "
+            f"is the plant), so its residual error comes from the discrete implementation only: the torque is held "
+            f"over each 0.1 ms period (zero-order hold) while the desired acceleration changes, and the derivative is a "
+            f"backward difference. Evaluating the feedforward at mid-step (an option, not the paper's form) takes the "
+            f"spiral RMSE from {ff:.4g} mm to {mid:.4g} mm and the 30 G pick-and-place from {a:.4g} mm to {amid:.4g} mm: "
+            f"the hold is most of the residual. The real robot's FF errors are 10 to 50 times larger because of what "
+            f"this plant leaves out (friction, forearm inertia, gravity, geometric errors, drive dynamics, encoder "
+            f"quantization): the higher-fidelity plant is where absolute errors become comparable. The Cartesian PID, "
+            f"with Table III's gains read as SI, gives about four times the robot's spiral error on this plant "
+            f"(R4_PAPER.md 5c).")
+
+
+def write_figures(runs, out):
+    from r4cosim import figures as F
+    g = lambda e, c: runs[(e, c)]  # noqa: E731
+    p = lambda name: os.path.join(out, name)  # noqa: E731
+    figs = []
+    sp_pid, sp_ff = g("spiral-20g", "cartesian_pid"), g("spiral-20g", "dual_space_ff")
+    figs.append(F.plot_errors({"Cartesian PID": sp_pid, "dual-space FF": sp_ff}, p("fig13_spiral_errors.png"),
+                              "Spiral 20 G: tracking errors (Fig. 13)"))
+    figs.append(F.plot_errors({"dual-space FF": sp_ff, "FF at mid-step (ours)": g("spiral-20g", "dual_space_ff_midstep")},
+                              p("fig13b_spiral_ff_errors_crest.png"), "Spiral: FF errors near the crest", zoom=(10.4, 10.6)))
+    figs.append(F.plot_torques(sp_ff, p("fig14_spiral_torques.png"), "Spiral 20 G, FF: torques (Fig. 14)", zoom=(10.3, 10.7)))
+    vert = g("vertical-100g", "dual_space_ff")
+    figs.append(F.plot_torques(vert, p("fig17_vertical_torques.png"), "100 G vertical, FF: torques (Fig. 17)", zoom=(10.4, 10.6)))
+    figs.append(F.plot_torque_speed(vert, p("fig19_torque_speed.png"), "100 G: torque against speed, with the envelope (Fig. 19)"))
+    tv = trj.vertical()
+    figs.append(F.plot_acceleration(vert, p("fig20_vertical_acceleration.png"), "100 G: plate acceleration (Fig. 20)",
+                                    zoom=(10.4, 10.6), a_desired=tv.Xd_ddot[:, 2]))
+    n0, n1 = "pnp-30g-noload", "pnp-20g-load200g"
+    figs.append(F.plot_errors({"FF Kffc 0.625": g(n0, "dual_space_ff_Kffc_0.625"), "FF Kffc 0.825": g(n0, "dual_space_ff_Kffc_0.825")},
+                              p("fig21_pnp_noload_ff_errors.png"), "P&P no load, 30 G: FF errors (Fig. 21)"))
+    figs.append(F.plot_errors({"FF Kffc 0.625": g(n1, "dual_space_ff_Kffc_0.625"), "FF Kffc 0.825": g(n1, "dual_space_ff_Kffc_0.825")},
+                              p("fig22_pnp_load_ff_errors.png"), "P&P 200 g, 20 G: FF errors (Fig. 22)"))
+    figs.append(F.plot_torques(g(n1, "dual_space_ff_Kffc_0.825"), p("fig23_pnp_load_ff_torques.png"),
+                               "P&P 200 g, 20 G, FF Kffc 0.825: torques (Fig. 23)"))
+    figs.append(F.plot_errors({"FF Kffc 0.825": g(n1, "dual_space_ff_Kffc_0.825"), "adaptive": g(n1, "dual_space_adaptive")},
+                              p("fig25_pnp_load_adaptive_errors.png"), "P&P 200 g, 20 G: adaptive vs best FF (Fig. 25)"))
+    figs.append(F.plot_torques(g(n1, "dual_space_adaptive"), p("fig26_pnp_load_adaptive_torques.png"),
+                               "P&P 200 g, 20 G, adaptive: torques (Fig. 26)"))
+    figs.append(F.plot_errors({"FF Kffc 0.825 (mistuned)": g(n0, "dual_space_ff_Kffc_0.825"), "adaptive": g(n0, "dual_space_adaptive")},
+                              p("fig28_pnp_noload_adaptive_errors.png"), "P&P no load, 30 G: adaptive vs FF (Fig. 28)"))
+    figs.append(F.plot_torques(g(n0, "dual_space_adaptive"), p("fig29_pnp_noload_adaptive_torques.png"),
+                               "P&P no load, 30 G, adaptive: torques (Fig. 29)"))
+    mt = sp_pid.metadata.get("plant_Mtot_kg")
+    figs.append(F.plot_estimates({"8 G": g("pnp-8g-load200g", "dual_space_adaptive"),
+                                  "12.5 G": g("pnp-12.5g-load200g", "dual_space_adaptive"),
+                                  "20 G": g(n1, "dual_space_adaptive")},
+                                 p("fig30_31_estimates_load200g.png"), "Adaptive estimates with 200 g (Figs. 30-31)",
+                                 {"Mtot": [mt + 0.2] if mt else []}))
+    figs.append(F.plot_estimates({"12.5 G": g("pnp-12.5g-noload", "dual_space_adaptive"),
+                                  "20 G": g("pnp-20g-noload", "dual_space_adaptive"),
+                                  "30 G": g(n0, "dual_space_adaptive")},
+                                 p("fig32_33_estimates_noload.png"), "Adaptive estimates without payload (Figs. 32-33)",
+                                 {"Mtot": [mt] if mt else []}))
+    s = "pnp-20g-schedule200g"
+    figs.append(F.plot_payload_schedule({"FF 0.625": g(s, "dual_space_ff_Kffc_0.625"), "FF 0.825": g(s, "dual_space_ff_Kffc_0.825"),
+                                         "adaptive": g(s, "dual_space_adaptive")},
+                                        p("fig_payload_schedule.png"), "Payload attached at picks, released at places (ours)"))
+    return figs
