@@ -156,6 +156,37 @@ def plant_interface(model: str = "R4.SimplifiedPlant") -> dict[str, dict[str, ob
     return out
 
 
+def find_omc() -> str | None:
+    """Path of OpenModelica's ``omc`` (env var ``OMC`` or PATH), or None."""
+    import os
+    import shutil
+
+    return os.environ.get("OMC") or shutil.which("omc")
+
+
+def export_fmu_with_openmodelica(out_dir: str | Path, *, omc: str | None = None,
+                                 timeout: float = 900.0) -> Path:
+    """Run ``export_fmu.mos`` with OpenModelica in ``out_dir``; return the path of
+    ``R4Simplified_OM.fmu``. Raises FileNotFoundError if omc is missing, RuntimeError (with
+    omc's output) if the export fails."""
+    import os
+    import subprocess
+
+    omc = omc or find_omc()
+    if not omc:
+        raise FileNotFoundError("OpenModelica's omc not found (set OMC or put omc on PATH)")
+    out = Path(out_dir).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    env = dict(os.environ, R4_MODELICA_DIR=str(MODELICA_DIR))
+    proc = subprocess.run([omc, str(EXPORT_SCRIPT)], cwd=out, env=env, capture_output=True,
+                          text=True, timeout=timeout)
+    fmu = out / "R4Simplified_OM.fmu"
+    if proc.returncode != 0 or not fmu.is_file():
+        raise RuntimeError(f"OpenModelica export failed (exit {proc.returncode}):\n"
+                           f"{proc.stdout}\n{proc.stderr}")
+    return fmu
+
+
 __all__ = [
     "MODELICA_DIR",
     "PACKAGE_DIR",
@@ -166,4 +197,6 @@ __all__ = [
     "wrapper_source",
     "simulate_with_rumoca",
     "plant_interface",
+    "find_omc",
+    "export_fmu_with_openmodelica",
 ]

@@ -98,8 +98,8 @@ def _envelope(tau, w):
     return np.clip(tau, -avail, avail)
 
 
-def _rhs(t, y, sc):
-    x, v = y[:3], y[3:]
+def _plant(x, v, tau, m_payload):
+    """The simplified plant's outputs at state (x, v) under commanded torques tau."""
     q = _ik(x)
     c, s = np.cos(q)[:, None], np.sin(q)[:, None]
     d = x[None, :] + (RTP - RB) * U - L_ARM * (c * U - s * EZ)  # B_i - A_i
@@ -110,11 +110,15 @@ def _rhs(t, y, sc):
     w = jm @ v
     dd = v[None, :] - r * w[:, None]
     jdv = (np.einsum("ij,ij->i", dd, dd) - np.einsum("ij,ij->i", d, ss) * w**2) / dr
-    mtot = M_PLATE + 2 * M_FOREARM + sc["m_payload"]
+    mtot = M_PLATE + 2 * M_FOREARM + m_payload
     itot = I_ACT + I_ARM
-    tau_app = _envelope(torque(sc, t), w)
+    tau_app = _envelope(np.asarray(tau, dtype=float), w)
     a = np.linalg.solve(mtot * np.eye(3) + itot * jm.T @ jm, jm.T @ (tau_app - itot * jdv))
-    return np.concatenate([v, a])
+    return {"q": q, "w": w, "a": a, "tau_applied": tau_app}
+
+
+def _rhs(t, y, sc):
+    return np.concatenate([y[3:], _plant(y[:3], y[3:], torque(sc, t), sc["m_payload"])["a"]])
 
 
 @pytest.fixture(scope="module", params=sorted(SCENARIOS))

@@ -1,0 +1,89 @@
+"""r4 reproduce on the simplified plant: the issue's claims, checked on the written results."""
+
+import json
+
+import pytest
+
+from r4cosim.reproduce import reproduce
+
+
+@pytest.fixture(scope="module")
+def results(plant_fmu, tmp_path_factory):
+    out = tmp_path_factory.mktemp("reproduce")
+    res = reproduce(plant=plant_fmu, out=str(out), progress=False, figures=False)
+    return res, out
+
+
+def rmse(res, exp, cid):
+    for c in res["cells"]:
+        if c["experiment"] == exp and c["controller"] == cid:
+            return c["metrics"]["rmse_mm"]
+    raise KeyError((exp, cid))
+
+
+def cell(res, exp, cid):
+    return next(c for c in res["cells"] if c["experiment"] == exp and c["controller"] == cid)
+
+
+def test_files_and_ids(results):
+    res, out = results
+    data = json.loads((out / "results.json").read_text())
+    ids = {(c["experiment"], c["controller"]) for c in data["cells"]}
+    paper = json.loads(open(__import__("r4cosim").__path__[0] + "/data/paper_results.json").read())
+    for e in paper["experiments"]:
+        for cid in e["results"]:
+            assert (e["id"], cid) in ids          # every paper cell is there, under the paper's ids
+    assert "Table VI" in (out / "report.md").read_text()
+    assert all(c["completed"] for c in data["cells"])
+
+
+def test_spiral_ff_at_most_half_pid(results):
+    res, _ = results
+    assert rmse(res, "spiral-20g", "dual_space_ff") <= 0.5 * rmse(res, "spiral-20g", "cartesian_pid")
+
+
+def test_mistuned_feedforward_loses(results):
+    res, _ = results
+    e = "pnp-30g-noload"
+    assert rmse(res, e, "dual_space_ff_Kffc_0.825") >= 1.25 * rmse(res, e, "dual_space_ff_Kffc_0.625")
+    e = "pnp-20g-load200g"
+    assert rmse(res, e, "dual_space_ff_Kffc_0.625") >= 1.25 * rmse(res, e, "dual_space_ff_Kffc_0.825")
+
+
+def test_adaptive_keeps_performance_through_payload_change(results):
+    res, _ = results
+    assert rmse(res, "pnp-30g-noload", "dual_space_adaptive") <= 0.5 * rmse(res, "pnp-30g-noload", "dual_space_ff_Kffc_0.825")
+    assert rmse(res, "pnp-20g-load200g", "dual_space_adaptive") <= 0.5 * rmse(res, "pnp-20g-load200g", "dual_space_ff_Kffc_0.625")
+    s = "pnp-20g-schedule200g"
+    assert rmse(res, s, "dual_space_adaptive") < min(rmse(res, s, "dual_space_ff_Kffc_0.625"),
+                                                    rmse(res, s, "dual_space_ff_Kffc_0.825"))
+
+
+def test_estimates(results):
+    res, _ = results
+    for exp, true in (("pnp-30g-noload", 0.625), ("pnp-20g-load200g", 0.825)):
+        m = cell(res, exp, "dual_space_adaptive")["metrics"]
+        assert m["theta_hat_end_of_first_move"][0] == pytest.approx(true, rel=0.05)
+        lo, hi = m["theta_hat_range"]["Itot_hat"]
+        assert 0.006 - 1e-4 <= lo and hi <= 0.018 + 1e-4
+    a = cell(res, "pnp-30g-noload", "dual_space_adaptive")["metrics"]["theta_hat_settled"][1]
+    b = cell(res, "pnp-20g-load200g", "dual_space_adaptive")["metrics"]["theta_hat_settled"][1]
+    assert abs(a - b) < 0.1 * 0.012
+
+
+def test_torques(results):
+    res, _ = results
+    for c in res["cells"]:
+        if c["experiment"].startswith("pnp"):
+            assert max(c["metrics"]["tau_peak_fraction"]) < 0.5, c["controller"]
+    v = cell(res, "vertical-100g", "dual_space_ff")["metrics"]
+    assert max(v["tau_peak_Nm"]) <= 127.0 + 1e-9 and "clipped_steps" in v
+    assert min(v["speed_peak_rpm"]) > 275            # past the corner speed: the envelope matters
+
+
+def test_claims_recorded(results):
+    res, _ = results
+    claims = {c["id"]: c for c in res["claims"]}
+    assert claims["spiral_ff_beats_pid"]["reproduced"]
+    # on the simplified plant the best-tuned FF has an exact model: the adaptive cannot beat it
+    assert not claims["adaptive_beats_best_ff"]["reproduced"]
