@@ -83,6 +83,7 @@ class Controller:
         self.geometry = GEOMETRY_NOMINAL.copy()
         self.h = 1e-4
         self._callback = None
+        self._cf = None
 
     def _check_gain(self, name, value):
         default = self.GAINS[name][0]
@@ -125,8 +126,28 @@ class Controller:
                 "compiled": self.compiled_step is not None}
 
     def step(self, k, t, q, ref, tau, sig):
-        """Python path: write tau (4,) and sig from q (4,) and ref (18,); return a status."""
-        raise NotImplementedError(f"controller '{self.name}' has neither a compiled step nor step()")
+        """One period from Python: write tau (4,) and sig from q (4,) and ref (18,); return a status.
+
+        A plain Python controller overrides this. For a compiled one it calls the compiled step
+        through ctypes, so any controller can be used from a user's own loop (e.g. an fmpy
+        FMU2Slave script); arrays must be float64 and contiguous.
+        """
+        if self.compiled_step is None:
+            raise NotImplementedError(f"controller '{self.name}' has neither a compiled step nor step()")
+        if self.params is None:
+            raise RuntimeError(f"controller '{self.name}': call reset() before step()")
+        if self._cf is None:
+            self._cf = STEP_PROTOTYPE(self.compiled_step.address)
+        q = np.ascontiguousarray(q, dtype=np.float64)
+        ref = np.ascontiguousarray(ref, dtype=np.float64)
+        if q.size < 4 or ref.size < N_REF or tau.size < 4 or sig.size < len(self.signal_names):
+            raise ValueError(f"controller '{self.name}': q needs 4 values, ref {N_REF}, tau 4, "
+                             f"sig {len(self.signal_names)}")
+        for a in (tau, sig):
+            if a.dtype != np.float64 or not a.flags.c_contiguous:
+                raise ValueError("tau and sig must be contiguous float64 arrays")
+        return self._cf(k, t, q.ctypes.data, ref.ctypes.data, self.params.ctypes.data,
+                        self.state.ctypes.data, tau.ctypes.data, sig.ctypes.data)
 
     # -------------------------------------------------------------- for the host
     def c_function(self, q_buf, ref, tau_buf, sig_buf):

@@ -45,6 +45,12 @@ class Trajectory:
     def peak_accel_G(self):
         return float(np.max(np.linalg.norm(self.Xd_ddot, axis=1)) / G)
 
+    def reference(self):
+        """(N, 18) rows for a controller's ``ref``: Xd, Xd_dot, Xd_ddot at t_k, then at t_k+1
+        (the last row repeats its sample)."""
+        r = np.hstack([self.Xd, self.Xd_dot, self.Xd_ddot])
+        return np.hstack([r, np.vstack([r[1:], r[-1:]])])
+
     @property
     def start(self):
         return self.Xd[0].copy()

@@ -9,8 +9,9 @@ rumoca 0.10.2 facts that shape this module (TOOL_NOTES.md):
 - it has no ``inputs=`` option for simulate(): drive the plant's inputs from a small wrapper model
   whose equations give them as functions of ``time`` (see :func:`wrapper_source`);
 - it bundles no Modelica Standard Library: the R4 package is self-contained;
-- its session reads sibling .mo files of a loaded file, so wrappers are compiled from a string
-  (``Session.loads``) with the package folder as a library root, never written next to ``R4/``.
+- its session reads sibling .mo files of a compiled file (for a bare file name: those of the
+  working directory), so wrappers are compiled from a string (``Session.loads``) named inside an
+  empty temporary folder, with this folder as the library root.
 """
 
 from __future__ import annotations
@@ -113,8 +114,14 @@ def simulate_with_rumoca(
     if model is None:
         tokens = source.split()
         model = tokens[tokens.index("model") + 1]
-    session = rm.Session(roots=[str(MODELICA_DIR)])
-    compiled = session.loads(source, model=model, filename=f"{model}.mo")
+    import tempfile
+
+    # rumoca reads the sibling .mo files of the file it compiles, and a bare filename means
+    # "in the working directory": name the source inside an empty folder of its own, so that
+    # .mo files lying around (a user's folder, a CI checkout) cannot clash with it.
+    with tempfile.TemporaryDirectory(prefix="r4-rumoca-") as tmp:
+        session = rm.Session(roots=[str(MODELICA_DIR)])
+        compiled = session.loads(source, model=model, filename=str(Path(tmp) / f"{model}.mo"))
     config = rm.SimConfig(rtol=rtol, atol=atol, dt=dt, solver=solver)
     result = compiled.simulate(t=(0.0, float(stop_time)), dt=dt, config=config)
     out: dict[str, np.ndarray] = {"time": np.asarray(result.time, dtype=float)}

@@ -46,8 +46,7 @@ def naive_fmpy_loop(fmu_path, controller, traj, n_steps):
     slave.exitInitializationMode()
     vr_tau = [vr[f"tau[{i}]"] for i in (1, 2, 3, 4)]
     vr_q = [vr[f"q[{i}]"] for i in (1, 2, 3, 4)]
-    ref = np.hstack([traj.Xd, traj.Xd_dot, traj.Xd_ddot])
-    ref = np.hstack([ref, np.vstack([ref[1:], ref[-1:]])])
+    ref = traj.reference()
     controller.reset(H, None, traj.Xd[0])
     tau, sig = np.zeros(4), np.zeros(max(len(controller.signal_names), 1))
     q = slave.getReal(vr_q)

@@ -284,3 +284,148 @@ def test_interface_matches_fmu(fmu_path):
     x0_mo = [res[f"plant.x[{k}]"][0] for k in (1, 2, 3)]
     x0_fmu = [float(fmu_vars[f"x_start[{k}]"].start) for k in (1, 2, 3)]
     assert x0_mo == pytest.approx(x0_fmu, abs=1e-15) == [0.0, 0.0, -0.55]
+
+
+def test_rumoca_outputs_match_reference(rumoca_run, scenario):
+    """q, w, a and tau_applied of the Modelica plant along its own trajectory equal the spec's
+    formulas evaluated at its states (checks the output equations, not only the positions)."""
+    res, _ = rumoca_run
+    worst = 0.0
+    for k, t in enumerate(res["time"]):
+        x = np.array([res[f"plant.x[{j}]"][k] for j in (1, 2, 3)])
+        v = np.array([res[f"plant.v[{j}]"][k] for j in (1, 2, 3)])
+        ref = _plant(x, v, torque(scenario, t), scenario["m_payload"])
+        for name, n in (("q", 4), ("w", 4), ("a", 3), ("tau_applied", 4)):
+            got = np.array([res[f"plant.{name}[{j}]"][k] for j in range(1, n + 1)])
+            err = np.max(np.abs(got - ref[name]) / (1.0 + np.abs(ref[name])))
+            worst = max(worst, float(err))
+    print(f"[{scenario['name']}] worst relative output error {worst:.2e}")
+    assert worst < 1e-9
+
+
+# ---- the FMU exported by OpenModelica (export_fmu.mos); skipped where omc is not installed ----
+@pytest.fixture(scope="module")
+def om_fmu(tmp_path_factory):
+    from r4cosim.modelica import export_fmu_with_openmodelica, find_omc
+
+    if find_omc() is None:
+        pytest.skip("OpenModelica (omc) not installed: the export_fmu.mos export is not checked")
+    return export_fmu_with_openmodelica(tmp_path_factory.mktemp("om"))
+
+
+def test_om_fmu_interface(om_fmu):
+    """The OpenModelica FMU offers every variable of R4.SimplifiedPlant with its causality."""
+    from fmpy import read_model_description
+
+    from r4cosim.modelica import plant_interface
+
+    md = read_model_description(str(om_fmu))
+    assert md.fmiVersion == "2.0" and md.coSimulation is not None
+    fmu_vars = {v.name: v for v in md.modelVariables}
+    problems = [
+        f"{name}: {'missing' if name not in fmu_vars else fmu_vars[name].causality}"
+        for name, spec in plant_interface().items()
+        if name not in fmu_vars or fmu_vars[name].causality != spec["causality"]
+    ]
+    assert not problems, "\n".join(problems)
+
+
+def test_om_fmu_derivatives_match_reference(om_fmu):
+    """Model-exchange side of the OpenModelica FMU: outputs and derivatives at random states
+    (some beyond the corner speed, so the envelope clips) equal the spec's formulas."""
+    import ctypes
+
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Model
+
+    md = read_model_description(str(om_fmu))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    states = [d.variable.derivative.name for d in md.derivatives]
+    assert sorted(states) == sorted([f"x[{k}]" for k in (1, 2, 3)] + [f"v[{k}]" for k in (1, 2, 3)])
+    fmu = FMU2Model(guid=md.guid, unzipDirectory=extract(str(om_fmu)),
+                    modelIdentifier=md.modelExchange.modelIdentifier, instanceName="om_me")
+    rng = np.random.default_rng(4)
+    nx = len(states)
+    xs = np.zeros(nx)
+    dxs = np.zeros(nx)
+    p_x = xs.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+    p_dx = dxs.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+    fmu.instantiate()
+    try:
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        for _ in range(100):  # event iteration at the initial time (FMI 2 event mode)
+            if not fmu.newDiscreteStates()[0]:
+                break
+        fmu.enterContinuousTimeMode()
+        worst = 0.0
+        for _ in range(40):
+            x = np.array([0.0, 0.0, -0.55]) + rng.uniform(-0.05, 0.05, 3)
+            v = rng.uniform(-10.0, 10.0, 3)
+            tau = rng.uniform(-120.0, 120.0, 4)
+            m_payload = rng.uniform(0.0, 0.3)
+            val = {**{f"x[{k}]": x[k - 1] for k in (1, 2, 3)}, **{f"v[{k}]": v[k - 1] for k in (1, 2, 3)}}
+            xs[:] = [val[name] for name in states]
+            fmu.setTime(0.0)
+            fmu.setReal([vr[f"tau[{i}]"] for i in range(1, 5)] + [vr["m_payload"]], list(tau) + [m_payload])
+            fmu.setContinuousStates(p_x, nx)
+            fmu.getDerivatives(p_dx, nx)
+            ref = _plant(x, v, tau, m_payload)
+            ref_der = {**{f"x[{k}]": v[k - 1] for k in (1, 2, 3)}, **{f"v[{k}]": ref["a"][k - 1] for k in (1, 2, 3)}}
+            errs = [abs(dxs[j] - ref_der[name]) / (1 + abs(ref_der[name])) for j, name in enumerate(states)]
+            for name, n in (("q", 4), ("w", 4), ("a", 3), ("tau_applied", 4)):
+                got = np.array(fmu.getReal([vr[f"{name}[{j}]"] for j in range(1, n + 1)]))
+                errs.extend(np.abs(got - ref[name]) / (1 + np.abs(ref[name])))
+            worst = max(worst, float(max(errs)))
+        fmu.terminate()
+    finally:
+        fmu.freeInstance()
+    print(f"OpenModelica FMU: worst relative error of derivatives/outputs {worst:.2e}")
+    assert worst < 1e-9
+
+
+def test_om_fmu_cosimulation_vs_scipy(om_fmu):
+    """Co-simulation side (CVODE inside, selected by export_fmu.mos), sine case, 1e-4 s steps
+    with mid-step torque samples (ZOH error ~3e-8 m, see FMU_H); the bound 1e-5 m leaves room
+    for CVODE's own tolerance, which the OpenModelica FMU chooses."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    sc = dict(SCENARIOS["sine"])
+    grid = np.linspace(0.0, sc["stop"], int(round(sc["stop"] / GRID_DT)) + 1)
+    from scipy.integrate import solve_ivp
+
+    ref = solve_ivp(_rhs, (0.0, sc["stop"]), np.concatenate([sc["x_start"], np.zeros(3)]),
+                    method="DOP853", t_eval=grid, rtol=1e-12, atol=1e-14, args=(sc,)).y[:3].T
+    md = read_model_description(str(om_fmu))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(om_fmu)),
+                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName="om_cs")
+    h = 1e-4
+    n_steps = int(round(sc["stop"] / h))
+    every = int(round(GRID_DT / h))
+    taus = torque(sc, (np.arange(n_steps) + 0.5) * h)
+    vr_tau = [vr[f"tau[{i}]"] for i in range(1, 5)]
+    vr_x = [vr[f"x[{k}]"] for k in (1, 2, 3)]
+    out = np.empty((n_steps // every + 1, 3))
+    fmu.instantiate()
+    try:
+        fmu.setupExperiment(startTime=0.0, stopTime=sc["stop"])
+        fmu.setReal([vr[f"x_start[{k}]"] for k in (1, 2, 3)] + [vr["m_payload"]],
+                    list(sc["x_start"]) + [sc["m_payload"]])
+        fmu.setReal(vr_tau, list(taus[0]))
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        out[0] = fmu.getReal(vr_x)
+        for k in range(n_steps):
+            fmu.setReal(vr_tau, list(taus[k]))
+            fmu.doStep(currentCommunicationPoint=k * h, communicationStepSize=h)
+            if (k + 1) % every == 0:
+                out[(k + 1) // every] = fmu.getReal(vr_x)
+        fmu.terminate()
+    finally:
+        fmu.freeInstance()
+    diff = _maxdiff(out, ref)
+    print(f"max |x_om_fmu - x_scipy| = {diff:.3e} m")
+    assert diff < 1e-5
