@@ -62,8 +62,9 @@ def wrapper_source(
     """Modelica source of a wrapper that drives ``R4.SimplifiedPlant`` with sinusoidal torques.
 
     tau[i] = offsets[i] + amplitudes[i] * sin(2 pi frequencies[i] time + phases[i])
-    (N.m, Hz, rad), m_payload constant (kg). ``parameters`` are modifiers of the plant (e.g. ``{"x_start": [...]}``).
-    The plant's variables appear in the result as ``<instance>.x[1]`` etc.
+    (N.m, Hz, rad), m_payload constant (kg). ``parameters`` are modifiers of the plant
+    (e.g. ``{"x_start": [...]}``). The plant's variables appear in the result as
+    ``<instance>.x[1]`` etc.
     """
     if not (len(amplitudes) == len(frequencies) == len(phases) == len(offsets) == 4):
         raise ValueError("need four amplitudes, frequencies, phases and offsets (one per motor)")
@@ -72,7 +73,8 @@ def wrapper_source(
         if np.ndim(val) == 0:
             mods.append(f"{key} = {_fmt(val)}")  # type: ignore[arg-type]
         else:
-            mods.append(f"{key} = {{{', '.join(_fmt(v) for v in val)}}}")  # type: ignore[union-attr]
+            items = ", ".join(_fmt(v) for v in val)  # type: ignore[union-attr]
+            mods.append(f"{key} = {{{items}}}")
     modifier = f"({', '.join(mods)})" if mods else ""
     vec = lambda xs: "{" + ", ".join(_fmt(v) for v in xs) + "}"  # noqa: E731
     return f"""model {name} "Drives R4.SimplifiedPlant with sinusoidal torques of time"

@@ -5,9 +5,12 @@
 3. an independent scipy ``solve_ivp`` integration of the same equations, written here from
    R4_PAPER.md / PLANT_CONTRACT.md (not from either implementation).
 
-All three are driven by the same torques tau_i(t) = A_i sin(2 pi f_i t + phi_i) (a few N.m,
-plate starting at rest near home) for 0.2 s, and their plate positions must agree within 1e-6 m.
-Each pair has its own test, so a failure tells which implementation disagrees.
+All three are driven by the same torques, tau_i(t) = tau0_i + A_i sin(2 pi f_i t + phi_i), in two
+scenarios (small sinusoids for 0.2 s; large constant torques that run into the torque-speed
+envelope), and their plate positions must agree within 1e-6 m. Each pair has its own test, so a
+failure tells which implementation disagrees. Further tests: the Modelica outputs against the
+spec's formulas, the Modelica interface against the C FMU's, and (only where OpenModelica's omc
+is installed) the FMU exported by ``modelica/export_fmu.mos``.
 """
 
 from __future__ import annotations
