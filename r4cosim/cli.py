@@ -88,6 +88,9 @@ def _build_parser():
     rp.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     rp.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
+    for mod in _command_modules():
+        mod.register(sub)
+
     b = sub.add_parser("bench", help="speed of the 10 kHz loop, side by side in one process")
     b.add_argument("--t-end", type=_finite, default=2.0, metavar="S", help="simulated seconds per row (default 2)")
     b.add_argument("--json", action="store_true")
@@ -186,7 +189,7 @@ def main(argv=None):
         handler = {"fmu": _cmd_fmu, "run": _cmd_run, "bench": _cmd_bench,
                    "reproduce": _cmd_reproduce}.get(args.cmd)
         if handler is None:
-            handler = _extra_commands()[args.cmd]
+            handler = args.handler
         return handler(args)
     except _UsageError as e:
         print(f"r4: error: {e}", file=sys.stderr)
@@ -205,8 +208,21 @@ def main(argv=None):
         return 1
 
 
-def _extra_commands():
-    return {}
+#: modules that add subcommands: each has ``register(subparsers)``, which adds its parser(s)
+#: and sets ``handler`` (a function of the parsed args returning the exit code) as a default
+COMMAND_MODULES = ("r4cosim.stability", "r4cosim.sweep")
+
+
+def _command_modules():
+    import importlib
+    mods = []
+    for name in COMMAND_MODULES:
+        try:
+            mods.append(importlib.import_module(name))
+        except ModuleNotFoundError as e:
+            if e.name != name:      # the module exists but one of its imports is missing
+                raise
+    return mods
 
 
 if __name__ == "__main__":

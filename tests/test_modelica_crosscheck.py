@@ -275,12 +275,15 @@ def test_interface_matches_fmu(fmu_path):
             problems.append(f"{name}: missing in the FMU")
             continue
         if var.causality != spec["causality"]:
-            problems.append(f"{name}: causality {var.causality} in the FMU, {spec['causality']} in Modelica")
+            problems.append(
+                f"{name}: causality {var.causality} in the FMU, {spec['causality']} in Modelica"
+            )
         unit = var.unit or (var.declaredType.unit if var.declaredType is not None else None)
         if unit != spec["unit"]:
             problems.append(f"{name}: unit {unit!r} in the FMU, {spec['unit']!r} in Modelica")
-        if spec["start"] is not None and (var.start is None or abs(float(var.start) - spec["start"]) > 1e-15):
-            problems.append(f"{name}: default {var.start} in the FMU, {spec['start']} in Modelica")
+        start = spec["start"]
+        if start is not None and (var.start is None or abs(float(var.start) - start) > 1e-15):
+            problems.append(f"{name}: default {var.start} in the FMU, {start} in Modelica")
     assert not problems, "\n".join(problems)
     # array defaults (not reported by rumoca): x_start, seen as the initial plate position
     res = simulate_with_rumoca(wrapper_source([0.0] * 4, [1.0] * 4, [0.0] * 4), 1e-3, dt=1e-3)
@@ -368,15 +371,19 @@ def test_om_fmu_derivatives_match_reference(om_fmu):
             v = rng.uniform(-10.0, 10.0, 3)
             tau = rng.uniform(-120.0, 120.0, 4)
             m_payload = rng.uniform(0.0, 0.3)
-            val = {**{f"x[{k}]": x[k - 1] for k in (1, 2, 3)}, **{f"v[{k}]": v[k - 1] for k in (1, 2, 3)}}
+            val = {f"x[{k}]": x[k - 1] for k in (1, 2, 3)}
+            val |= {f"v[{k}]": v[k - 1] for k in (1, 2, 3)}
             xs[:] = [val[name] for name in states]
             fmu.setTime(0.0)
-            fmu.setReal([vr[f"tau[{i}]"] for i in range(1, 5)] + [vr["m_payload"]], list(tau) + [m_payload])
+            fmu.setReal([vr[f"tau[{i}]"] for i in range(1, 5)] + [vr["m_payload"]],
+                        list(tau) + [m_payload])
             fmu.setContinuousStates(p_x, nx)
             fmu.getDerivatives(p_dx, nx)
             ref = _plant(x, v, tau, m_payload)
-            ref_der = {**{f"x[{k}]": v[k - 1] for k in (1, 2, 3)}, **{f"v[{k}]": ref["a"][k - 1] for k in (1, 2, 3)}}
-            errs = [abs(dxs[j] - ref_der[name]) / (1 + abs(ref_der[name])) for j, name in enumerate(states)]
+            ref_der = {f"x[{k}]": v[k - 1] for k in (1, 2, 3)}  # der(x) = v, der(v) = a
+            ref_der |= {f"v[{k}]": ref["a"][k - 1] for k in (1, 2, 3)}
+            errs = [abs(dxs[j] - ref_der[name]) / (1 + abs(ref_der[name]))
+                    for j, name in enumerate(states)]
             for name, n in (("q", 4), ("w", 4), ("a", 3), ("tau_applied", 4)):
                 got = np.array(fmu.getReal([vr[f"{name}[{j}]"] for j in range(1, n + 1)]))
                 errs.extend(np.abs(got - ref[name]) / (1 + np.abs(ref[name])))

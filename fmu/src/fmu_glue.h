@@ -110,7 +110,7 @@ int model_step_outputs(ModelInstance *c, const double x[NX], const double aux_me
 int model_eval(ModelInstance *c);
 /* nominal values of the states */
 void model_nominals(const ModelInstance *c, double nominal[NX]);
-/* value reference of the internal step parameter (co-simulation) */
+/* the internal RK4 step in s (co-simulation); fixed after initialization */
 double model_internal_step(const ModelInstance *c);
 
 #endif /* FMU_GLUE_H */
