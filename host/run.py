@@ -339,6 +339,7 @@ def _run_on_plant(p, traj, ctrl, payload_kg, pvals, delay, gvals, progress, out,
 
     status, k = 0, 0
     wall = 0.0
+    tty = sys.stderr.isatty()
     interrupted = False
     try:
         if n > 0:
@@ -347,14 +348,15 @@ def _run_on_plant(p, traj, ctrl, payload_kg, pvals, delay, gvals, progress, out,
         last_print = t_start
         while status == 0 and k < n:
             status, k = chunk(k, min(k + CHUNK, n))
-            if progress and time.perf_counter() - last_print > 0.5:
+            if progress and time.perf_counter() - last_print > (0.5 if tty else 5.0):
                 last_print = time.perf_counter()
-                print(f"\r  {traj.name}: {k * h:7.2f} / {n * h:.2f} s simulated", end="", file=sys.stderr, flush=True)
+                print(f"{chr(13) if tty else ''}  {traj.name}: {k * h:7.2f} / {n * h:.2f} s simulated",
+                      end="" if tty else "\n", file=sys.stderr, flush=True)
         wall = time.perf_counter() - t_start
     except KeyboardInterrupt:
         interrupted = True
         wall = time.perf_counter() - t_start
-    if progress:
+    if progress and tty:
         print("\r" + " " * 60 + "\r", end="", file=sys.stderr, flush=True)
 
     # -- what stopped it

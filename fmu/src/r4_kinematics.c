@@ -19,9 +19,9 @@ int r4_leg_ik(const R4Geometry *g, int i, const double X[3], double *cq, double 
     if (!(S2 >= 0.0) || !(R2 > 0.0)) /* also catches NaN */
         return R4_KIN_UNREACHABLE;
     {
-        const double S = sqrt(S2);
-        *cq = (E * G + F * S) / R2;
-        *sq = (F * G - E * S) / R2;
+        const double S = sqrt(S2), inv = 1.0 / R2;
+        *cq = (E * G + F * S) * inv;
+        *sq = (F * G - E * S) * inv;
     }
     return R4_KIN_OK;
 }
@@ -31,7 +31,7 @@ int r4_kinematics(const R4Geometry *g, const double X[3], const double V[3], R4K
     int i;
     for (i = 0; i < R4_NLEGS; i++) {
         const double ux = UX[i], uy = UY[i];
-        double cq, sq, d[3], r[3], sv[3], dr_, qd, dd[3];
+        double cq, sq, d[3], r[3], sv[3], dr_, inv, qd, dd[3];
         if (r4_leg_ik(g, i, X, &cq, &sq) != R4_KIN_OK) {
             *bad_leg = i + 1;
             return R4_KIN_UNREACHABLE;
@@ -54,18 +54,19 @@ int r4_kinematics(const R4Geometry *g, const double X[3], const double V[3], R4K
             *bad_leg = i + 1;
             return R4_KIN_SINGULAR;
         }
+        inv = 1.0 / dr_;
         k->c[i] = cq;
         k->s[i] = sq;
-        k->Jm[i][0] = d[0] / dr_;
-        k->Jm[i][1] = d[1] / dr_;
-        k->Jm[i][2] = d[2] / dr_;
-        qd = (d[0] * V[0] + d[1] * V[1] + d[2] * V[2]) / dr_;
+        k->Jm[i][0] = d[0] * inv;
+        k->Jm[i][1] = d[1] * inv;
+        k->Jm[i][2] = d[2] * inv;
+        qd = (d[0] * V[0] + d[1] * V[1] + d[2] * V[2]) * inv;
         k->w[i] = qd;
         dd[0] = V[0] - r[0] * qd;
         dd[1] = V[1] - r[1] * qd;
         dd[2] = V[2] - r[2] * qd;
         k->jdv[i] = (dd[0] * dd[0] + dd[1] * dd[1] + dd[2] * dd[2]
-                     - (d[0] * sv[0] + d[1] * sv[1] + d[2] * sv[2]) * qd * qd) / dr_;
+                     - (d[0] * sv[0] + d[1] * sv[1] + d[2] * sv[2]) * qd * qd) * inv;
     }
     return R4_KIN_OK;
 }

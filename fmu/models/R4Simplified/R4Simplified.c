@@ -37,7 +37,7 @@ static int plate_acceleration(const ModelInstance *c, const double X[3], const d
     const R4Geometry g = {R(VR_rb), R(VR_rtp), R(VR_l_arm), R(VR_L_forearm)};
     const double Mtot = R(VR_M_plate) + 2.0 * R(VR_M_forearm) + R(VR_m_payload);
     const double Itot = R(VR_I_act) + R(VR_I_arm);
-    double M[3][3], b[3], c00, c01, c02, c11, c12, c22, det;
+    double M[3][3], b[3], c00, c01, c02, c11, c12, c22, det; /* det: its inverse */
     int leg = 0, i, j, st;
 
     st = r4_kinematics(&g, X, V, k, &leg);
@@ -101,10 +101,10 @@ static int plate_acceleration(const ModelInstance *c, const double X[3], const d
     c11 = M[0][0] * M[2][2] - M[0][2] * M[0][2];
     c12 = M[0][1] * M[0][2] - M[0][0] * M[1][2];
     c22 = M[0][0] * M[1][1] - M[0][1] * M[0][1];
-    det = M[0][0] * c00 + M[0][1] * c01 + M[0][2] * c02;
-    A[0] = (c00 * b[0] + c01 * b[1] + c02 * b[2]) / det;
-    A[1] = (c01 * b[0] + c11 * b[1] + c12 * b[2]) / det;
-    A[2] = (c02 * b[0] + c12 * b[1] + c22 * b[2]) / det;
+    det = 1.0 / (M[0][0] * c00 + M[0][1] * c01 + M[0][2] * c02);
+    A[0] = (c00 * b[0] + c01 * b[1] + c02 * b[2]) * det;
+    A[1] = (c01 * b[0] + c11 * b[1] + c12 * b[2]) * det;
+    A[2] = (c02 * b[0] + c12 * b[1] + c22 * b[2]) * det;
     if (!(isfinite(A[0]) && isfinite(A[1]) && isfinite(A[2]))) {
         fmu_log_error(c, "plate acceleration is not finite at x = (%.6g, %.6g, %.6g) m, v = (%.6g, %.6g, %.6g) m/s",
                       X[0], X[1], X[2], V[0], V[1], V[2]);
