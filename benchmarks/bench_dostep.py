@@ -3,9 +3,9 @@
     python benchmarks/bench_dostep.py [--fmu PATH] [--steps N]
 
 1. A small C driver (written to a temporary folder, compiled with cc -O2) dlopens the FMU's
-   shared library and times N steps of (a) fmi2DoStep alone and (b) a closed loop
-   set tau[1..4] + fmi2DoStep + get q[1..4], w[1..4] with a joint PD around a moving
-   reference, so the plate moves and the envelope code runs.
+   shared library and times N steps of (a) a closed loop set tau[1..4] + fmi2DoStep +
+   get q[1..4], w[1..4] with a joint PD around a moving reference (the plate moves, so no
+   step is trivial), and (b) the same loop without fmi2DoStep; doStep = (a) - (b).
 2. The same closed loop from Python through ctypes with preallocated arrays (fmpy's raw
    functions), for reference.
 Prints a table in microseconds per step. Not part of the test suite.
@@ -53,28 +53,35 @@ int main(int argc, char **argv)
     fmi2Component c = Instantiate("bench", fmi2CoSimulation, guid, "", &cb, fmi2False, fmi2False);
     if (!c) return 3;
     const double hstep = 1e-4;
-    double tau[4] = {0, 0, 0, 0}, q[4], w[4], q0[4], t0, t1, t2;
-    /* (a) doStep alone, plate at rest, zero torque */
-    SetupExperiment(c, fmi2False, 0, 0, fmi2False, 0); EnterInitializationMode(c); ExitInitializationMode(c);
-    t0 = now();
-    for (k = 0; k < n; k++)
-        if (DoStep(c, k * hstep, hstep, fmi2True) != fmi2OK) return 4;
-    t1 = now();
-    /* (b) closed loop: joint PD around q0 + 0.05 sin(2 pi 2 t) */
-    Reset(c);
+    double tau[4] = {0, 0, 0, 0}, q[4], w[4], q0[4], t0, t1, t2, t_loop0;
+    /* (a) closed loop: joint PD around q0_i + 0.05 sin(2 pi 2 t + i pi/2) (the plate circles):
+     * set tau(4), doStep, get q(4), w(4) */
     SetupExperiment(c, fmi2False, 0, 0, fmi2False, 0); EnterInitializationMode(c); ExitInitializationMode(c);
     GetReal(c, vq, 4, q0);
-    double t_loop0 = now();
+    GetReal(c, vw, 4, w);
+    for (i = 0; i < 4; i++) q[i] = q0[i];
+    t0 = now();
     for (k = 0; k < n; k++) {
-        double qr = 0.05 * sin(2 * M_PI * 2.0 * k * hstep);
-        if (k > 0) for (i = 0; i < 4; i++) tau[i] = 200.0 * (q0[i] + (i % 2 ? -qr : qr) - q[i]) - 2.0 * w[i];
+        for (i = 0; i < 4; i++)
+            tau[i] = 200.0 * (q0[i] + 0.05 * sin(2 * M_PI * 2.0 * k * hstep + i * M_PI / 2) - q[i]) - 2.0 * w[i];
         SetReal(c, vt, 4, tau);
         if (DoStep(c, k * hstep, hstep, fmi2True) != fmi2OK) return 5;
         GetReal(c, vq, 4, q);
         GetReal(c, vw, 4, w);
     }
+    t1 = now();
+    /* (b) the same loop without fmi2DoStep: the cost of the controller arithmetic, set and get */
+    t_loop0 = now();
+    for (k = 0; k < n; k++) {
+        for (i = 0; i < 4; i++)
+            tau[i] = 200.0 * (q0[i] + 0.05 * sin(2 * M_PI * 2.0 * k * hstep + i * M_PI / 2) - q[i]) - 2.0 * w[i];
+        SetReal(c, vt, 4, tau);
+        GetReal(c, vq, 4, q);
+        GetReal(c, vw, 4, w);
+    }
     t2 = now();
-    printf("%.6f %.6f %.6f\n", (t1 - t0) / n * 1e6, (t2 - t_loop0) / n * 1e6, q[0]);
+    printf("%.6f %.6f %.9f\n", (t1 - t0) / n * 1e6, (t2 - t_loop0) / n * 1e6, w[0]);
+    (void)Reset;
     FreeInstance(c);
     return 0;
 }
@@ -97,6 +104,8 @@ def c_driver(fmu, steps):
         args += [str(v[f"tau[{i}]"]) for i in range(1, 5)] + [str(v[f"q[{i}]"]) for i in range(1, 5)]
         args += [str(v[f"w[{i}]"]) for i in range(1, 5)]
         out = subprocess.run(args, capture_output=True, text=True, check=True).stdout.split()
+    if float(out[2]) == 0.0:
+        raise RuntimeError("the benchmark's plate did not move: the timing would be meaningless")
     return float(out[0]), float(out[1])
 
 
@@ -114,9 +123,8 @@ def python_ctypes(fmu, steps):
     h = 1e-4
     t0 = time.perf_counter()
     for k in range(steps):
-        qr = 0.05 * math.sin(2 * math.pi * 2.0 * k * h)
         for i in range(4):
-            tau[i] = 200.0 * (q0[i] + (-qr if i % 2 else qr) - q[i]) - 2.0 * w[i]
+            tau[i] = 200.0 * (q0[i] + 0.05 * math.sin(2 * math.pi * 2.0 * k * h + i * math.pi / 2) - q[i]) - 2.0 * w[i]
         set_real(comp, vt, 4, tau)
         do_step(comp, k * h, h, 1)
         get_real(comp, vq, 4, q)
@@ -132,12 +140,14 @@ def main(argv=None):
     if args.fmu is None:
         from r4cosim.fmu.build import ensure_fmu
         args.fmu = ensure_fmu()
-    alone, loop = c_driver(args.fmu, args.steps)
+    loop, no_step = c_driver(args.fmu, args.steps)
     py = python_ctypes(args.fmu, max(20_000, args.steps // 50))
     print(f"R4Simplified, one 0.1 ms step = one RK4 step (h_internal 1e-4 s); {args.steps} steps in C")
     print(f"{'case':58s} {'us/step':>8s}")
-    print(f"{'C driver: fmi2DoStep alone':58s} {alone:8.3f}")
-    print(f"{'C driver: set tau(4) + fmi2DoStep + get q(4), w(4)':58s} {loop:8.3f}")
+    alone = loop - no_step
+    print(f"{'C driver: set tau(4) + fmi2DoStep + get q(4), w(4), joint PD':58s} {loop:8.3f}")
+    print(f"{'C driver: the same loop without fmi2DoStep':58s} {no_step:8.3f}")
+    print(f"{'=> fmi2DoStep (difference)':58s} {alone:8.3f}")
     print(f"{'Python ctypes, preallocated arrays: same loop':58s} {py:8.3f}")
     print("target: fmi2DoStep < 1 us" + ("  -> met" if alone < 1.0 else "  -> NOT met"))
     return 0

@@ -14,7 +14,7 @@ hold), the FMU stepping from t_k to t_k+1. With ``delay`` = d > 0 the torque app
 import numpy as np
 from numba import njit
 
-from r4cosim.controllers.kinematics import fk_into
+from r4cosim.controllers.kinematics import fk_into, jacobian_into
 
 __all__ = ["step_chunk", "STATUS", "GUARD_NAMES"]
 
@@ -31,7 +31,14 @@ STATUS = {
     8: "emergency stop",
 }
 #: order of the guards array, and the index the loop reports as the tripped guard
-GUARD_NAMES = ("torque_limit_Nm", "workspace_radius_m", "z_min_m", "z_max_m", "tracking_error_m")
+GUARD_NAMES = ("torque_limit_Nm", "workspace_radius_m", "z_min_m", "z_max_m", "tracking_error_m",
+               "min_singular_value")
+#: after a guard trips the loop applies zero torque for this many steps (1 ms), recording them,
+#: then ends the run: the plate is no longer driven, and the data show how it coasted
+STOP_STEPS = 10
+#: the singularity guard is evaluated every this many steps (an SVD per step would cost more
+#: than the control law; 1 ms is far shorter than any approach to a singularity at 10 m/s)
+SIGMA_EVERY = 10
 
 
 @njit(cache=True)
@@ -46,14 +53,18 @@ def step_chunk(k0, k1, h, comp, set_real, get_real, do_step, get_int,
 
     y (and X_meas) must hold the outputs at t_k0 on entry; they hold those at t_k1 on return.
     ``u`` is tau (4) followed by m_payload when the FMU has it (len(vr_in) == 5).
-    ``trip`` receives (guard index, value) when a guard stops the run.
+    ``trip`` = (guard index, value, zero-torque steps left or -1, step of the trip): when a guard
+    trips, the loop records it there and runs STOP_STEPS steps with zero torque (also across
+    chunks) before it returns status 8 (emergency stop).
     """
     n_in = vr_in.size
     n_out = vr_out.size
     n_sig = sig.size
     nh = delay + 1
+    Jm = np.empty((4, 3))
     for k in range(k0, k1):
         t = k * h
+        stopping = trip[2] >= 0.0
         # -- measurement at t_k (outputs read at the end of the previous step)
         if i_x >= 0:
             for j in range(3):
@@ -64,36 +75,53 @@ def step_chunk(k0, k1, h, comp, set_real, get_real, do_step, get_int,
             rec_X[k, j] = X_meas[j]
         for j in range(4):
             rec_q[k, j] = y[j]
-        # -- guards on the measurement (0 or non-finite disables a guard)
-        rxy = np.sqrt(X_meas[0] ** 2 + X_meas[1] ** 2)
-        if guards[1] > 0.0 and rxy > guards[1]:
-            trip[0] = 1; trip[1] = rxy
-            return 8, k
-        if X_meas[2] < guards[2]:
-            trip[0] = 2; trip[1] = X_meas[2]
-            return 8, k
-        if X_meas[2] > guards[3]:
-            trip[0] = 3; trip[1] = X_meas[2]
-            return 8, k
-        if guards[4] > 0.0:
+        # -- guards on the measurement (a bound of 0 disables the guard; z bounds use +-inf)
+        g = -1
+        val = 0.0
+        if not stopping:
+            rxy = np.sqrt(X_meas[0] ** 2 + X_meas[1] ** 2)
             e = np.sqrt((ref[k, 0] - X_meas[0]) ** 2 + (ref[k, 1] - X_meas[1]) ** 2
                         + (ref[k, 2] - X_meas[2]) ** 2)
-            if e > guards[4]:
-                trip[0] = 4; trip[1] = e
-                return 8, k
+            if guards[1] > 0.0 and rxy > guards[1]:
+                g, val = 1, rxy
+            elif X_meas[2] < guards[2]:
+                g, val = 2, X_meas[2]
+            elif X_meas[2] > guards[3]:
+                g, val = 3, X_meas[2]
+            elif guards[4] > 0.0 and e > guards[4]:
+                g, val = 4, e
+            elif guards[5] > 0.0 and k % SIGMA_EVERY == 0:
+                jacobian_into(X_meas, y[0:4], geo, Jm)
+                smin = np.sqrt(max(np.linalg.eigvalsh(Jm.T @ Jm)[0], 0.0))
+                if not (smin >= guards[5]):
+                    g, val = 5, smin
         # -- control law
-        st = ctrl(k, t, y.ctypes, ref[k].ctypes, params.ctypes, state.ctypes, tau.ctypes, sig.ctypes)
-        if st != 0:
-            return 100 + st, k
+        if not stopping and g < 0:
+            st = ctrl(k, t, y.ctypes, ref[k].ctypes, params.ctypes, state.ctypes, tau.ctypes, sig.ctypes)
+            if st != 0:
+                return 100 + st, k
+            for j in range(4):
+                if not np.isfinite(tau[j]):
+                    return 1, k
+                if guards[0] > 0.0 and abs(tau[j]) > guards[0] and g < 0:
+                    g, val = 0, tau[j]
+            for j in range(n_sig):
+                rec_sig[k, j] = sig[j]
+        else:
+            for j in range(4):
+                tau[j] = 0.0
         for j in range(4):
-            if not np.isfinite(tau[j]):
-                return 1, k
-            rec_tau[k, j] = tau[j]
-            if guards[0] > 0.0 and abs(tau[j]) > guards[0]:
-                trip[0] = 0; trip[1] = tau[j]
-                return 8, k
-        for j in range(n_sig):
-            rec_sig[k, j] = sig[j]
+            rec_tau[k, j] = tau[j]       # what the controller commanded (also a tripping value)
+        if g >= 0:
+            trip[0] = g
+            trip[1] = val
+            trip[2] = STOP_STEPS
+            trip[3] = k
+            stopping = True
+        if stopping:
+            for j in range(4):
+                tau[j] = 0.0
+                tau_hist[:, j] = 0.0
         # -- torque to the plant: held (and optionally delayed) over [t_k, t_k+1]
         slot = k % nh
         for j in range(4):
@@ -109,21 +137,23 @@ def step_chunk(k0, k1, h, comp, set_real, get_real, do_step, get_int,
             u[4] = payload[k]
         rec_pl[k] = payload[k]
         if set_real(comp, vr_in.ctypes, n_in, u.ctypes) > 1:
-            return 2, k
+            return (8 if stopping else 2), k
         s = do_step(comp, t, h, 1)
-        if s == 2:
-            return 4, k
         if s > 1:
-            return 3, k
+            return (8 if stopping else (4 if s == 2 else 3)), k
         if get_real(comp, vr_out.ctypes, n_out, y.ctypes) > 1:
-            return 5, k
+            return (8 if stopping else 5), k
         if n_int > 0:
             get_int(comp, vr_int.ctypes, n_int, yi.ctypes)
             rec_clip[k] = yi[0]
         for j in range(n_out):
             if not np.isfinite(y[j]):
-                return 6, k + 1
+                return (8 if stopping else 6), k + 1
         for j in range(4):
             rec_ta[k, j] = y[i_ta + j] if i_ta >= 0 else u[j]
             rec_w[k, j] = y[i_w + j] if i_w >= 0 else np.nan
+        if stopping:
+            trip[2] -= 1.0
+            if trip[2] <= 0.0:
+                return 8, k + 1
     return 0, k1

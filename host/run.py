@@ -33,8 +33,8 @@ H_S = 1e-4
 PREPOSITION_MOVE_S = 0.5
 PREPOSITION_SETTLE_S = 0.5
 #: emergency-stop bounds (see GUARD_NAMES); 0 disables a guard.
-DEFAULT_GUARDS = {"torque_limit_Nm": 0.0, "workspace_radius_m": 0.45, "z_min_m": -0.9,
-                  "z_max_m": -0.25, "tracking_error_m": 0.1}
+DEFAULT_GUARDS = {"torque_limit_Nm": 127.0, "workspace_radius_m": 0.4, "z_min_m": -0.8,
+                  "z_max_m": -0.3, "tracking_error_m": 0.1, "min_singular_value": 1.0}
 CHUNK = 5000
 
 
@@ -320,8 +320,8 @@ def _run_on_plant(p, traj, ctrl, payload_kg, pvals, delay, gvals, progress, out,
     sig = np.zeros(max(n_sig, 1))
     tau_hist = np.zeros((delay + 1, 4))
     X_meas = X0.copy()
-    trip = np.zeros(2)
-    guards = np.array([gvals[g] for g in GUARD_NAMES if g in gvals], dtype=np.float64)
+    trip = np.array([-1.0, 0.0, -1.0, -1.0])
+    guards = np.array([gvals[g] for g in GUARD_NAMES], dtype=np.float64)
     fn_ctrl = ctrl.c_function(y, ref, tau, sig)
     set_real, get_real, do_step, get_int = p.entry_points()
     comp = p.component
@@ -372,8 +372,9 @@ def _run_on_plant(p, traj, ctrl, payload_kg, pvals, delay, gvals, progress, out,
                 why = f"interrupted (Ctrl-C) at t = {k * h:.4f} s"
     elif status == 8:
         gname = GUARD_NAMES[int(trip[0])]
-        why = (f"emergency stop at t = {k * h:.4f} s: guard {gname} tripped "
-               f"(value {trip[1]:.6g}, bound {gvals[gname]:.6g})")
+        t_trip = (trip[3] - n_pre) * h
+        why = (f"emergency stop at t = {t_trip:.4f} s: guard {gname} tripped (value {trip[1]:.6g}, "
+               f"bound {gvals[gname]:.6g}); zero torque for {(k - int(trip[3])) * h * 1e3:.1f} ms, run ended")
     elif status != 0:
         why = f"{STATUS[status]} at t = {k * h:.4f} s{p.last_message(': ')}"
     completed = status == 0 and not interrupted and k == n
@@ -385,6 +386,9 @@ def _run_on_plant(p, traj, ctrl, payload_kg, pvals, delay, gvals, progress, out,
         signals={name: rec["sig"][:k, j] for j, name in enumerate(ctrl.signal_names)},
         status=why, completed=completed, wall_time_s=wall,
         metadata={
+            "emergency_stop": None if status != 8 else {"guard": GUARD_NAMES[int(trip[0])], "value": float(trip[1]),
+                                                        "bound": gvals[GUARD_NAMES[int(trip[0])]],
+                                                        "t_s": float((trip[3] - n_pre) * h)},
             "plant": {**p.identity(), "argument": plant_arg, "parameters_set": pvals},
             "controller": ctrl.config(),
             "trajectory": traj.describe(),

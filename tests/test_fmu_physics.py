@@ -39,18 +39,18 @@ def _u(i):
     return np.array([math.cos(a), math.sin(a), 0.0])
 
 
-def ref_ik(x):
+def ref_ik(x, rb=RB, rtp=RTP, l_arm=L_ARM, l_fore=L_FORE):
     """Arm angles by root finding on |B_i - A_i(q)|^2 - L^2; elbow-out = the root whose elbow is
     farther from the axis (larger cos q). None if a leg cannot reach."""
     x = np.asarray(x, float)
     q = []
     for i in range(4):
         u = _u(i)
-        B = x + RTP * u
+        B = x + rtp * u
 
         def f(qq):
-            Aq = RB * u + L_ARM * (math.cos(qq) * u - math.sin(qq) * np.array([0, 0, 1.0]))
-            return float(np.sum((B - Aq) ** 2) - L_FORE ** 2)
+            Aq = rb * u + l_arm * (math.cos(qq) * u - math.sin(qq) * np.array([0, 0, 1.0]))
+            return float(np.sum((B - Aq) ** 2) - l_fore ** 2)
 
         grid = np.linspace(-math.pi, math.pi, 721)
         vals = [f(g) for g in grid]
@@ -165,6 +165,19 @@ def test_eq1_against_numpy_reference(fmu):
         der = _derivatives(m)
         assert_allclose(der[:3], v, atol=0)
         assert_allclose(der[3:], m.get(*A), atol=0)
+
+
+def test_tunable_geometry_takes_effect(fmu):
+    """A geometry change between steps is used at once (no stale kinematics): at rest with zero
+    torque the state stays put, so only the new geometry can change q."""
+    s = open_instance(fmu)
+    s.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=1e-4)
+    s.set(["rb", "l_arm"], [0.14, 0.21])
+    s.fmu.doStep(currentCommunicationPoint=1e-4, communicationStepSize=1e-4)
+    assert_allclose(s.get(*Q), ref_ik([0, 0, -0.55], rb=0.14, l_arm=0.21), atol=1e-11)
+    m = open_instance(fmu, kind="me")
+    m.set(["L_forearm"], [0.54])
+    assert_allclose(m.get(*Q), ref_ik([0, 0, -0.55], l_fore=0.54), atol=1e-11)
 
 
 # ---------------------------------------------------------------- energy

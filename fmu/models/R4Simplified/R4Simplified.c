@@ -8,6 +8,9 @@
  * Hypotheses: no joint friction, forearm inertia neglected, gravity neglected.
  * tau_applied is the commanded torque clipped by the torque-speed envelope at the present
  * motor speed w = Jm V (r4_motor.h), evaluated in every RK4 stage.
+ * The kinematics of the last output state are kept (ModelData.kin) and reused when a stage is
+ * evaluated at exactly that state (the first RK4 stage of the next step); a parameter change
+ * invalidates them.
  */
 #include <math.h>
 
@@ -40,7 +43,12 @@ static int plate_acceleration(const ModelInstance *c, const double X[3], const d
     double M[3][3], b[3], c00, c01, c02, c11, c12, c22, det; /* det: its inverse */
     int leg = 0, i, j, st;
 
-    st = r4_kinematics(&g, X, V, k, &leg);
+    if (c->s.d.kin_valid && X[0] == c->s.d.kin_x[0] && X[1] == c->s.d.kin_x[1] && X[2] == c->s.d.kin_x[2] &&
+        V[0] == c->s.d.kin_x[3] && V[1] == c->s.d.kin_x[4] && V[2] == c->s.d.kin_x[5]) {
+        *k = c->s.d.kin;
+        st = R4_KIN_OK;
+    } else
+        st = r4_kinematics(&g, X, V, k, &leg);
     if (st == R4_KIN_UNREACHABLE) {
         char legs[32] = "";
         int n = 0;
@@ -117,6 +125,12 @@ static void write_outputs(ModelInstance *c, const double X[3], const double V[3]
                           const double A[3], const double tau_app[4], unsigned clipped)
 {
     int i, n = 0;
+    c->s.d.kin = *k;
+    for (i = 0; i < 3; i++) {
+        c->s.d.kin_x[i] = X[i];
+        c->s.d.kin_x[3 + i] = V[i];
+    }
+    c->s.d.kin_valid = 1;
     for (i = 0; i < 4; i++) {
         R(VR_Q[i]) = r4_angle(k->c[i], k->s[i]);
         R(VR_W[i]) = k->w[i];
@@ -162,6 +176,7 @@ fmi2Status model_validate_parameters(ModelInstance *c)
         fmu_log_error(c, "parameters I_act + I_arm = 0: the total arm inertia must be > 0");
         return fmi2Error;
     }
+    c->s.d.kin_valid = 0; /* the geometry may have changed */
     R(VR_Mtot) = R(VR_M_plate) + 2.0 * R(VR_M_forearm);
     R(VR_Itot) = R(VR_I_act) + R(VR_I_arm);
     return fmi2OK;

@@ -7,6 +7,7 @@
 #define MODEL_NAME "R4Simplified"
 
 #include "R4Simplified_vars.h"
+#include "r4_kinematics.h"
 
 #define NX 6   /* continuous states: plate position x[1..3], velocity v[1..3] */
 #define NAUX 4 /* RK4-averaged per stage: torques applied after the envelope */
@@ -14,6 +15,11 @@
 typedef struct {
     double r[N_VR]; /* Real variables by value reference */
     int i[N_VR];    /* Integer variables by value reference */
+    /* kinematics at the last evaluated output state (the first RK4 stage of the next step
+     * reuses them); valid while kin_valid and the state equals kin_x exactly */
+    R4Kinematics kin;
+    double kin_x[NX];
+    int kin_valid;
 } ModelData;
 
 #endif /* R4SIMPLIFIED_CONFIG_H */
