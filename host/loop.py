@@ -16,7 +16,7 @@ from numba import njit
 
 from r4cosim.controllers.kinematics import fk_into, jacobian_into
 
-__all__ = ["step_chunk", "STATUS", "GUARD_NAMES"]
+__all__ = ["step_chunk", "STATUS", "GUARD_NAMES", "monotonic_clock"]
 
 #: loop status codes (the controller's own codes come back as 100 + code)
 STATUS = {
@@ -48,7 +48,8 @@ def step_chunk(k0, k1, h, comp, set_real, get_real, do_step, get_int,
                payload, delay, tau_hist,
                i_x, i_w, i_ta, geo, X_meas,
                guards, trip,
-               rec_X, rec_q, rec_tau, rec_ta, rec_w, rec_pl, rec_sig, rec_clip):
+               rec_X, rec_q, rec_tau, rec_ta, rec_w, rec_pl, rec_sig, rec_clip,
+               clock, pace, ts, lat):
     """Run steps k0 <= k < k1. Returns (status, k) where k is the first step not completed.
 
     y (and X_meas) must hold the outputs at t_k0 on entry; they hold those at t_k1 on return.
@@ -56,14 +57,23 @@ def step_chunk(k0, k1, h, comp, set_real, get_real, do_step, get_int,
     ``trip`` = (guard index, value, zero-torque steps left or -1, step of the trip): when a guard
     trips, the loop records it there and runs STOP_STEPS steps with zero torque (also across
     chunks) before it returns status 8 (emergency stop).
+    Paced mode (``pace[0]`` = wall-clock start in ns, < 0 for as-fast-as-possible): step k waits
+    until ``pace[0] + k h`` on CLOCK_MONOTONIC (``clock`` is libc's clock_gettime, ``ts`` its
+    timespec) and ``lat[k]`` receives its completion time minus that due time, in s.
     """
     n_in = vr_in.size
     n_out = vr_out.size
     n_sig = sig.size
     nh = delay + 1
     Jm = np.empty((4, 3))
+    paced = pace[0] >= 0.0
+    due = 0.0
     for k in range(k0, k1):
         t = k * h
+        if paced:
+            due = pace[0] + k * h * 1e9
+            while _now_ns(clock, ts) < due:     # spin: a sleep's wake-up jitter is ~0.1 ms
+                pass
         stopping = trip[2] >= 0.0
         # -- measurement at t_k (outputs read at the end of the previous step)
         if i_x >= 0:
@@ -152,8 +162,30 @@ def step_chunk(k0, k1, h, comp, set_real, get_real, do_step, get_int,
         for j in range(4):
             rec_ta[k, j] = y[i_ta + j] if i_ta >= 0 else u[j]
             rec_w[k, j] = y[i_w + j] if i_w >= 0 else np.nan
+        if paced:
+            lat[k] = (_now_ns(clock, ts) - due) * 1e-9
         if stopping:
             trip[2] -= 1.0
             if trip[2] <= 0.0:
                 return 8, k + 1
     return 0, k1
+
+
+CLOCK_MONOTONIC = 1
+
+
+@njit(cache=True)
+def _now_ns(clock, ts):
+    clock(CLOCK_MONOTONIC, ts.ctypes)
+    return ts[0] * 1e9 + ts[1]
+
+
+def monotonic_clock():
+    """libc's clock_gettime as a ctypes function the loop can call (for paced runs)."""
+    import ctypes
+    import ctypes.util
+    libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+    f = libc["clock_gettime"]
+    f.argtypes = [ctypes.c_int, ctypes.c_void_p]
+    f.restype = ctypes.c_int
+    return f

@@ -21,7 +21,7 @@ from r4cosim.controllers.base import STATUS_MESSAGES
 from r4cosim.controllers.kinematics import GEOMETRY_NOMINAL, WorkspaceError, forward_kinematics
 from r4cosim.host import trajectories as trj
 from r4cosim.host.errors import ConfigError, RunError
-from r4cosim.host.loop import STATUS, GUARD_NAMES, step_chunk
+from r4cosim.host.loop import STATUS, GUARD_NAMES, monotonic_clock, step_chunk
 from r4cosim.host.metrics import compute_metrics
 from r4cosim.host.plant import Plant, resolve_plant
 
@@ -35,7 +35,7 @@ PREPOSITION_SETTLE_S = 0.5
 #: emergency-stop bounds (see GUARD_NAMES); 0 disables a guard.
 DEFAULT_GUARDS = {"torque_limit_Nm": 127.0, "workspace_radius_m": 0.4, "z_min_m": -0.8,
                   "z_max_m": -0.3, "tracking_error_m": 0.1, "min_singular_value": 1.0}
-CHUNK = 5000
+CHUNK = 20000    # steps per call into the compiled loop: each call costs ~0.5 ms of argument typing
 
 
 @dataclass
@@ -86,6 +86,8 @@ class RunResult:
         s["plant"] = self.metadata.get("plant")
         s["x_source"] = self.metadata.get("x_source")
         s["delay_samples"] = self.metadata.get("delay_samples")
+        if "realtime_latency" in m:
+            s["realtime_latency"] = m["realtime_latency"]
         return s
 
     def save(self, out_dir, stem="run", csv=True):
@@ -168,7 +170,7 @@ def parse_param_values(params):
 
 def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.0, t_move=None,
         t_end=None, params=None, gains=None, delay=0, guards=None, progress=False,
-        payload_schedule_kg=None, out=None, save_csv=True, raise_on_failure=False):
+        payload_schedule_kg=None, out=None, save_csv=True, raise_on_failure=False, realtime=False):
     """Run one closed-loop experiment and return a :class:`RunResult`.
 
     Parameters
@@ -197,6 +199,10 @@ def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.
         Folder to save ``run.npz``, ``run.csv`` and ``run.json`` into (also after a failure).
     raise_on_failure : bool
         Raise RunError (with ``.result``) instead of returning an incomplete result.
+    realtime : bool
+        Pace the steps to the wall clock (step k starts at k h after the first), for
+        hardware-in-the-loop or digital-twin use; the metrics then hold per-step latency
+        statistics. Default: as fast as possible.
     """
     h = H_S
     # -- check everything that can be checked before loading anything
@@ -237,7 +243,7 @@ def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.
     p = Plant.open(path)
     try:
         return _run_on_plant(p, traj, ctrl, payload_kg, pvals, delay, gvals, progress, out, save_csv,
-                             raise_on_failure, plant)
+                             raise_on_failure, plant, realtime)
     finally:
         p.close()
 
@@ -263,8 +269,21 @@ def _check_writable(out):
         raise ConfigError(f"output folder '{out}' cannot be written ({e.strerror}): choose another --out") from None
 
 
+def latency_stats(lat, h):
+    """Median, 99th, 99.9th percentile, worst (us) and the steps over the budget h.
+
+    A step's latency is its completion time minus its due time on the wall clock."""
+    v = lat[np.isfinite(lat)]
+    if v.size == 0:
+        return {}
+    us = 1e6 * v
+    return {"steps": int(v.size), "median_us": float(np.median(us)), "p99_us": float(np.percentile(us, 99)),
+            "p999_us": float(np.percentile(us, 99.9)), "worst_us": float(us.max()),
+            "over_budget_steps": int(np.count_nonzero(v > h)), "budget_us": h * 1e6}
+
+
 def _run_on_plant(p, traj, ctrl, payload_kg, pvals, delay, gvals, progress, out, save_csv,
-                  raise_on_failure, plant_arg):
+                  raise_on_failure, plant_arg, realtime=False):
     h = H_S
     has_xstart = p.has("x_start")
     if has_xstart:
@@ -328,6 +347,11 @@ def _run_on_plant(p, traj, ctrl, payload_kg, pvals, delay, gvals, progress, out,
     params = ctrl.params if ctrl.params is not None else np.zeros(1)
     state = ctrl.state if ctrl.state is not None else np.zeros(1)
 
+    clock = monotonic_clock()
+    ts = np.zeros(2, dtype=np.int64)
+    pace = np.array([-1.0])
+    lat = np.full(n if realtime else 1, np.nan)
+
     def chunk(k0, k1):
         return step_chunk(k0, k1, h, comp, set_real, get_real, do_step, get_int,
                           vr_in, u, vr_out, y, vr_int, yi, n_int,
@@ -335,23 +359,32 @@ def _run_on_plant(p, traj, ctrl, payload_kg, pvals, delay, gvals, progress, out,
                           pl, delay, tau_hist,
                           idx.get("x", -1), idx.get("w", -1), idx.get("tau_applied", -1),
                           ctrl.geometry, X_meas, guards, trip,
-                          rec["X"], rec["q"], rec["tau"], rec["ta"], rec["w"], rec["pl"], rec["sig"], rec["clip"])
+                          rec["X"], rec["q"], rec["tau"], rec["ta"], rec["w"], rec["pl"], rec["sig"], rec["clip"],
+                          clock, pace, ts, lat)
 
     status, k = 0, 0
     wall = 0.0
     tty = sys.stderr.isatty()
+    latency = None
     interrupted = False
     try:
         if n > 0:
             status, k = chunk(0, 1)                  # compiles (or loads the cache) outside the timing
         t_start = time.perf_counter()
-        last_print = t_start
-        while status == 0 and k < n:
-            status, k = chunk(k, min(k + CHUNK, n))
-            if progress and time.perf_counter() - last_print > (0.5 if tty else 5.0):
-                last_print = time.perf_counter()
+        last_print = [t_start]
+
+        def show(k):
+            if progress and time.perf_counter() - last_print[0] > (0.5 if tty else 5.0):
+                last_print[0] = time.perf_counter()
                 print(f"{chr(13) if tty else ''}  {traj.name}: {k * h:7.2f} / {n * h:.2f} s simulated",
                       end="" if tty else "\n", file=sys.stderr, flush=True)
+        if realtime:
+            # the loop paces itself; between chunks (2 s) Python shows progress and sees Ctrl-C
+            pace[0] = time.monotonic_ns() - k * h * 1e9
+            latency = lat
+        while status == 0 and k < n:
+            status, k = chunk(k, min(k + CHUNK, n))
+            show(k)
         wall = time.perf_counter() - t_start
     except KeyboardInterrupt:
         interrupted = True
@@ -397,6 +430,7 @@ def _run_on_plant(p, traj, ctrl, payload_kg, pvals, delay, gvals, progress, out,
             "timing": ("torque computed from q(t_k) held over [t_k, t_k+1]" if delay == 0 else
                        f"torque computed from q(t_k) applied over [t_k+{delay}, t_k+{delay + 1}]"),
             "step_s": h,
+            "paced_realtime": bool(realtime),
             "preposition_s": n_pre * h,
             "x_source": "fmu output x" if "x" in idx else "forward kinematics of q (the FMU has no x output)",
             "guards": gvals,
@@ -405,6 +439,8 @@ def _run_on_plant(p, traj, ctrl, payload_kg, pvals, delay, gvals, progress, out,
     crest = (10.4, 10.6) if traj.name in ("spiral", "vertical") else None
     result.metrics = compute_metrics(t, result.Xd, result.X, result.tau_cmd, result.tau_applied, result.w,
                                      result.clipped, traj.window, crest)
+    if latency is not None:
+        result.metrics["realtime_latency"] = latency_stats(latency[:k], h)
     if hasattr(ctrl, "finalize_metrics"):
         result.metrics.update(ctrl.finalize_metrics(result))
     if out is not None:

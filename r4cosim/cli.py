@@ -77,6 +77,8 @@ def _build_parser():
     r.add_argument("--t-end", type=_finite, default=None, metavar="S", help="run length (s)")
     r.add_argument("--delay", type=int, default=0, metavar="N",
                    help="apply the torque N samples later (default 0: held over [t_k, t_k+1])")
+    r.add_argument("--realtime", action="store_true",
+                   help="pace the steps to the wall clock (hardware-in-the-loop); reports per-step latency")
     r.add_argument("--out", help="folder for run.npz, run.csv, run.json")
     r.add_argument("--json", action="store_true", help="print one JSON object (the summary) on stdout")
     r.add_argument("--quiet", action="store_true", help="no progress on stderr")
@@ -116,7 +118,7 @@ def _cmd_run(args):
     res = run(args.trajectory, controller=args.controller, plant=args.plant, payload_kg=args.payload,
               t_move=args.t_move, t_end=args.t_end, params=args.param, gains=_gains(args), delay=args.delay,
               payload_schedule_kg=args.payload_schedule, out=args.out,
-              progress=not (args.quiet or args.json))
+              progress=not (args.quiet or args.json), realtime=args.realtime)
     s = res.summary()
     from r4cosim.host.run import _jsonable
     if args.json:
@@ -149,6 +151,11 @@ def format_summary(s):
     ]
     if "crest_rmse_mm" in m:
         lines.insert(6, f"crest       RMSE {m['crest_rmse_mm']:.4f} mm over {m['crest_window_s']} s")
+    if "realtime_latency" in s:
+        L = s["realtime_latency"]
+        lines.append(f"paced       per-step latency median {L['median_us']:.1f} us, 99 % {L['p99_us']:.1f} us, "
+                     f"99.9 % {L['p999_us']:.1f} us, worst {L['worst_us']:.1f} us; "
+                     f"{L['over_budget_steps']} of {L['steps']} steps over the {L['budget_us']:.0f} us budget")
     for k in ("theta_hat_final", "theta_hat_settled"):
         if k in m:
             lines.append(f"{k:<11} {m[k]}")
