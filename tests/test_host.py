@@ -208,3 +208,23 @@ def test_fmu_q_matches_python_kinematics(plant_fmu):
 
 def test_registry_names():
     assert {"pid", "ff", "adaptive", "joint-pid"} <= set(CONTROLLERS)
+
+
+def test_fmu_arm_speeds_match_python_jacobian(plant_fmu):
+    """w = Jm v: the FMU's arm speeds against the Python inverse Jacobian at its plate state."""
+    from r4cosim.controllers.kinematics import jacobian
+    p = Plant.open(plant_fmu)
+    try:
+        p.set_parameters({"x_start[1]": 0.05, "x_start[2]": -0.1, "x_start[3]": -0.56})
+        p.initialize()
+        vr_tau = [p.vr[f"tau[{i}]"] for i in range(1, 5)]
+        names = [f"x[{i}]" for i in range(1, 4)] + [f"v[{i}]" for i in range(1, 4)] + [f"w[{i}]" for i in range(1, 5)]
+        for k in range(200):
+            p.slave.setReal(vr_tau, [3.0, -2.0, 1.0, 4.0])
+            p.slave.doStep(k * 1e-4, 1e-4)
+        y = np.array(p.get_reals(names))
+        X, V, w = y[0:3], y[3:6], y[6:10]
+        assert np.linalg.norm(V) > 0.05
+        assert_allclose(w, jacobian(X) @ V, rtol=1e-10, atol=1e-12)
+    finally:
+        p.close()
