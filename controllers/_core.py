@@ -7,7 +7,7 @@ from its previous estimate), Jm at that measured configuration and H = pinv(Jm) 
 import numpy as np
 from numba import njit
 
-from r4cosim.controllers.kinematics import fk_into, ik_into, inv3_into, jacobian_into, jdot_xdot_into
+from r4cosim.controllers.kinematics import fk_into, ik_into, jacobian_into, jdot_xdot_into, solve3_sym
 
 FK_ITER = 20
 FK_TOL = 1e-12
@@ -22,17 +22,22 @@ def measure(q, geo, X_est, Jm, H):
     if fk_into(q, geo, X_est, X_est, FK_ITER, FK_TOL) < 0:
         return 1
     jacobian_into(X_est, q, geo, Jm)
-    JtJ = np.zeros((3, 3))
+    a00 = a01 = a02 = a11 = a12 = a22 = 0.0
     for i in range(4):
-        for r in range(3):
-            for c in range(3):
-                JtJ[r, c] += Jm[i, r] * Jm[i, c]
-    M = np.empty((3, 3))
-    if abs(inv3_into(JtJ, M)) < 1e-12:
-        return 3
-    for r in range(3):
-        for c in range(4):
-            H[r, c] = M[r, 0] * Jm[c, 0] + M[r, 1] * Jm[c, 1] + M[r, 2] * Jm[c, 2]
+        a00 += Jm[i, 0] * Jm[i, 0]
+        a01 += Jm[i, 0] * Jm[i, 1]
+        a02 += Jm[i, 0] * Jm[i, 2]
+        a11 += Jm[i, 1] * Jm[i, 1]
+        a12 += Jm[i, 1] * Jm[i, 2]
+        a22 += Jm[i, 2] * Jm[i, 2]
+    # H = (Jm^T Jm)^-1 Jm^T, column by column: H[:, c] = (Jm^T Jm)^-1 Jm[c, :]^T
+    for c in range(4):
+        h0, h1, h2, det = solve3_sym(a00, a01, a02, a11, a12, a22, Jm[c, 0], Jm[c, 1], Jm[c, 2])
+        if abs(det) < 1e-12:
+            return 3
+        H[0, c] = h0
+        H[1, c] = h1
+        H[2, c] = h2
     return 0
 
 

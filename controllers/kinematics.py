@@ -24,7 +24,7 @@ __all__ = [
     "GEOMETRY_NOMINAL", "GEOMETRY_FIELDS", "geometry", "WorkspaceError",
     "inverse_kinematics", "forward_kinematics", "jacobian", "jacobian_dot_times",
     "pseudo_inverse", "min_singular_value", "cartesian_mass_matrix",
-    "ik_into", "inv3_into", "jacobian_into", "jdot_xdot_into", "fk_into", "check_pose", "internal_torque",
+    "ik_into", "inv3_into", "solve3_sym", "jacobian_into", "jdot_xdot_into", "fk_into", "check_pose", "internal_torque",
 ]
 
 #: Field order of a geometry vector: base radius, plate radius, arm length, forearm length (m).
@@ -72,29 +72,25 @@ def ik_into(X, geo, q_out):
     return 0
 
 
-@njit(cache=True, nogil=True)
-def _leg_vectors(X, q, geo, i, d, r):
-    """d = B_i - A_i and r = dA_i/dq_i for leg i (written into d, r)."""
+@njit(cache=True, nogil=True, inline="always")
+def _leg_vectors(X, q, geo, i):
+    """(d, r) of leg i as six scalars: d = B_i - A_i and r = dA_i/dq_i."""
     rb, rtp, l = geo[0], geo[1], geo[2]
     c, s = math.cos(q[i]), math.sin(q[i])
-    d[0] = X[0] + (rtp - rb - l * c) * _CA[i]
-    d[1] = X[1] + (rtp - rb - l * c) * _SA[i]
-    d[2] = X[2] + l * s
-    r[0] = -l * s * _CA[i]
-    r[1] = -l * s * _SA[i]
-    r[2] = -l * c
+    radial = rtp - rb - l * c
+    return (X[0] + radial * _CA[i], X[1] + radial * _SA[i], X[2] + l * s,
+            -l * s * _CA[i], -l * s * _SA[i], -l * c)
 
 
 @njit(cache=True, nogil=True)
 def jacobian_into(X, q, geo, Jm_out):
     """Inverse Jacobian Jm (4 x 3), row i = d_i^T / (d_i . r_i), at a consistent (X, q)."""
-    d = np.empty(3)
-    r = np.empty(3)
     for i in range(4):
-        _leg_vectors(X, q, geo, i, d, r)
-        dr = d[0] * r[0] + d[1] * r[1] + d[2] * r[2]
-        for k in range(3):
-            Jm_out[i, k] = d[k] / dr
+        d0, d1, d2, r0, r1, r2 = _leg_vectors(X, q, geo, i)
+        dr = d0 * r0 + d1 * r1 + d2 * r2
+        Jm_out[i, 0] = d0 / dr
+        Jm_out[i, 1] = d1 / dr
+        Jm_out[i, 2] = d2 / dr
 
 
 @njit(cache=True, nogil=True)
@@ -105,45 +101,37 @@ def jdot_xdot_into(X, q, V, geo, out):
     d_i' = Xdot - r_i qdot_i, s_i = d^2 A_i / dq_i^2 = l (-cos q_i u_i + sin q_i e_z).
     """
     l = geo[2]
-    d = np.empty(3)
-    r = np.empty(3)
     for i in range(4):
-        _leg_vectors(X, q, geo, i, d, r)
-        dr = d[0] * r[0] + d[1] * r[1] + d[2] * r[2]
-        qd = (d[0] * V[0] + d[1] * V[1] + d[2] * V[2]) / dr
-        e0 = V[0] - r[0] * qd
-        e1 = V[1] - r[1] * qd
-        e2 = V[2] - r[2] * qd
+        d0, d1, d2, r0, r1, r2 = _leg_vectors(X, q, geo, i)
+        dr = d0 * r0 + d1 * r1 + d2 * r2
+        qd = (d0 * V[0] + d1 * V[1] + d2 * V[2]) / dr
+        e0 = V[0] - r0 * qd
+        e1 = V[1] - r1 * qd
+        e2 = V[2] - r2 * qd
         c, s = math.cos(q[i]), math.sin(q[i])
-        ds = (d[0] * _CA[i] + d[1] * _SA[i]) * (-l * c) + d[2] * (l * s)
+        ds = (d0 * _CA[i] + d1 * _SA[i]) * (-l * c) + d2 * (l * s)
         out[i] = (e0 * e0 + e1 * e1 + e2 * e2 - ds * qd * qd) / dr
 
 
-@njit(cache=True, nogil=True)
-def inv3_into(A, Ainv):
-    """Inverse of a 3x3 matrix by its adjugate; returns the determinant (0: singular).
+@njit(cache=True, nogil=True, inline="always")
+def solve3_sym(a00, a01, a02, a11, a12, a22, b0, b1, b2):
+    """x = A^-1 b for a symmetric 3x3 A given by its upper triangle; returns (x0, x1, x2, det).
 
-    At 3x3 a LAPACK call through numpy costs more than the arithmetic (0.3-0.5 us against
-    20 ns), and the 10 kHz loop does this twice per period, so the hot path uses this kernel;
-    everything outside the loop uses numpy.linalg.
+    Scalars only: the 10 kHz loop calls this a few times per period, and an allocation or a
+    LAPACK call costs more than the arithmetic at this size.
     """
-    c00 = A[1, 1] * A[2, 2] - A[1, 2] * A[2, 1]
-    c01 = A[1, 2] * A[2, 0] - A[1, 0] * A[2, 2]
-    c02 = A[1, 0] * A[2, 1] - A[1, 1] * A[2, 0]
-    det = A[0, 0] * c00 + A[0, 1] * c01 + A[0, 2] * c02
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    det = a00 * c00 + a01 * c01 + a02 * c02
     if det == 0.0 or not math.isfinite(det):
-        return 0.0
+        return 0.0, 0.0, 0.0, 0.0
     r = 1.0 / det
-    Ainv[0, 0] = c00 * r
-    Ainv[1, 0] = c01 * r
-    Ainv[2, 0] = c02 * r
-    Ainv[0, 1] = (A[0, 2] * A[2, 1] - A[0, 1] * A[2, 2]) * r
-    Ainv[1, 1] = (A[0, 0] * A[2, 2] - A[0, 2] * A[2, 0]) * r
-    Ainv[2, 1] = (A[0, 1] * A[2, 0] - A[0, 0] * A[2, 1]) * r
-    Ainv[0, 2] = (A[0, 1] * A[1, 2] - A[0, 2] * A[1, 1]) * r
-    Ainv[1, 2] = (A[0, 2] * A[1, 0] - A[0, 0] * A[1, 2]) * r
-    Ainv[2, 2] = (A[0, 0] * A[1, 1] - A[0, 1] * A[1, 0]) * r
-    return det
+    return ((c00 * b0 + c01 * b1 + c02 * b2) * r, (c01 * b0 + c11 * b1 + c12 * b2) * r,
+            (c02 * b0 + c12 * b1 + c22 * b2) * r, det)
 
 
 @njit(cache=True, nogil=True)
@@ -157,52 +145,47 @@ def fk_into(q, geo, X_guess, X_out, max_iter, tol):
     Returns the number of iterations used, or -1 if it did not converge.
     """
     rb, rtp, l, L = geo[0], geo[1], geo[2], geo[3]
-    for k in range(3):
-        X_out[k] = X_guess[k]
-    JtJ = np.empty((3, 3))
-    Jinv = np.empty((3, 3))
-    Jtf = np.empty(3)
-    # the elbow-to-plate offsets do not depend on X: hoist the trigonometry out of the iterations
-    ox = np.empty(4)
-    oy = np.empty(4)
-    oz = np.empty(4)
-    for i in range(4):
-        radial = rtp - rb - l * math.cos(q[i])
-        ox[i] = radial * _CA[i]
-        oy[i] = radial * _SA[i]
-        oz[i] = l * math.sin(q[i])
+    # the elbow-to-plate offsets d_i - X do not depend on X: computed once, outside the iterations
+    r0 = rtp - rb - l * math.cos(q[0])
+    r1 = rtp - rb - l * math.cos(q[1])
+    r2 = rtp - rb - l * math.cos(q[2])
+    r3 = rtp - rb - l * math.cos(q[3])
+    ox = (r0 * _CA[0], r1 * _CA[1], r2 * _CA[2], r3 * _CA[3])
+    oy = (r0 * _SA[0], r1 * _SA[1], r2 * _SA[2], r3 * _SA[3])
+    oz = (l * math.sin(q[0]), l * math.sin(q[1]), l * math.sin(q[2]), l * math.sin(q[3]))
+    x0, x1, x2 = X_guess[0], X_guess[1], X_guess[2]
+    LL = L * L
     for it in range(max_iter):
-        JtJ[:, :] = 0.0
-        Jtf[:] = 0.0
+        a00 = a01 = a02 = a11 = a12 = a22 = 0.0
+        b0 = b1 = b2 = 0.0
         for i in range(4):
-            d0 = X_out[0] + ox[i]
-            d1 = X_out[1] + oy[i]
-            d2 = X_out[2] + oz[i]
-            f = d0 * d0 + d1 * d1 + d2 * d2 - L * L
-            g0, g1, g2 = 2.0 * d0, 2.0 * d1, 2.0 * d2
-            JtJ[0, 0] += g0 * g0
-            JtJ[0, 1] += g0 * g1
-            JtJ[0, 2] += g0 * g2
-            JtJ[1, 1] += g1 * g1
-            JtJ[1, 2] += g1 * g2
-            JtJ[2, 2] += g2 * g2
-            Jtf[0] += g0 * f
-            Jtf[1] += g1 * f
-            Jtf[2] += g2 * f
-        JtJ[1, 0] = JtJ[0, 1]
-        JtJ[2, 0] = JtJ[0, 2]
-        JtJ[2, 1] = JtJ[1, 2]
-        if inv3_into(JtJ, Jinv) == 0.0:
+            d0 = x0 + ox[i]
+            d1 = x1 + oy[i]
+            d2 = x2 + oz[i]
+            f = d0 * d0 + d1 * d1 + d2 * d2 - LL
+            # gradient 2 d: the factor 2 cancels in the normal equations except on f
+            a00 += d0 * d0
+            a01 += d0 * d1
+            a02 += d0 * d2
+            a11 += d1 * d1
+            a12 += d1 * d2
+            a22 += d2 * d2
+            b0 += 0.5 * d0 * f
+            b1 += 0.5 * d1 * f
+            b2 += 0.5 * d2 * f
+        s0, s1, s2, det = solve3_sym(a00, a01, a02, a11, a12, a22, b0, b1, b2)
+        if det == 0.0:
             return -1
-        step = 0.0
-        for r in range(3):
-            dx = Jinv[r, 0] * Jtf[0] + Jinv[r, 1] * Jtf[1] + Jinv[r, 2] * Jtf[2]
-            X_out[r] -= dx
-            step += dx * dx
-        step = math.sqrt(step)
+        x0 -= s0
+        x1 -= s1
+        x2 -= s2
+        step = math.sqrt(s0 * s0 + s1 * s1 + s2 * s2)
         if not (step == step):
             return -1
         if step < tol:
+            X_out[0] = x0
+            X_out[1] = x1
+            X_out[2] = x2
             return it + 1
     return -1
 
@@ -279,13 +262,11 @@ TRANSMISSION_BOUND = 0.1       # |cos| of the angle between forearm and elbow pa
 @njit(cache=True, nogil=True)
 def _transmission(X, q, geo):
     """Smallest |d . r| / (|d| |r|) over the legs: 0 where Jm blows up (forearm along arm path)."""
-    d = np.empty(3)
-    r = np.empty(3)
     worst = 1.0
     for i in range(4):
-        _leg_vectors(X, q, geo, i, d, r)
-        num = abs(d[0] * r[0] + d[1] * r[1] + d[2] * r[2])
-        den = math.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2) * math.sqrt(r[0] ** 2 + r[1] ** 2 + r[2] ** 2)
+        d0, d1, d2, r0, r1, r2 = _leg_vectors(X, q, geo, i)
+        num = abs(d0 * r0 + d1 * r1 + d2 * r2)
+        den = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) * math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
         worst = min(worst, num / den)
     return worst
 

@@ -65,10 +65,27 @@ def _read_description(path):
         raise PlantError(f"plant '{path}' is a corrupt FMU archive: member {bad} fails its checksum")
     if "modelDescription.xml" not in names:
         raise PlantError(f"plant '{path}' has no modelDescription.xml: not an FMU")
+    version = _fmi_version(path)
+    if version is not None and not (version == "2.0" or version.startswith("3.")):
+        # fmpy parses FMI 1.0 descriptions differently and fails with an unrelated message
+        raise PlantError(f"plant '{path}' is an FMI {version} FMU: the host steps FMI 2.0 co-simulation FMUs; "
+                         "export the model as FMI 2.0")
     try:
         return read_model_description(path, validate=False), names
     except Exception as e:  # fmpy raises plain Exceptions for bad XML
         raise PlantError(f"plant '{path}' has an unreadable modelDescription.xml: {e}") from None
+
+
+def _fmi_version(path):
+    """The fmiVersion attribute of modelDescription.xml, or None if it cannot be read."""
+    import re
+    try:
+        with zipfile.ZipFile(path) as z:
+            head = z.read("modelDescription.xml")[:4096].decode("utf-8", "replace")
+    except (zipfile.BadZipFile, OSError, KeyError):
+        return None
+    m = re.search(r"<fmiModelDescription\b[^>]*?\bfmiVersion\s*=\s*[\"']([^\"']*)[\"']", head, re.S)
+    return m.group(1) if m else None
 
 
 def check_contract(md, path="<fmu>"):

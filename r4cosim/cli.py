@@ -90,8 +90,13 @@ def _build_parser():
     rp.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     rp.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
-    for mod in _command_modules():
-        mod.register(sub)
+    for name, mod in _command_modules():
+        try:
+            if isinstance(mod, Exception):
+                raise mod
+            mod.register(sub)
+        except Exception as e:  # noqa: BLE001 - a broken subcommand module must not break `r4 run`
+            _register_unavailable(sub, name.rsplit(".", 1)[-1], e)
 
     b = sub.add_parser("bench", help="speed of the 10 kHz loop, side by side in one process")
     b.add_argument("--t-end", type=_finite, default=2.0, metavar="S", help="simulated seconds per row (default 2)")
@@ -189,6 +194,8 @@ def main(argv=None):
     from r4cosim.controllers.kinematics import WorkspaceError
     try:
         parser = _build_parser()
+        if argv and argv[0] in _UNAVAILABLE:
+            raise _UsageError(_UNAVAILABLE[argv[0]])
         args = parser.parse_args(argv)
         if args.cmd is None:
             parser.print_help()
@@ -221,15 +228,32 @@ COMMAND_MODULES = ("r4cosim.stability", "r4cosim.sweep")
 
 
 def _command_modules():
+    """(name, module) pairs; the module is the exception instead when it fails to import."""
     import importlib
     mods = []
     for name in COMMAND_MODULES:
         try:
-            mods.append(importlib.import_module(name))
+            mods.append((name, importlib.import_module(name)))
         except ModuleNotFoundError as e:
             if e.name != name:      # the module exists but one of its imports is missing
-                raise
+                mods.append((name, e))
+        except Exception as e:  # noqa: BLE001 - reported when its command is used
+            mods.append((name, e))
     return mods
+
+
+def _register_unavailable(sub, cmd, err):
+    """A subcommand whose module is broken: the other commands work, this one says why."""
+    why = str(err).strip().splitlines()[0] if str(err).strip() else ""
+    msg = f"'r4 {cmd}' is unavailable: {type(err).__name__}: {why}"
+
+    _UNAVAILABLE[cmd] = msg
+    if cmd not in sub.choices:
+        sub.add_parser(cmd, help=f"(unavailable: {type(err).__name__})")
+
+
+#: subcommands whose module failed to load -> the one-line message ``r4 CMD ...`` reports
+_UNAVAILABLE = {}
 
 
 if __name__ == "__main__":

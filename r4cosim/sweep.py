@@ -752,3 +752,417 @@ def sweep(trajectory="pick_and_place", controller="ff", vary=None, random=None, 
         writer.rewrite({k: v for k, v in result.items() if k not in ("runs",) and k not in meta})
     return result
 
+
+
+# ---------------------------------------------------------------------------------- figures
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _save(fig, path):
+    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    _plt().close(fig)
+    return path
+
+
+def _ok(runs):
+    return [r for r in runs if r.get("completed") and (r.get("metrics") or {}).get("rmse_mm") is not None]
+
+
+def _fmt_value(v):
+    return f"{v:.6g}"
+
+
+def plot_rmse(result, path, x=None, group=None, title=None):
+    """RMSE against one swept name, one curve per value of the others.
+
+    Parameters
+    ----------
+    result : dict
+        What :func:`sweep` returned (or a dict with ``runs`` and ``names``).
+    path : str
+        PNG file to write.
+    x : str, optional
+        Name on the x axis (default: the first name).
+    group : list of str, optional
+        Names whose values make the curves (default: every other name).
+    title : str, optional
+
+    Returns
+    -------
+    str
+        ``path``. Failed runs are left out (their count is in the legend's title).
+    """
+    plt = _plt()
+    names = list(result.get("names") or [])
+    x = x or names[0]
+    group = [n for n in names if n != x] if group is None else list(group)
+    runs = result["runs"]
+    ok = _ok(runs)
+    curves = {}
+    for r in ok:
+        key = tuple(r["params"].get(n) for n in group)
+        curves.setdefault(key, []).append((r["params"][x], r["metrics"]["rmse_mm"]))
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for key in sorted(curves, key=lambda k: tuple(float("nan") if v is None else v for v in k))[:20]:
+        pts = sorted(curves[key])
+        xs, ys = [p[0] for p in pts], [p[1] for p in pts]
+        label = ", ".join(f"{n} = {_fmt_value(v)}" for n, v in zip(group, key)) or "RMSE"
+        line, = ax.plot(xs, ys, "o-", label=label)
+        j = int(np.argmin(ys))
+        ax.plot([xs[j]], [ys[j]], "*", ms=14, color=line.get_color())
+    ax.set_xlabel(x)
+    ax.set_ylabel("RMSE (mm)")
+    n_failed = len(runs) - len(ok)
+    if curves:
+        ax.legend(fontsize=8, title=f"{n_failed} failed run(s) not shown" if n_failed else None,
+                  title_fontsize=8)
+    ax.grid(True, alpha=0.3)
+    ax.set_title(title or f"{result.get('controller', '')} on {result.get('trajectory', '')}: RMSE against {x}")
+    return _save(fig, path)
+
+
+def plot_rmse_histogram(result, path, title=None, bins=None):
+    """Histogram of the RMSE of the completed runs (Monte Carlo).
+
+    Parameters
+    ----------
+    result : dict
+        What :func:`sweep` returned.
+    path : str
+        PNG file to write.
+    title : str, optional
+    bins : int, optional
+
+    Returns
+    -------
+    str
+        ``path``.
+    """
+    plt = _plt()
+    vals = np.array([r["metrics"]["rmse_mm"] for r in _ok(result["runs"])], dtype=float)
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    if vals.size:
+        ax.hist(vals, bins=bins or max(5, min(40, int(np.sqrt(vals.size)) * 2)), color="tab:blue", alpha=0.8)
+        for q, ls in ((50, "-"), (95, "--")):
+            v = float(np.percentile(vals, q))
+            ax.axvline(v, color="k", ls=ls, lw=1, label=f"{q}th percentile {v:.3f} mm")
+        ax.legend(fontsize=8)
+    n_failed = len(result["runs"]) - vals.size
+    ax.set_xlabel("RMSE (mm)")
+    ax.set_ylabel("runs")
+    ax.set_title(title or f"{result.get('controller', '')} on {result.get('trajectory', '')}: RMSE of "
+                          f"{vals.size} runs" + (f" ({n_failed} failed)" if n_failed else ""))
+    ax.grid(True, alpha=0.3)
+    return _save(fig, path)
+
+
+def standard_figures(result, out):
+    """The figures of a sweep: RMSE against each grid name (curves for the others), and a
+    histogram of RMSE when there are random draws. Returns the list of PNG paths."""
+    figs = []
+    rnd = set((result.get("random") or {}).keys())
+    grid_names = [n for n in result.get("names", []) if n not in rnd]
+    if grid_names and not rnd:
+        figs.append(plot_rmse(result, os.path.join(out, f"rmse_vs_{_safe(grid_names[0])}.png"), x=grid_names[0]))
+    if rnd or len(result["runs"]) >= 20 and not grid_names:
+        figs.append(plot_rmse_histogram(result, os.path.join(out, "rmse_histogram.png")))
+    if rnd and grid_names:
+        # one value per grid point would hide the spread: plot the mean over the draws
+        figs.append(plot_rmse(_mean_over_draws(result, grid_names),
+                              os.path.join(out, f"rmse_vs_{_safe(grid_names[0])}.png"), x=grid_names[0],
+                              title=f"mean RMSE over {result.get('samples')} draws against {grid_names[0]}"))
+    return figs
+
+
+def _safe(name):
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
+
+
+def _mean_over_draws(result, grid_names):
+    acc = {}
+    for r in _ok(result["runs"]):
+        key = tuple(r["params"][n] for n in grid_names)
+        acc.setdefault(key, []).append(r["metrics"]["rmse_mm"])
+    runs = [{"params": dict(zip(grid_names, k)), "metrics": {"rmse_mm": float(np.mean(v))}, "completed": True}
+            for k, v in acc.items()]
+    return {**result, "names": grid_names, "runs": runs}
+
+
+# ---------------------------------------------------------------------------------- paper figures
+#: the two cases of Figs. 21-22: (label, payload kg, move time s)
+KFFC_CASES = (("no load, t_move 0.08 s", 0.0, 0.08), ("200 g, t_move 0.1 s", 0.2, 0.1))
+
+
+def _plant_mtot(plant_path, params=None):
+    from r4cosim.host.run import parse_param_values
+    pars = _plant_parameters(plant_path)
+    start = {k: v.start for k, v in pars.items()}
+    start.update(parse_param_values(params))
+    try:
+        return float(start["M_plate"]) + 2.0 * float(start["M_forearm"])
+    except (KeyError, TypeError, ValueError):
+        return None
+
+
+def kffc_curve(out="r4_sweep_kffc", plant="simplified", start=0.425, stop=1.025, n=7, params=None,
+               workers=None, scheduler=None, client=None, progress=True):
+    """RMSE against Kffc of the dual-space feedforward on pick-and-place, without load and with 200 g.
+
+    The curve behind Figs. 21-22: Kffc over ``start..stop`` (``n`` points), payload 0 with
+    t_move 0.08 s and payload 0.2 kg with t_move 0.1 s, in one sweep, drawn in one plot
+    (``kffc_curve.png``) with the plant's Mtot (and Mtot + 0.2) marked.
+
+    Parameters
+    ----------
+    out : str
+        Output folder (runs and figure).
+    plant, params : optional
+        Plant and its parameters (see :func:`sweep`).
+    start, stop, n : float, float, int
+        The Kffc grid.
+    workers, scheduler, client, progress :
+        As for :func:`sweep`.
+
+    Returns
+    -------
+    dict
+        The sweep's result plus ``cases``: ``{label: {"payload_kg", "t_move_s", "kffc_min",
+        "rmse_min_mm", "Mtot_kg"}}`` and ``figure``.
+    """
+    kvals = parse_vary(f"Kffc={start}:{stop}:{n}")[1]
+    pts = [{"Kffc": k, "payload": pl, "t_move": tm} for _, pl, tm in KFFC_CASES for k in kvals]
+    res = sweep("pick_and_place", "ff", points=pts, plant=plant, params=params, workers=workers,
+                scheduler=scheduler, client=client, out=out, progress=progress, figures=False)
+    mtot = _plant_mtot(res["plant"], params)
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    cases = {}
+    for label, pl, tm in KFFC_CASES:
+        rs = sorted((r["params"]["Kffc"], r["metrics"]["rmse_mm"]) for r in _ok(res["runs"])
+                    if r["params"]["payload"] == pl and r["params"]["t_move"] == tm)
+        if not rs:
+            cases[label] = {"payload_kg": pl, "t_move_s": tm, "kffc_min": None, "rmse_min_mm": None,
+                            "Mtot_kg": None if mtot is None else mtot + pl}
+            continue
+        xs, ys = [p[0] for p in rs], [p[1] for p in rs]
+        j = int(np.argmin(ys))
+        line, = ax.plot(xs, ys, "o-", label=f"{label}: minimum at Kffc = {xs[j]:.3f}")
+        ax.plot([xs[j]], [ys[j]], "*", ms=14, color=line.get_color())
+        if mtot is not None:
+            ax.axvline(mtot + pl, color=line.get_color(), ls=":", lw=1)
+        cases[label] = {"payload_kg": pl, "t_move_s": tm, "kffc_min": xs[j], "rmse_min_mm": ys[j],
+                        "Mtot_kg": None if mtot is None else _tidy(mtot + pl)}
+    ax.set_xlabel("Kffc (kg)")
+    ax.set_ylabel("RMSE (mm)")
+    ax.set_title("FF on pick-and-place: RMSE against Kffc (dotted: the plant's Mtot)")
+    ax.legend(fontsize=8)
+    ax.grid(True, alpha=0.3)
+    res["figure"] = _save(fig, os.path.join(out, "kffc_curve.png"))
+    res["figures"] = [res["figure"]]
+    res["cases"] = cases
+    return res
+
+
+def move_time_curve(out="r4_sweep_move_time", plant="simplified", start=0.08, stop=0.15, n=8, payload=0.0,
+                    kffc=0.625, params=None, workers=None, scheduler=None, client=None, progress=True):
+    """RMSE against the pick-and-place move time for FF (Kffc 0.625) and the adaptive controller.
+
+    Parameters
+    ----------
+    out : str
+        Output folder: ``ff/`` and ``adaptive/`` hold the runs, ``move_time_curve.png`` the plot.
+    start, stop, n : float, float, int
+        The t_move grid (s).
+    payload : float
+        Payload for every run (kg).
+    kffc : float
+        Kffc of the FF controller.
+    plant, params, workers, scheduler, client, progress :
+        As for :func:`sweep`; both sweeps share one cluster.
+
+    Returns
+    -------
+    dict
+        ``{"ff": sweep result, "adaptive": sweep result, "figure": path}``.
+    """
+    tm = parse_vary(f"t_move={start}:{stop}:{n}")[1]
+    res = {}
+    with _client(workers, scheduler, client) as (c, _owned):
+        for name, gains in (("ff", {"Kffc": kffc}), ("adaptive", {})):
+            res[name] = sweep("pick_and_place", name, vary={"t_move": tm}, plant=plant, params=params,
+                              payload=payload, gains=gains, client=c, out=os.path.join(out, name),
+                              progress=progress, figures=False)
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for name, label in (("ff", f"FF, Kffc = {kffc}"), ("adaptive", "adaptive")):
+        rs = sorted((r["params"]["t_move"], r["metrics"]["rmse_mm"]) for r in _ok(res[name]["runs"]))
+        ax.plot([p[0] for p in rs], [p[1] for p in rs], "o-", label=label)
+    ax.set_xlabel("move time t_move (s)")
+    ax.set_ylabel("RMSE (mm)")
+    ax.set_title(f"pick-and-place, payload {payload} kg: RMSE against move time")
+    ax.legend(fontsize=8)
+    ax.grid(True, alpha=0.3)
+    res["figure"] = _save(fig, os.path.join(out, "move_time_curve.png"))
+    res["figures"] = [res["figure"]]
+    return res
+
+
+#: default distributions of :func:`monte_carlo`: arm length 0.1 % off nominal, any payload to 200 g
+MC_DEFAULT = {"l_arm": ("normal", 0.2, 0.0002), "payload": ("uniform", 0.0, 0.2)}
+
+
+def monte_carlo(out="r4_sweep_monte_carlo", controller="adaptive", random=None, samples=50, seed=0,
+                trajectory="pick_and_place", plant="simplified", t_move=0.1, gains=None, params=None,
+                workers=None, scheduler=None, client=None, progress=True):
+    """Monte Carlo of geometric errors and payloads, with a histogram of RMSE.
+
+    Parameters
+    ----------
+    out : str
+        Output folder (runs and ``rmse_histogram.png``).
+    controller : str
+        Controller (default ``adaptive``).
+    random : dict or list of str, optional
+        Distributions (default :data:`MC_DEFAULT`: ``l_arm=normal(0.2,0.0002)``,
+        ``payload=uniform(0,0.2)``).
+    samples, seed : int
+        Number of draws and their seed.
+    trajectory, plant, t_move, gains, params, workers, scheduler, client, progress :
+        As for :func:`sweep`.
+
+    Returns
+    -------
+    dict
+        The sweep's result plus ``rmse_mm_stats`` (mean, std, median, p95, max over the
+        completed runs) and ``figure``.
+    """
+    res = sweep(trajectory, controller, random=MC_DEFAULT if random is None else random, samples=samples,
+                seed=seed, plant=plant, t_move=t_move, gains=gains, params=params, workers=workers,
+                scheduler=scheduler, client=client, out=out, progress=progress, figures=False)
+    res["figure"] = plot_rmse_histogram(res, os.path.join(out, "rmse_histogram.png"),
+                                        title=f"{controller}: RMSE over {samples} draws of "
+                                              + ", ".join(res["names"]))
+    res["figures"] = [res["figure"]]
+    v = np.array([r["metrics"]["rmse_mm"] for r in _ok(res["runs"])], dtype=float)
+    res["rmse_mm_stats"] = None if not v.size else {
+        "mean": float(v.mean()), "std": float(v.std()), "median": float(np.median(v)),
+        "p95": float(np.percentile(v, 95)), "max": float(v.max()), "n": int(v.size)}
+    return res
+
+
+# ---------------------------------------------------------------------------------- command line
+FIGURES = ("kffc", "move-time", "monte-carlo")
+
+
+def register(subparsers):
+    """Add ``r4 sweep`` to the ``r4`` command's subparsers."""
+    s = subparsers.add_parser(
+        "sweep", help="many runs on Dask: grids (--vary), Monte Carlo (--random), standard figures",
+        description="Sweep gains, plant parameters, payload or move time; every point is one full run, "
+                    "executed on a local Dask cluster (one worker per core) or an existing one.")
+    s.add_argument("trajectory", nargs="?", help="spiral, pick_and_place, vertical, or a CSV file (t,x,y,z)")
+    s.add_argument("--controller", help="controller name (ff, adaptive, pid, ...)")
+    s.add_argument("--vary", action="append", default=[], metavar="NAME=START:STOP:N",
+                   help="grid of a gain, plant parameter, payload or t_move (repeatable: cross product)")
+    s.add_argument("--random", action="append", default=[], metavar="NAME=DIST",
+                   help="normal(MU,SIGMA) or uniform(LO,HI) draws (repeatable), --samples of them")
+    s.add_argument("--samples", type=int, default=None, metavar="N", help="Monte Carlo draws (default 20)")
+    s.add_argument("--seed", type=int, default=0, help="seed of the draws (default 0)")
+    s.add_argument("--plant", default="simplified",
+                   help="simplified (default), highfidelity, or the path of an FMU meeting the plant contract")
+    s.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="plant parameter for every run (repeatable)")
+    s.add_argument("--gain", action="append", default=[], metavar="NAME=VALUE",
+                   help="controller gain for every run (repeatable)")
+    s.add_argument("--config", metavar="FILE", help="JSON or TOML file of gains")
+    s.add_argument("--payload", type=float, default=0.0, metavar="KG", help="payload for every run (kg)")
+    s.add_argument("--t-move", type=float, default=None, metavar="S", help="pick_and_place move time (s)")
+    s.add_argument("--t-end", type=float, default=None, metavar="S", help="run length (s)")
+    s.add_argument("--delay", type=int, default=0, metavar="N", help="extra samples of torque delay")
+    s.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="worker processes of the local cluster (default: one per core)")
+    s.add_argument("--scheduler", metavar="ADDRESS", help="existing Dask scheduler, e.g. tcp://host:8786")
+    s.add_argument("--out", default=None, metavar="DIR", help=f"output folder (default {DEFAULT_OUT})")
+    s.add_argument("--figure", choices=FIGURES,
+                   help="a standard study instead of TRAJECTORY: kffc (Figs. 21-22), move-time, monte-carlo")
+    s.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    s.add_argument("--json", action="store_true", help="print one JSON object on stdout (no progress)")
+    s.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    s.set_defaults(handler=_cmd_sweep)
+    return s
+
+
+def _cmd_sweep(args):
+    from r4cosim.host.config import load_gains
+    from r4cosim.host.run import _jsonable
+    progress = not (args.json or args.quiet)
+    out = args.out or DEFAULT_OUT
+    for opt in ("payload", "t_move", "t_end"):
+        v = getattr(args, opt)
+        if v is not None and not math.isfinite(v):
+            raise ConfigError(f"--{opt.replace('_', '-')} must be a finite number, got {v}")
+    common = dict(plant=args.plant, workers=args.workers, scheduler=args.scheduler, progress=progress)
+    if args.figure:
+        if args.vary:
+            raise ConfigError(f"--figure {args.figure} sets its own grid: leave out --vary")
+        if args.figure == "kffc":
+            res = kffc_curve(out=out, params=args.param, **common)
+        elif args.figure == "move-time":
+            res = move_time_curve(out=out, params=args.param, payload=args.payload, **common)
+        else:
+            res = monte_carlo(out=out, controller=args.controller or "adaptive", random=args.random or None,
+                              samples=args.samples or 50, seed=args.seed,
+                              trajectory=args.trajectory or "pick_and_place",
+                              t_move=args.t_move if args.t_move is not None else 0.1,
+                              gains=load_gains(args.config, args.gain), params=args.param, **common)
+    else:
+        if not args.trajectory:
+            raise ConfigError("r4 sweep needs a TRAJECTORY (spiral, pick_and_place, vertical or a CSV file)")
+        if not args.controller:
+            raise ConfigError("r4 sweep needs --controller NAME")
+        res = sweep(args.trajectory, args.controller, vary=args.vary, random=args.random, samples=args.samples,
+                    seed=args.seed, plant=args.plant, payload=args.payload, t_move=args.t_move, t_end=args.t_end,
+                    params=args.param, gains=load_gains(args.config, args.gain), delay=args.delay,
+                    workers=args.workers, scheduler=args.scheduler, out=out, progress=progress,
+                    figures=not args.no_figures)
+    if args.json:
+        print(json.dumps(_jsonable(res)))
+    else:
+        print(format_result(res))
+    return 0
+
+
+def format_result(res):
+    """A few lines for the terminal: counts, best run, files."""
+    if "ff" in res and "adaptive" in res:
+        return "\n".join([format_result(res["ff"]), format_result(res["adaptive"]), f"figure {res['figure']}"])
+    lines = [f"{res['n_runs']} runs of {res['controller']} on {res['trajectory']} ({len(res['runs'])} finished, "
+             f"{res['n_failed']} failed) in {res['elapsed_s']:.1f} s on {res['workers']} worker(s)"
+             + (f", {res['runs_per_s']:.1f} runs/s" if res.get("runs_per_s") else "")]
+    if res.get("best"):
+        b = res["best"]
+        lines.append(f"best        RMSE {b['rmse_mm']:.4f} mm at "
+                     + ", ".join(f"{k} = {_fmt_value(v)}" for k, v in b["params"].items()))
+    for label, c in (res.get("cases") or {}).items():
+        lines.append(f"{label:<24} minimum at Kffc = {c['kffc_min']} (plant Mtot {c['Mtot_kg']} kg), "
+                     f"RMSE {c['rmse_min_mm']}")
+    if res.get("rmse_mm_stats"):
+        st = res["rmse_mm_stats"]
+        lines.append(f"RMSE        mean {st['mean']:.4f} mm, median {st['median']:.4f}, p95 {st['p95']:.4f}, "
+                     f"max {st['max']:.4f}")
+    errs = [r for r in res["runs"] if not r["completed"]]
+    for r in errs[:5]:
+        lines.append(f"failed      #{r['index']} {r['params']}: {r['error']}")
+    if len(errs) > 5:
+        lines.append(f"            ... and {len(errs) - 5} more (see runs.csv)")
+    if res.get("files"):
+        lines.append(f"results     {res['files'].get('csv')}, {res['files'].get('json')}, {res['files'].get('jsonl')}")
+    for f in res.get("figures") or []:
+        lines.append(f"figure      {f}")
+    return "\n".join(lines)
