@@ -90,13 +90,8 @@ def _build_parser():
     rp.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     rp.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
-    for name, mod in _command_modules():
-        try:
-            if isinstance(mod, Exception):
-                raise mod
-            mod.register(sub)
-        except Exception as e:  # noqa: BLE001 - a broken subcommand module must not break `r4 run`
-            _register_unavailable(sub, name.rsplit(".", 1)[-1], e)
+    for name in COMMAND_MODULES:
+        _register_module(sub, name)
 
     b = sub.add_parser("bench", help="speed of the 10 kHz loop, side by side in one process")
     b.add_argument("--t-end", type=_finite, default=2.0, metavar="S", help="simulated seconds per row (default 2)")

@@ -870,8 +870,11 @@ def axis_margins(LF, h=H_S, labels=None):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             Lc = control.feedback(LF, np.diag(mask)) if m > 1 else LF
-            Li = control.ss2tf(Lc[i, i]).minreal(tol=1e-7)
-            gm, pm, sm, wpc, wgc, wms = control.stability_margins(Li, returnall=True)
+            Li = Lc[i, i]
+            # frequency-response method: the polynomial one is ill-conditioned with the triple
+            # pole at z = 1 (double integrator + integral) and poles near it
+            Lfr = control.frd(Li, _omega(h, 4000), smooth=True)
+            gm, pm, sm, wpc, wgc, wms = control.stability_margins(Lfr, returnall=True, method="frd")
         gm = np.atleast_1d(gm).astype(float); pm = np.atleast_1d(pm).astype(float)
         wpc = np.atleast_1d(wpc).astype(float); wgc = np.atleast_1d(wgc).astype(float)
         upper = [g for g in gm if g > 1]
