@@ -90,8 +90,13 @@ def _build_parser():
     rp.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     rp.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
-    for name in COMMAND_MODULES:
-        _register_module(sub, name)
+    for name, mod in _command_modules():
+        try:
+            if isinstance(mod, Exception):
+                raise mod
+            mod.register(sub)
+        except Exception as e:  # noqa: BLE001 - a broken subcommand module must not break `r4 run`
+            _register_unavailable(sub, name.rsplit(".", 1)[-1], e)
 
     b = sub.add_parser("bench", help="speed of the 10 kHz loop, side by side in one process")
     b.add_argument("--t-end", type=_finite, default=2.0, metavar="S", help="simulated seconds per row (default 2)")
@@ -222,21 +227,33 @@ def main(argv=None):
 COMMAND_MODULES = ("r4cosim.stability", "r4cosim.sweep")
 
 
-def _register_module(sub, name):
-    """Add the subcommands of one module. A module that fails to import or register leaves the
-    other commands working; its own command then reports why it is unavailable."""
+def _command_modules():
+    """(name, module) pairs; the module is the exception instead when it fails to import."""
     import importlib
-    cmd = name.rsplit(".", 1)[-1]
-    try:
-        importlib.import_module(name).register(sub)
-    except Exception as e:  # noqa: BLE001 - reported when the command is used
-        reason = f"{type(e).__name__}: {e}"
+    mods = []
+    for name in COMMAND_MODULES:
+        try:
+            mods.append((name, importlib.import_module(name)))
+        except ModuleNotFoundError as e:
+            if e.name != name:      # the module exists but one of its imports is missing
+                mods.append((name, e))
+        except Exception as e:  # noqa: BLE001 - reported when its command is used
+            mods.append((name, e))
+    return mods
 
-        def unavailable(args, reason=reason):
-            raise _UsageError(f"r4 {cmd} is unavailable in this installation ({reason})")
-        p = sub.add_parser(cmd, help=f"(unavailable: {reason})")
-        p.add_argument("rest", nargs=argparse.REMAINDER)
-        p.set_defaults(handler=unavailable)
+
+def _register_unavailable(sub, cmd, err):
+    """A subcommand whose module is broken: the other commands work, this one says why."""
+    why = str(err).strip().splitlines()[0] if str(err).strip() else ""
+    msg = f"'r4 {cmd}' is unavailable: {type(err).__name__}: {why}"
+
+    _UNAVAILABLE[cmd] = msg
+    if cmd not in sub.choices:
+        sub.add_parser(cmd, help=f"(unavailable: {type(err).__name__})")
+
+
+#: subcommands whose module failed to load -> the one-line message ``r4 CMD ...`` reports
+_UNAVAILABLE = {}
 
 
 if __name__ == "__main__":

@@ -1,4 +1,5 @@
-/* fmu_glue.h: what the shared FMI glue (fmi2_glue.c) and a model file agree on.
+/* fmu_glue.h: what the shared FMI glue (fmu_core.c with fmi2_glue.c or fmi3_glue.c) and a model file
+ * agree on.
  *
  * The glue owns everything FMI: the state machine, argument checks, logging, get/set by value
  * reference, FMU states, the co-simulation RK4 loop and the model-exchange calls. A model
@@ -20,6 +21,7 @@
 #undef FMI2_FUNCTION_PREFIX
 #endif
 #include "fmi2Functions.h"
+#include "fmi3FunctionTypes.h" /* the FMI 3 logger type only (fmi3_glue.c includes fmi3Functions.h) */
 
 typedef enum { VT_NONE = 0, VT_REAL, VT_INTEGER } VarType;
 typedef enum { CAUS_PARAMETER = 1, CAUS_CALCULATED_PARAMETER, CAUS_INPUT, CAUS_OUTPUT, CAUS_LOCAL } VarCausality;
@@ -69,6 +71,8 @@ typedef struct {
     fmi2CallbackFreeMemory free_memory;
     fmi2ComponentEnvironment env;
     int logging_on;
+    int fmi_version;                    /* 2 or 3: which glue made the instance (names in messages) */
+    fmi3LogMessageCallback log_message; /* FMI 3 logger (FMI 2 uses logger) */
     SimData s;
 } ModelInstance;
 
