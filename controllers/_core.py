@@ -59,6 +59,22 @@ def joint_reference(ref, geo, qd, qdd_d):
 
 
 @njit(cache=True, nogil=True)
+def joint_reference_rows(cart, geo, rows):
+    """Fill rows[:, 9:13] = qd and rows[:, 13:17] = qdd_d from cart[:, 0:9] (see joint_reference).
+
+    Returns -1, or the first row whose Xd is out of reach."""
+    qd = np.empty(4)
+    qdd = np.empty(4)
+    for k in range(cart.shape[0]):
+        if joint_reference(cart[k], geo, qd, qdd):
+            return k
+        for i in range(4):
+            rows[k, 9 + i] = qd[i]
+            rows[k, 13 + i] = qdd[i]
+    return -1
+
+
+@njit(cache=True, nogil=True)
 def backward_difference(ec, ec_prev, first, h, out):
     """d(ec)/dt over one period; on the first sample the previous value is the present one."""
     for i in range(3):

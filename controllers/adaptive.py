@@ -23,8 +23,8 @@ import math
 import numpy as np
 from numba import cfunc, carray, njit
 
-from r4cosim.controllers._core import backward_difference, joint_reference, measure, transpose_times
-from r4cosim.controllers.base import Controller, GainError, STEP_SIGNATURE
+from r4cosim.controllers._core import backward_difference, measure, transpose_times
+from r4cosim.controllers.base import Controller, GainError, N_REF, STEP_SIGNATURE
 
 __all__ = ["DualSpaceAdaptive", "projection_rate"]
 
@@ -55,9 +55,7 @@ def adaptive_law(k, t, q, ref, params, state, tau, sig):
     st = measure(q, geo, X_est, Jm, H)
     if st:
         return st
-    qd = np.empty(4); qdd_d = np.empty(4)
-    if joint_reference(ref[0:9], geo, qd, qdd_d):
-        return 2
+    qdd_d = ref[13:17]                  # Jm(Xd) Xdd_d + Jm_dot(Xd, Xd_dot) Xd_dot, with the reference
     Xdd_d = ref[6:9]
     ec = np.empty(3)
     for i in range(3):
@@ -95,7 +93,7 @@ def adaptive_law(k, t, q, ref, params, state, tau, sig):
 
 @cfunc(STEP_SIGNATURE, cache=True)
 def adaptive_step(k, t, q, ref, params, state, tau, sig):
-    return adaptive_law(k, t, carray(q, 4), carray(ref, 18), carray(params, N_PARAMS),
+    return adaptive_law(k, t, carray(q, 4), carray(ref, N_REF), carray(params, N_PARAMS),
                         carray(state, N_STATE), carray(tau, 4), carray(sig, N_SIG))
 
 

@@ -8,8 +8,11 @@ A controller is configured with its gains, then ``reset`` for a run, then called
     k       sample number (t = k h)
     t       time, s
     q       measured arm angles (4,), rad
-    ref     desired Xd, Xd_dot, Xd_ddot at t_k (9 values, m, m/s, m/s^2), followed by the
-            same 9 values at t_{k+1}
+    ref     the reference at t_k, REF_WIDTH = 17 values: Xd, Xd_dot, Xd_ddot (m, m/s, m/s^2),
+            then in joint space qd = IK(Xd) (rad) and qdd_d = Jm(Xd) Xdd_d + Jm_dot Xd_dot
+            (rad/s^2), computed before the run with the controller's own geometry (a reference
+            is known in advance, as on the robot's target PC); followed by the same 17 values
+            at t_{k+1}
     params  the controller's constants (float64 array, see ``params_layout``)
     state   the controller's memory (float64 array, owned by the controller, kept across steps)
     tau     output: commanded motor torques (4,), N.m
@@ -31,7 +34,7 @@ from numba import types
 
 from r4cosim.controllers.kinematics import GEOMETRY_NOMINAL, inverse_kinematics
 
-__all__ = ["Controller", "STEP_SIGNATURE", "STEP_PROTOTYPE", "N_REF", "GainError",
+__all__ = ["Controller", "STEP_SIGNATURE", "STEP_PROTOTYPE", "N_REF", "REF_WIDTH", "GainError",
            "STATUS_MESSAGES"]
 
 _p = types.CPointer(types.float64)
@@ -40,8 +43,10 @@ STEP_SIGNATURE = types.int32(types.int64, types.float64, _p, _p, _p, _p, _p, _p)
 #: the same as a ctypes prototype, for the host's loop.
 STEP_PROTOTYPE = ctypes.CFUNCTYPE(ctypes.c_int32, ctypes.c_int64, ctypes.c_double,
                                   *([ctypes.c_void_p] * 6))
+#: values per sample of a reference row: Xd, Xd_dot, Xd_ddot, qd, qdd_d
+REF_WIDTH = 17
 #: values of ``ref`` the step may read (this sample and the next).
-N_REF = 18
+N_REF = 2 * REF_WIDTH
 
 #: meaning of the non-zero status codes every controller shares
 STATUS_MESSAGES = {
@@ -97,6 +102,9 @@ class Controller:
                 raise GainError(f"gain {name} of controller '{self.name}' needs {len(default)} finite "
                                 f"numbers, got '{value}'")
             return vals
+        if isinstance(value, bool) and self.GAINS[name][1] != "-":
+            # a config file's `Kp = true` would otherwise be silently read as 1.0
+            raise GainError(f"gain {name} of controller '{self.name}' needs a number, got {str(value).lower()}")
         try:
             val = float(value)
         except (TypeError, ValueError):
@@ -120,13 +128,32 @@ class Controller:
         self.X0 = np.array([0.0, 0.0, -0.55] if X0 is None else X0, dtype=np.float64)
         inverse_kinematics(self.X0, self.geometry)  # refuse an unreachable start early
 
+    def reference(self, traj):
+        """The (N, N_REF) reference rows of a Trajectory for :meth:`step` (row k: sample k, then
+        sample k+1; the last row repeats its sample), in this controller's geometry."""
+        rows = self.reference_rows(traj.Xd, traj.Xd_dot, traj.Xd_ddot)
+        return np.hstack([rows, np.vstack([rows[1:], rows[-1:]])])
+
+    def reference_rows(self, Xd, Xd_dot, Xd_ddot):
+        """(N, REF_WIDTH) rows: the Cartesian reference and its joint-space image (qd, qdd_d)."""
+        from r4cosim.controllers._core import joint_reference_rows
+        cart = np.ascontiguousarray(np.hstack([Xd, Xd_dot, Xd_ddot]), dtype=np.float64)
+        rows = np.empty((cart.shape[0], REF_WIDTH))
+        rows[:, :9] = cart
+        bad = joint_reference_rows(cart, self.geometry, rows)
+        if bad >= 0:
+            from r4cosim.controllers.kinematics import WorkspaceError
+            raise WorkspaceError(f"reference sample {bad} at X = {tuple(float(v) for v in cart[bad, :3])} m "
+                                 f"is out of reach of controller '{self.name}''s model")
+        return rows
+
     def config(self):
         """What the run's metadata records of this controller."""
         return {"name": self.name, "gains": dict(self.gains), "signals": list(self.signal_names),
                 "compiled": self.compiled_step is not None}
 
     def step(self, k, t, q, ref, tau, sig):
-        """One period from Python: write tau (4,) and sig from q (4,) and ref (18,); return a status.
+        """One period from Python: write tau (4,) and sig from q (4,) and ref (N_REF,); return a status.
 
         A plain Python controller overrides this. For a compiled one it calls the compiled step
         through ctypes, so any controller can be used from a user's own loop (e.g. an fmpy

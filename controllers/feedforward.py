@@ -13,8 +13,8 @@ lag on the simplified plant (R4_PAPER.md 5b). Reported as an addition when used.
 import numpy as np
 from numba import cfunc, carray, njit
 
-from r4cosim.controllers._core import joint_reference, transpose_times
-from r4cosim.controllers.base import Controller, STEP_SIGNATURE
+from r4cosim.controllers._core import transpose_times
+from r4cosim.controllers.base import Controller, N_REF, REF_WIDTH, STEP_SIGNATURE
 from r4cosim.controllers.pid import CartesianPID, pid_force, N_PARAMS as N_PID_PARAMS, N_STATE
 
 __all__ = ["DualSpaceFeedforward"]
@@ -26,30 +26,27 @@ N_SIG = 3
 
 @njit(cache=True, nogil=True)
 def ff_law(k, t, q, ref, params, state, tau, sig):
-    geo = params[0:4]
     Kffc, Kffa, midstep = params[8], params[9], params[10]
     Jm = np.empty((4, 3)); H = np.empty((3, 4)); F = np.empty(3); ec = np.empty(3)
     st = pid_force(q, ref, params, state, Jm, H, F, ec)
     if st:
         return st
-    r = ref[0:9].copy()
-    if midstep != 0.0:
-        r[:] = 0.5 * (ref[0:9] + ref[9:18])
-    qd = np.empty(4); qdd_d = np.empty(4)
-    if joint_reference(r, geo, qd, qdd_d):
-        return 2
+    # Xdd_d = ref[6:9] and qdd_d = ref[13:17] at t_k (at t_k + h/2 with the midstep option)
+    w1 = 0.5 if midstep != 0.0 else 0.0
+    w0 = 1.0 - w1
+    W = REF_WIDTH
     for i in range(3):
-        F[i] += Kffc * r[6 + i]                          # Cartesian feedforward
+        F[i] += Kffc * (w0 * ref[6 + i] + w1 * ref[W + 6 + i])       # Cartesian feedforward
     transpose_times(H, F, tau)
     for i in range(4):
-        tau[i] += Kffa * qdd_d[i]                        # eq. 8
+        tau[i] += Kffa * (w0 * ref[13 + i] + w1 * ref[W + 13 + i])  # eq. 8
     sig[0:3] = ec
     return 0
 
 
 @cfunc(STEP_SIGNATURE, cache=True)
 def ff_step(k, t, q, ref, params, state, tau, sig):
-    return ff_law(k, t, carray(q, 4), carray(ref, 18), carray(params, N_PARAMS),
+    return ff_law(k, t, carray(q, 4), carray(ref, N_REF), carray(params, N_PARAMS),
                   carray(state, N_STATE), carray(tau, 4), carray(sig, N_SIG))
 
 

@@ -14,8 +14,7 @@ Cartesian PID's x-y stiffness there (R4_PAPER.md 4.4).
 import numpy as np
 from numba import cfunc, carray, njit
 
-from r4cosim.controllers.base import Controller, STEP_SIGNATURE
-from r4cosim.controllers.kinematics import ik_into
+from r4cosim.controllers.base import Controller, N_REF, STEP_SIGNATURE
 
 __all__ = ["JointPID"]
 
@@ -29,11 +28,8 @@ N_SIG = 4
 
 @njit(cache=True, nogil=True)
 def joint_pid_law(k, t, q, ref, params, state, tau, sig):
-    geo = params[0:4]
     h, Kp, Ki, Kd = params[4], params[5], params[6], params[7]
-    qd = np.empty(4)
-    if ik_into(ref[0:3], geo, qd):
-        return 2
+    qd = ref[9:13]                      # IK(Xd), computed with the reference
     first = state[8] != 0.0
     state[8] = 0.0
     for i in range(4):
@@ -48,7 +44,7 @@ def joint_pid_law(k, t, q, ref, params, state, tau, sig):
 
 @cfunc(STEP_SIGNATURE, cache=True)
 def joint_pid_step(k, t, q, ref, params, state, tau, sig):
-    return joint_pid_law(k, t, carray(q, 4), carray(ref, 18), carray(params, N_PARAMS),
+    return joint_pid_law(k, t, carray(q, 4), carray(ref, N_REF), carray(params, N_PARAMS),
                          carray(state, N_STATE), carray(tau, 4), carray(sig, N_SIG))
 
 

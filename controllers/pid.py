@@ -8,8 +8,7 @@ import numpy as np
 from numba import cfunc, carray, njit
 
 from r4cosim.controllers._core import backward_difference, measure, transpose_times
-from r4cosim.controllers.base import Controller, STEP_SIGNATURE
-from r4cosim.controllers.kinematics import ik_into, inverse_kinematics
+from r4cosim.controllers.base import Controller, N_REF, STEP_SIGNATURE
 
 __all__ = ["CartesianPID", "pid_force"]
 
@@ -32,9 +31,7 @@ def pid_force(q, ref, params, state, Jm, H, F, ec):
     st = measure(q, geo, X_est, Jm, H)
     if st:
         return st
-    qd = np.empty(4)
-    if ik_into(ref[0:3], geo, qd):
-        return 2
+    qd = ref[9:13]                                      # IK(Xd), computed with the reference
     for r in range(3):                                  # eq. 2: ec = H (qd - q)
         ec[r] = (H[r, 0] * (qd[0] - q[0]) + H[r, 1] * (qd[1] - q[1])
                  + H[r, 2] * (qd[2] - q[2]) + H[r, 3] * (qd[3] - q[3]))
@@ -60,7 +57,7 @@ def pid_law(k, t, q, ref, params, state, tau, sig):
 
 @cfunc(STEP_SIGNATURE, cache=True)
 def pid_step(k, t, q, ref, params, state, tau, sig):
-    return pid_law(k, t, carray(q, 4), carray(ref, 18), carray(params, N_PARAMS),
+    return pid_law(k, t, carray(q, 4), carray(ref, N_REF), carray(params, N_PARAMS),
                    carray(state, N_STATE), carray(tau, 4), carray(sig, N_SIG))
 
 

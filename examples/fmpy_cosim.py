@@ -20,9 +20,9 @@ plant.exitInitializationMode()
 
 h = 1e-4                                     # s, the paper's 10 kHz control period
 traj = spiral(h, t_end=4.0)                  # eq. 41, first 4 s
-ref = traj.reference()                       # rows: Xd, Xd_dot, Xd_ddot at t_k and t_k+1
 ctrl = make_controller("pid", Kp=8000, Ki=600, Kd=40)   # Cartesian PID, eq. 3, Table III
 ctrl.reset(h, X0=traj.Xd[0])
+ref = ctrl.reference(traj)                   # rows: Xd, Xd_dot, Xd_ddot, qd, qdd_d at t_k, t_k+1
 tau, sig = np.zeros(4), np.zeros(3)
 vr_q = [vr[f"q[{i}]"] for i in range(1, 5)]
 vr_tau = [vr[f"tau[{i}]"] for i in range(1, 5)]

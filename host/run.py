@@ -214,7 +214,9 @@ def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.
     if t_move is not None and not (math.isfinite(t_move) and 0.01 <= t_move <= 10):
         raise ConfigError(f"--t-move must be between 0.01 and 10 s, got {t_move}")
     if t_end is not None and not (math.isfinite(t_end) and 0 < t_end <= 3600 * 24):
-        raise ConfigError(f"--t-end must be a positive number of seconds, got {t_end}")
+        raise ConfigError(f"--t-end must be a number of seconds above 0 and at most 86400 (24 h), got {t_end}")
+    if t_end is not None:
+        _check_memory(int(round(t_end / h)), out is not None)
     if out is not None:
         _check_writable(out)
     if isinstance(controller, Controller):
@@ -230,13 +232,10 @@ def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.
         traj = trj.build(trajectory, h, t_move=t_move, t_end=t_end, payload_schedule_kg=payload_schedule_kg)
     if payload_schedule_kg is not None and traj.payload_kg is None:
         raise ConfigError("a payload schedule applies to pick_and_place only")
+    _check_memory(traj.t.size, out is not None)
     trj.check_workspace(traj, ctrl.geometry)
     pvals = parse_param_values(params)
-    gvals = dict(DEFAULT_GUARDS)
-    for k, v in (guards or {}).items():
-        if k not in gvals:
-            raise ConfigError(f"unknown guard '{k}'; guards: {', '.join(gvals)}")
-        gvals[k] = float(v)
+    gvals = parse_guards(guards)
 
     # -- plant
     path = resolve_plant(plant)
@@ -248,14 +247,71 @@ def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.
         p.close()
 
 
+def parse_guards(guards):
+    """DEFAULT_GUARDS updated by a dict (or 'NAME=VALUE' strings) and checked: a bound is a
+    number >= 0 (0 disables the guard; inf too), the z bounds any numbers with z_min < z_max
+    (-inf / inf disable them); NaN and unknown names are refused."""
+    gvals = dict(DEFAULT_GUARDS)
+    items = guards.items() if isinstance(guards, dict) else [_split_item("--guard", g) for g in guards or ()]
+    for k, v in items:
+        if k not in gvals:
+            raise ConfigError(f"unknown guard '{k}'; guards: {', '.join(gvals)}")
+        try:
+            val = float(v)
+        except (TypeError, ValueError):
+            raise ConfigError(f"guard {k} needs a number, got '{v}'") from None
+        if math.isnan(val) or (not k.startswith("z_") and val < 0):
+            raise ConfigError(f"guard {k} must be a number >= 0 (0 disables it), got {v}")
+        gvals[k] = val
+    if not gvals["z_min_m"] < gvals["z_max_m"]:
+        raise ConfigError(f"guard z_min_m ({gvals['z_min_m']}) must be below z_max_m ({gvals['z_max_m']})")
+    return gvals
+
+
+def _split_item(what, item):
+    if not isinstance(item, str) or "=" not in item:
+        raise ConfigError(f"{what} needs NAME=VALUE, got '{item}'")
+    k, v = item.split("=", 1)
+    return k.strip(), v.strip()
+
+
 def _finite_nonneg(what, v):
     try:
         v = float(v)
     except (TypeError, ValueError):
         raise ConfigError(f"{what} needs a number in kg, got '{v}'") from None
-    if not math.isfinite(v) or v < 0:
-        raise ConfigError(f"{what} must be a finite mass >= 0 kg, got {v}")
+    if not math.isfinite(v) or v < 0 or v > MAX_PAYLOAD_KG:
+        raise ConfigError(f"{what} must be a finite mass from 0 to {MAX_PAYLOAD_KG:g} kg, got {v}")
     return v
+
+
+#: the largest payload accepted (kg): 16x the plate's own 0.625 kg, far above the paper's 0.5 kg
+MAX_PAYLOAD_KG = 10.0
+#: memory a run takes per 0.1 ms step (trajectory, reference, recording, result; more when the
+#: files are written), measured on the adaptive controller: 412 and 684 bytes
+BYTES_PER_STEP = 450
+BYTES_PER_STEP_SAVED = 720
+
+
+def _available_memory():
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def _check_memory(n_steps, saving):
+    """Refuse, before anything is allocated, a run whose recording cannot fit in memory."""
+    avail = _available_memory()
+    need = n_steps * (BYTES_PER_STEP_SAVED if saving else BYTES_PER_STEP)
+    if avail is not None and need > avail:
+        raise ConfigError(f"a run of {n_steps * H_S:.6g} s records {n_steps} steps (about {need / 1e9:.1f} GB), "
+                          f"more than the {avail / 1e9:.1f} GB of available memory: shorten --t-end or run it "
+                          "in segments")
 
 
 def _check_writable(out):
@@ -320,7 +376,11 @@ def _run_on_plant(p, traj, ctrl, payload_kg, pvals, delay, gvals, progress, out,
         Xd = np.vstack([Xp, traj.Xd]); Vd = np.vstack([Vp, traj.Xd_dot]); Ad = np.vstack([Ap, traj.Xd_ddot])
     else:
         Xd, Vd, Ad = traj.Xd, traj.Xd_dot, traj.Xd_ddot
-    ref = np.ascontiguousarray(np.hstack([Xd, Vd, Ad]))
+    ctrl.reset(h, ctrl.geometry, X0)
+    try:
+        ref = ctrl.reference_rows(Xd, Vd, Ad)
+    except WorkspaceError as e:
+        raise RunError(str(e)) from None
     ref = np.vstack([ref, ref[-1:]])            # the step may read sample k+1
     n = ref.shape[0] - 2                          # steps: from t_0 to t_n over the trajectory grid
     pl = np.full(n + 1, payload_kg)
@@ -328,7 +388,6 @@ def _run_on_plant(p, traj, ctrl, payload_kg, pvals, delay, gvals, progress, out,
         pl[n_pre:n_pre + traj.payload_kg.size] = payload_kg + traj.payload_kg
         pl[:n_pre] = payload_kg + traj.payload_kg[0]
 
-    ctrl.reset(h, ctrl.geometry, X0)
     n_sig = len(ctrl.signal_names)
     rec = dict(X=np.full((n, 3), np.nan), q=np.full((n, 4), np.nan), tau=np.full((n, 4), np.nan),
                ta=np.full((n, 4), np.nan), w=np.full((n, 4), np.nan), pl=np.zeros(n),

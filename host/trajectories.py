@@ -45,12 +45,6 @@ class Trajectory:
     def peak_accel_G(self):
         return float(np.max(np.linalg.norm(self.Xd_ddot, axis=1)) / G)
 
-    def reference(self):
-        """(N, 18) rows for a controller's ``ref``: Xd, Xd_dot, Xd_ddot at t_k, then at t_k+1
-        (the last row repeats its sample)."""
-        r = np.hstack([self.Xd, self.Xd_dot, self.Xd_ddot])
-        return np.hstack([r, np.vstack([r[1:], r[-1:]])])
-
     @property
     def start(self):
         return self.Xd[0].copy()
@@ -176,6 +170,10 @@ def pick_and_place(h=1e-4, t_move=0.08, cycles=2, height_m=0.025, z_m=-0.55, t_e
                             "payload_schedule_kg": payload_schedule_kg})
 
 
+#: the longest CSV trajectory accepted (s), as --t-end
+CSV_MAX_S = 86400.0
+
+
 def from_csv(path, h=1e-4, window_s=51):
     """User trajectory from a CSV file with columns t, x, y, z (s, m); header optional.
 
@@ -212,6 +210,9 @@ def from_csv(path, h=1e-4, window_s=51):
                               f"(t = {tt[i + 1]} after {tt[i]})")
     if tt[0] != 0.0:
         raise TrajectoryError(f"trajectory file {path}: time must start at 0 s (starts at {tt[0]})")
+    if not 10 * h <= tt[-1] <= CSV_MAX_S:
+        raise TrajectoryError(f"trajectory file {path} lasts {tt[-1]:g} s: it must last from {10 * h:g} s "
+                              f"(10 steps) to {CSV_MAX_S:g} s (24 h)")
     t = _grid(tt[-1], h)
     X = np.column_stack([np.interp(t, tt, data[:, j]) for j in (1, 2, 3)])
     # the window spans at least five input intervals, so the kinks of the linear resampling

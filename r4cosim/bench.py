@@ -46,8 +46,8 @@ def naive_fmpy_loop(fmu_path, controller, traj, n_steps):
     slave.exitInitializationMode()
     vr_tau = [vr[f"tau[{i}]"] for i in (1, 2, 3, 4)]
     vr_q = [vr[f"q[{i}]"] for i in (1, 2, 3, 4)]
-    ref = traj.reference()
     controller.reset(H, None, traj.Xd[0])
+    ref = controller.reference(traj)
     tau, sig = np.zeros(4), np.zeros(max(len(controller.signal_names), 1))
     q = slave.getReal(vr_q)
     t0 = time.perf_counter()

@@ -80,13 +80,14 @@ def test_every_compiled_law_runs_on_arrays():
     from r4cosim.controllers.kinematics import inverse_kinematics
     X = np.array([0.05, -0.02, -0.55])
     q = inverse_kinematics(X)
-    ref = np.zeros(18)
-    ref[0:3] = X + [1e-3, 0, 0]
-    ref[9:12] = ref[0:3]
-    ref[6:9] = [10.0, 0.0, 0.0]
+    Xd = np.array([X + [1e-3, 0, 0]] * 2)
+    Vd = np.zeros((2, 3))
+    Ad = np.array([[10.0, 0.0, 0.0]] * 2)
     for name in ("pid", "ff", "adaptive", "joint-pid"):
         c = make_controller(name)
         c.reset(1e-4, None, X)
+        ref = np.ascontiguousarray(c.reference_rows(Xd, Vd, Ad).ravel())   # samples k and k+1
+        assert ref.size == 34
         tau, sig = np.zeros(4), np.zeros(max(1, len(c.signal_names)))
         law = c.compiled_step
         import ctypes
@@ -95,3 +96,18 @@ def test_every_compiled_law_runs_on_arrays():
         st = fn(0, 0.0, q.ctypes.data, ref.ctypes.data, c.params.ctypes.data, c.state.ctypes.data,
                 tau.ctypes.data, sig.ctypes.data)
         assert st == 0 and np.all(np.isfinite(tau)) and np.any(tau != 0), name
+
+
+def test_reference_rows_hold_the_joint_reference():
+    """qd and qdd_d of the reference rows against IK and finite differences of IK."""
+    from r4cosim.controllers.kinematics import inverse_kinematics
+    from r4cosim.host.trajectories import pick_and_place
+    tr = pick_and_place(t_move=0.1)
+    c = make_controller("ff")
+    c.reset(1e-4, None, tr.Xd[0])
+    rows = c.reference_rows(tr.Xd, tr.Xd_dot, tr.Xd_ddot)
+    k = 370
+    assert np.allclose(rows[k, 9:13], inverse_kinematics(tr.Xd[k]), atol=1e-14)
+    qdd_fd = (inverse_kinematics(tr.Xd[k + 1]) - 2 * inverse_kinematics(tr.Xd[k])
+              + inverse_kinematics(tr.Xd[k - 1])) / 1e-8
+    assert np.allclose(rows[k, 13:17], qdd_fd, rtol=1e-3, atol=1e-2)
