@@ -10,7 +10,7 @@ A hash of everything that goes into the binary (sources, generated files, FMI he
 compiler and flags) is stored inside the FMU (``resources/r4cosim_build.json``); a stale FMU
 is rebuilt.
 
-Command line: ``python -m r4cosim.fmu.build [--out DIR] [--force] [--model NAME]``.
+Command line: ``python -m r4cosim.fmu.build [--out DIR] [--force] [--model NAME] [--fmi 2|3|all]``.
 """
 
 from __future__ import annotations
@@ -31,11 +31,14 @@ from pathlib import Path
 
 from r4cosim.fmu import vartable
 
-__all__ = ["MODELS", "FMUBuildError", "default_build_dir", "build_fmu", "ensure_fmu", "fmi_include_dir",
-           "load_variables", "main"]
+__all__ = ["MODELS", "FMI_VERSIONS", "FMUBuildError", "default_build_dir", "build_fmu", "build_all", "ensure_fmu",
+           "fmu_file_name", "fmi_include_dir", "load_variables", "parse_fmi_option", "main"]
 
 #: Models that can be built (a new plant joins by adding its folder under models/ and its name here).
-MODELS = ("R4Simplified",)
+MODELS = ("R4Simplified", "R4HighFidelity")
+
+#: FMI versions that can be built: 2.0 (<Model>.fmu) and 3.0 (<Model>_fmi3.fmu), from the same sources.
+FMI_VERSIONS = ("2.0", "3.0")
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 SRC_DIR = PACKAGE_DIR / "src"
@@ -91,9 +94,22 @@ def _check_model(model: str) -> None:
         raise ValueError(f"unknown model {model!r}; known models: {', '.join(MODELS)}")
 
 
-def _source_files(model: str) -> tuple[list[Path], list[Path]]:
-    """(C sources, headers) of a model: the shared FMI 2 glue and kinematics, and the model folder."""
-    shared_c = sorted(p for p in SRC_DIR.glob("*.c") if not p.name.startswith("fmi3"))
+def _check_version(fmi_version: str) -> None:
+    if fmi_version not in FMI_VERSIONS:
+        raise ValueError(f"unknown FMI version {fmi_version!r}; can build: {', '.join(FMI_VERSIONS)}")
+
+
+def fmu_file_name(model: str, fmi_version: str = "2.0") -> str:
+    """``<model>.fmu`` for FMI 2.0, ``<model>_fmi3.fmu`` for FMI 3.0."""
+    _check_version(fmi_version)
+    return f"{model}.fmu" if fmi_version == "2.0" else f"{model}_fmi3.fmu"
+
+
+def _source_files(model: str, fmi_version: str = "2.0") -> tuple[list[Path], list[Path]]:
+    """(C sources, headers) of a model: the shared glue of its FMI version (fmu_core.c and
+    fmi2_glue.c or fmi3_glue.c) and kinematics, and the model folder."""
+    other_glue = "fmi3" if fmi_version == "2.0" else "fmi2"
+    shared_c = sorted(p for p in SRC_DIR.glob("*.c") if not p.name.startswith(other_glue))
     shared_h = sorted(SRC_DIR.glob("*.h"))
     mdir = MODELS_DIR / model
     c_files = shared_c + sorted(mdir.glob("*.c"))
@@ -113,29 +129,37 @@ def _compiler() -> list[str]:
     return cc
 
 
-def _platform() -> tuple[str, str]:
+def _platform(fmi_version: str = "2.0") -> tuple[str, str]:
+    """(binaries/ folder, library extension): FMI 2 names the platform linux64 / darwin64, FMI 3
+    by its tuple x86_64-linux, aarch64-darwin..."""
+    import platform as _pf
+    arch = {"amd64": "x86_64", "arm64": "aarch64"}.get(_pf.machine().lower(), _pf.machine().lower())
     if sys.platform.startswith("linux"):
-        return "linux64", ".so"
+        return ("linux64" if fmi_version == "2.0" else f"{arch}-linux"), ".so"
     if sys.platform == "darwin":
-        return "darwin64", ".dylib"
+        return ("darwin64" if fmi_version == "2.0" else f"{arch}-darwin"), ".dylib"
     raise FMUBuildError(f"building on {sys.platform} is not supported (Linux and macOS only)")
 
 
-def _generated(model: str) -> tuple[str, str, list[str]]:
+def _generated(model: str, fmi_version: str = "2.0") -> tuple[str, str, list[str]]:
     mod = load_variables(model)
-    c_files, h_files = _source_files(model)
+    c_files, h_files = _source_files(model, fmi_version)
     source_names = [p.name for p in c_files]
-    xml = vartable.model_description_xml(mod.MODEL_NAME, mod.DESCRIPTION, mod.VARIABLES, source_names)
+    if fmi_version == "2.0":
+        xml = vartable.model_description_xml(mod.MODEL_NAME, mod.DESCRIPTION, mod.VARIABLES, source_names)
+    else:
+        xml = vartable.model_description_xml3(mod.MODEL_NAME, mod.DESCRIPTION, mod.VARIABLES)
     header = vartable.c_header(mod.MODEL_NAME, mod.VARIABLES)
     return xml, header, source_names
 
 
-def _stamp(model: str, cc: list[str], cflags_extra, xml: str, header: str) -> str:
+def _stamp(model: str, cc: list[str], cflags_extra, xml: str, header: str, fmi_version: str = "2.0") -> str:
     h = hashlib.sha256()
     h.update(f"format {_BUILD_FORMAT}\ncc {cc}\nflags {CFLAGS} {tuple(cflags_extra)}\n".encode())
-    c_files, h_files = _source_files(model)
+    h.update(f"fmi {fmi_version} platform {_platform(fmi_version)}\n".encode())
+    c_files, h_files = _source_files(model, fmi_version)
     inc = fmi_include_dir()
-    for p in c_files + h_files + [inc / "fmi2Functions.h", inc / "fmi2FunctionTypes.h", inc / "fmi2TypesPlatform.h"]:
+    for p in c_files + h_files + sorted(inc.glob("fmi[23]*.h")):
         h.update(p.name.encode() + b"\0" + p.read_bytes() + b"\0")
     h.update(xml.encode() + b"\0" + header.encode())
     return h.hexdigest()
@@ -150,12 +174,14 @@ def _stored_stamp(fmu: Path) -> str | None:
 
 
 def build_fmu(model: str = "R4Simplified", out_dir: str | os.PathLike | None = None, force: bool = False,
-              cflags_extra=()) -> Path:
-    """Build ``<out_dir>/<model>.fmu`` (FMI 2.0, Co-Simulation and Model Exchange) and return its path.
+              cflags_extra=(), fmi_version: str = "2.0") -> Path:
+    """Build ``<out_dir>/<model>.fmu`` (FMI 2.0, Co-Simulation and Model Exchange) and return its path;
+    with ``fmi_version="3.0"`` the FMI 3.0 FMU ``<out_dir>/<model>_fmi3.fmu`` from the same sources.
 
     Parameters
     ----------
     model : one of :data:`MODELS`.
+    fmi_version : "2.0" or "3.0" (:data:`FMI_VERSIONS`).
     out_dir : folder for the FMU; default :func:`default_build_dir`.
     force : rebuild even if the FMU there is up to date.
     cflags_extra : more compiler flags (e.g. ``("-march=native",)``); part of the staleness hash.
@@ -167,18 +193,19 @@ def build_fmu(model: str = "R4Simplified", out_dir: str | os.PathLike | None = N
         or a binary that lacks the FMI functions.
     """
     _check_model(model)
+    _check_version(fmi_version)
     cflags_extra = tuple(str(f) for f in cflags_extra)
     out = Path(out_dir) if out_dir is not None else default_build_dir()
     out.mkdir(parents=True, exist_ok=True)
-    fmu_path = out / f"{model}.fmu"
+    fmu_path = out / fmu_file_name(model, fmi_version)
     cc = _compiler()
-    xml, header, _ = _generated(model)
-    stamp = _stamp(model, cc, cflags_extra, xml, header)
+    xml, header, source_names = _generated(model, fmi_version)
+    stamp = _stamp(model, cc, cflags_extra, xml, header, fmi_version)
     if not force and fmu_path.is_file() and _stored_stamp(fmu_path) == stamp:
         return fmu_path
 
-    platform, ext = _platform()
-    c_files, h_files = _source_files(model)
+    platform, ext = _platform(fmi_version)
+    c_files, h_files = _source_files(model, fmi_version)
     with tempfile.TemporaryDirectory(prefix=f"{model}-build-") as tmp:
         tmp = Path(tmp)
         gen_h = tmp / f"{model}_vars.h"
@@ -193,19 +220,21 @@ def build_fmu(model: str = "R4Simplified", out_dir: str | os.PathLike | None = N
         if res.returncode != 0:
             raise FMUBuildError(f"compiling {model} failed (exit code {res.returncode}): {shlex.join(cmd)}",
                                 res.stderr + res.stdout)
-        _check_exports(lib)
-        info = {"hash": stamp, "model": model, "compiler": shlex.join(cc),
+        _check_exports(lib, fmi_version)
+        info = {"hash": stamp, "model": model, "fmiVersion": fmi_version, "compiler": shlex.join(cc),
                 "cflags": list(CFLAGS + cflags_extra), "format": _BUILD_FORMAT}
-        zpath = tmp / f"{model}.fmu"
+        zpath = tmp / fmu_path.name
         with zipfile.ZipFile(zpath, "w", zipfile.ZIP_DEFLATED) as zf:
             zf.writestr("modelDescription.xml", xml)
             zf.write(lib, f"binaries/{platform}/{model}{ext}")
             for p in c_files + h_files:
                 zf.write(p, f"sources/{p.name}")
             zf.writestr(f"sources/{gen_h.name}", header)
+            if fmi_version == "3.0":
+                zf.writestr("sources/buildDescription.xml", vartable.build_description_xml(model, source_names))
             zf.writestr(_STAMP, json.dumps(info, indent=1))
         # atomic replacement: a concurrent reader never sees a half-written FMU
-        part = out / f".{model}.fmu.{os.getpid()}.part"
+        part = out / f".{fmu_path.name}.{os.getpid()}.part"
         shutil.copyfile(zpath, part)
         os.replace(part, fmu_path)
     return fmu_path
@@ -225,20 +254,44 @@ _FMI2_FUNCTIONS = (
 ).split()
 
 
-def _check_exports(lib: Path) -> None:
+def _fmi3_functions() -> list[str]:
+    """Every function the FMI 3 standard header declares (all must be exported)."""
+    import re
+    text = (fmi_include_dir() / "fmi3Functions.h").read_text()
+    return re.findall(r"^FMI3_Export\s+\w+TYPE\s+(fmi3\w+);", text, flags=re.M)
+
+
+def _check_exports(lib: Path, fmi_version: str = "2.0") -> None:
     try:
         dll = ctypes.CDLL(str(lib))
     except OSError as e:
         raise FMUBuildError(f"the built library {lib.name} cannot be loaded: {e}") from e
-    missing = [f for f in _FMI2_FUNCTIONS if not hasattr(dll, f)]
+    wanted = _FMI2_FUNCTIONS if fmi_version == "2.0" else _fmi3_functions()
+    missing = [f for f in wanted if not hasattr(dll, f)]
     if missing:
         raise FMUBuildError(f"the built library lacks FMI functions {missing} (function-name prefix not "
                             "disabled?)")
 
 
-def ensure_fmu(model: str = "R4Simplified") -> Path:
+def ensure_fmu(model: str = "R4Simplified", fmi_version: str = "2.0") -> Path:
     """The built FMU of ``model`` in :func:`default_build_dir`, built when missing or stale."""
-    return build_fmu(model)
+    return build_fmu(model, fmi_version=fmi_version)
+
+
+def build_all(fmi_versions=FMI_VERSIONS, models=None, out_dir=None, force: bool = False, cflags_extra=()) -> list[Path]:
+    """Build every model of ``models`` (default :data:`MODELS`) for every FMI version of
+    ``fmi_versions`` ("2.0", "3.0"); returns the paths in that order (model-major)."""
+    return [build_fmu(m, out_dir=out_dir, force=force, cflags_extra=cflags_extra, fmi_version=v)
+            for m in (models or MODELS) for v in fmi_versions]
+
+
+def parse_fmi_option(value: str) -> tuple[str, ...]:
+    """``--fmi 2|3|all`` (also 2.0, 3.0) -> the FMI versions to build."""
+    v = str(value).strip().lower()
+    table = {"2": ("2.0",), "2.0": ("2.0",), "3": ("3.0",), "3.0": ("3.0",), "all": FMI_VERSIONS}
+    if v not in table:
+        raise ValueError(f"--fmi {value!r}: use 2, 3 or all")
+    return table[v]
 
 
 def main(argv=None) -> int:
@@ -248,10 +301,12 @@ def main(argv=None) -> int:
                                                "else the user cache)")
     p.add_argument("--force", action="store_true", help="rebuild even if up to date")
     p.add_argument("--model", action="append", choices=MODELS, help="model to build (repeatable; default: all)")
+    p.add_argument("--fmi", default="2", choices=("2", "3", "all"),
+                   help="FMI version: 2 (<Model>.fmu, the default), 3 (<Model>_fmi3.fmu) or all")
     args = p.parse_args(argv)
     try:
-        for m in args.model or MODELS:
-            print(build_fmu(m, out_dir=args.out, force=args.force))
+        for path in build_all(parse_fmi_option(args.fmi), models=args.model, out_dir=args.out, force=args.force):
+            print(path)
     except FMUBuildError as e:
         print(f"error: {e}", file=sys.stderr)
         return 1

@@ -20,7 +20,8 @@ import uuid
 from dataclasses import dataclass
 from xml.sax.saxutils import quoteattr
 
-__all__ = ["Var", "real", "integer", "UNITS", "model_guid", "model_description_xml", "c_header"]
+__all__ = ["Var", "real", "integer", "UNITS", "model_guid", "model_description_xml", "model_description_xml3",
+           "build_description_xml", "time_vr", "c_header"]
 
 #: Unit name -> SI base-unit exponents (FMI 2 <BaseUnit> attributes).
 UNITS = {
@@ -95,6 +96,23 @@ def _fmt(x) -> str:
     return repr(x) if isinstance(x, float) else str(x)
 
 
+def _units_logs_experiment(stop_time: float, step_size: float) -> list[str]:
+    """<UnitDefinitions>, <LogCategories> and <DefaultExperiment>: the same in FMI 2 and FMI 3."""
+    out = ['  <UnitDefinitions>']
+    for name, exps in UNITS.items():
+        attrs = " ".join(f'{k}="{e}"' for k, e in exps.items())
+        out.append(f'    <Unit name="{name}"><BaseUnit {attrs}/></Unit>')
+    return out + [
+        '  </UnitDefinitions>',
+        '  <LogCategories>',
+        '    <Category name="logStatusError" description="errors: the call failed and says why"/>',
+        '    <Category name="logStatusWarning" description="warnings"/>',
+        '    <Category name="logEvents" description="mode changes and function calls (debug)"/>',
+        '  </LogCategories>',
+        f'  <DefaultExperiment startTime="0" stopTime="{_fmt(float(stop_time))}" stepSize="{_fmt(float(step_size))}"/>',
+    ]
+
+
 def model_guid(model_name: str, variables: list[Var]) -> str:
     """A GUID derived from the variable table: the same table gives the same GUID."""
     text = model_name + "\n" + "\n".join(repr(v) for v in variables)
@@ -108,7 +126,6 @@ def model_description_xml(model_name: str, description: str, variables: list[Var
     guid = model_guid(model_name, variables)
     index = {v.name: i + 1 for i, v in enumerate(variables)}  # ScalarVariable index, 1-based
     derivatives = [v for v in variables if v.derivative_of is not None]
-    states = {v.derivative_of for v in derivatives}
     sources = "\n".join(f'      <File name="{f}"/>' for f in source_files)
     common = ('canGetAndSetFMUstate="true" canSerializeFMUstate="false" '
               'providesDirectionalDerivative="true"')
@@ -126,19 +143,7 @@ def model_description_xml(model_name: str, description: str, variables: list[Var
         ' maxOutputDerivativeOrder="0">',
         '    <SourceFiles>', sources, '    </SourceFiles>',
         '  </CoSimulation>',
-        '  <UnitDefinitions>',
-    ]
-    for name, exps in UNITS.items():
-        attrs = " ".join(f'{k}="{e}"' for k, e in exps.items())
-        out.append(f'    <Unit name="{name}"><BaseUnit {attrs}/></Unit>')
-    out += [
-        '  </UnitDefinitions>',
-        '  <LogCategories>',
-        '    <Category name="logStatusError" description="errors: the call failed and says why"/>',
-        '    <Category name="logStatusWarning" description="warnings"/>',
-        '    <Category name="logEvents" description="mode changes and function calls (debug)"/>',
-        '  </LogCategories>',
-        f'  <DefaultExperiment startTime="0" stopTime="{_fmt(float(stop_time))}" stepSize="{_fmt(float(step_size))}"/>',
+        *_units_logs_experiment(stop_time, step_size),
         '  <ModelVariables>',
     ]
     for v in variables:
@@ -163,15 +168,95 @@ def model_description_xml(model_name: str, description: str, variables: list[Var
     out += ['    </Outputs>', '    <Derivatives>']
     out += [f'      <Unknown index="{index[v.name]}"/>' for v in derivatives]
     out += ['    </Derivatives>', '    <InitialUnknowns>']
-    initial_unknowns = [
-        v for v in variables
-        if (v.causality == "output" and v.initial in ("approx", "calculated"))
-        or v.causality == "calculatedParameter"
-        or ((v.name in states or v.derivative_of is not None) and v.initial in ("approx", "calculated"))
-    ]
-    out += [f'      <Unknown index="{index[v.name]}"/>' for v in initial_unknowns]
+    out += [f'      <Unknown index="{index[v.name]}"/>' for v in _initial_unknowns(variables)]
     out += ['    </InitialUnknowns>', '  </ModelStructure>', '</fmiModelDescription>', '']
     return "\n".join(out)
+
+
+def _initial_unknowns(variables: list[Var]) -> list[Var]:
+    """Outputs, continuous states and state derivatives with initial approx / calculated, and the
+    calculated parameters (the InitialUnknowns of FMI 2 and 3)."""
+    states = {v.derivative_of for v in variables if v.derivative_of is not None}
+    return [v for v in variables
+            if (v.causality == "output" and v.initial in ("approx", "calculated"))
+            or v.causality == "calculatedParameter"
+            or ((v.name in states or v.derivative_of is not None) and v.initial in ("approx", "calculated"))]
+
+
+#: FMI 3 element of each table type
+_FMI3_TYPE = {"Real": "Float64", "Integer": "Int32"}
+
+
+def time_vr(variables: list[Var]) -> int:
+    """Value reference of the FMI 3 independent variable ``time``: 0 unless the table uses it."""
+    used = {v.vr for v in variables}
+    return 0 if 0 not in used else max(used) + 1
+
+
+def model_description_xml3(model_name: str, description: str, variables: list[Var], version: str = "0.1.0",
+                           stop_time: float = 1.0, step_size: float = 1e-4) -> str:
+    """The FMI 3.0 modelDescription.xml (Co-Simulation and Model Exchange) for the same table:
+    Real -> Float64, Integer -> Int32, the same names (scalar ``tau[1]``...), value references and
+    GUID (as instantiationToken). The sources are listed in sources/buildDescription.xml
+    (:func:`build_description_xml`), as FMI 3 asks."""
+    _check(variables)
+    guid = model_guid(model_name, variables)
+    byname = {v.name: v for v in variables}
+    common = ('canGetAndSetFMUState="true" canSerializeFMUState="false" providesDirectionalDerivatives="true" '
+              'providesAdjointDerivatives="false"')
+    out = [
+        '<?xml version="1.0" encoding="UTF-8"?>',
+        f'<fmiModelDescription fmiVersion="3.0" modelName="{model_name}" instantiationToken="{guid}"',
+        f'  description={quoteattr(description)}',
+        f'  generationTool="r4cosim.fmu.build" version="{version}"',
+        '  variableNamingConvention="structured">',
+        f'  <ModelExchange modelIdentifier="{model_name}" {common} needsCompletedIntegratorStep="false"/>',
+        f'  <CoSimulation modelIdentifier="{model_name}" {common}',
+        '    canHandleVariableCommunicationStepSize="true" maxOutputDerivativeOrder="0" hasEventMode="false"',
+        '    providesIntermediateUpdate="false" mightReturnEarlyFromDoStep="false"/>',
+        *_units_logs_experiment(stop_time, step_size),
+        '  <ModelVariables>',
+        f'    <Float64 name="time" valueReference="{time_vr(variables)}" causality="independent" '
+        'variability="continuous" unit="s" description="simulation time"/>',
+    ]
+    for v in variables:
+        attrs = [f'name="{v.name}"', f'valueReference="{v.vr}"', f"description={quoteattr(v.description)}",
+                 f'causality="{v.causality}"', f'variability="{v.variability}"']
+        if v.initial is not None:
+            attrs.append(f'initial="{v.initial}"')
+        if v.unit is not None:
+            attrs.append(f'unit="{v.unit}"')
+        if v.derivative_of is not None:
+            attrs.append(f'derivative="{byname[v.derivative_of].vr}"')
+        if v.start is not None:
+            attrs.append(f'start="{_fmt(v.start)}"')
+        out.append(f'    <{_FMI3_TYPE[v.type]} {" ".join(attrs)}/>')
+    out += ['  </ModelVariables>', '  <ModelStructure>']
+    out += [f'    <Output valueReference="{v.vr}"/>' for v in variables if v.causality == "output"]
+    out += [f'    <ContinuousStateDerivative valueReference="{v.vr}"/>' for v in variables
+            if v.derivative_of is not None]
+    out += [f'    <InitialUnknown valueReference="{v.vr}"/>' for v in _initial_unknowns(variables)]
+    out += ['  </ModelStructure>', '</fmiModelDescription>', '']
+    return "\n".join(out)
+
+
+def build_description_xml(model_name: str, source_files: list[str], include_dirs: tuple[str, ...] = ()) -> str:
+    """sources/buildDescription.xml of an FMI 3.0 FMU: one C99 build configuration with the sources
+    (flat in sources/, with their headers)."""
+    files = "\n".join(f'      <SourceFile name="{f}"/>' for f in source_files)
+    incs = "\n".join(f'      <IncludeDirectory name="{d}"/>' for d in include_dirs)
+    return "\n".join([
+        '<?xml version="1.0" encoding="UTF-8"?>',
+        '<fmiBuildDescription fmiVersion="3.0">',
+        f'  <BuildConfiguration modelIdentifier="{model_name}">',
+        '    <SourceFileSet language="C99">',
+        files,
+        *([incs] if incs else []),
+        '    </SourceFileSet>',
+        '  </BuildConfiguration>',
+        '</fmiBuildDescription>',
+        '',
+    ])
 
 
 _CAUSALITY = {"parameter": "CAUS_PARAMETER", "calculatedParameter": "CAUS_CALCULATED_PARAMETER",
@@ -191,7 +276,8 @@ def c_header(model_name: str, variables: list[Var]) -> str:
         "   Do not edit: edit the table and rebuild. */",
         f"#ifndef {guard}", f"#define {guard}", "",
         f'#define MODEL_GUID "{model_guid(model_name, variables)}"',
-        f"#define N_VR {n_vr}  /* value references are 0 .. N_VR-1 (sparse) */", "",
+        f"#define N_VR {n_vr}  /* value references are 0 .. N_VR-1 (sparse) */",
+        f"#define VR_TIME {time_vr(variables)}  /* FMI 3 only: the independent variable time */", "",
         "typedef enum {",
     ]
     out += [f"    {v.c_name} = {v.vr},  /* {v.name} */" for v in variables]

@@ -37,6 +37,10 @@ def _read_file(path):
     if "gains" in data:
         if not isinstance(data["gains"], dict):
             raise ConfigError(f"config file '{path}': 'gains' must be a table of NAME = VALUE")
+        others = sorted(k for k in data if k != "gains")
+        if others:    # keys beside the [gains] table would otherwise be ignored without a word
+            raise ConfigError(f"config file '{path}' has keys outside its [gains] table: {', '.join(others)}; "
+                              "put every gain in [gains]")
         data = data["gains"]
     return data
 

@@ -13,6 +13,7 @@ hold), the FMU stepping from t_k to t_k+1. With ``delay`` = d > 0 the torque app
 
 import numpy as np
 from numba import njit
+from numba.extending import overload
 
 from r4cosim.controllers.kinematics import fk_into, jacobian_into
 
@@ -29,6 +30,7 @@ STATUS = {
     6: "the plant returned a non-finite output",
     7: "forward kinematics of the measured q did not converge",
     8: "emergency stop",
+    9: "the FMU asked to terminate the simulation (fmi3DoStep terminateSimulation)",
 }
 #: order of the guards array, and the index the loop reports as the tripped guard
 GUARD_NAMES = ("torque_limit_Nm", "workspace_radius_m", "z_min_m", "z_max_m", "tracking_error_m",
@@ -66,6 +68,8 @@ def step_chunk(k0, k1, h, comp, set_real, get_real, do_step, get_int,
     n_sig = sig.size
     nh = delay + 1
     Jm = np.empty((4, 3))
+    step_flags = np.zeros(3, dtype=np.uint8)   # FMI 3 doStep out-arguments (unused with FMI 2)
+    step_time = np.zeros(1)
     paced = pace[0] >= 0.0
     due = 0.0
     for k in range(k0, k1):
@@ -146,15 +150,15 @@ def step_chunk(k0, k1, h, comp, set_real, get_real, do_step, get_int,
         if n_in == 5:
             u[4] = payload[k]
         rec_pl[k] = payload[k]
-        if set_real(comp, vr_in.ctypes, n_in, u.ctypes) > 1:
+        if fmi_set(set_real, comp, vr_in, n_in, u) > 1:
             return (8 if stopping else 2), k
-        s = do_step(comp, t, h, 1)
+        s = fmi_do_step(do_step, comp, t, h, step_flags, step_time)
         if s > 1:
-            return (8 if stopping else (4 if s == 2 else 3)), k
-        if get_real(comp, vr_out.ctypes, n_out, y.ctypes) > 1:
+            return (8 if stopping else (9 if s == 9 else (4 if s == 2 else 3))), k
+        if fmi_get(get_real, comp, vr_out, n_out, y) > 1:
             return (8 if stopping else 5), k
         if n_int > 0:
-            get_int(comp, vr_int.ctypes, n_int, yi.ctypes)
+            fmi_get(get_int, comp, vr_int, n_int, yi)
             rec_clip[k] = yi[0]
         for j in range(n_out):
             if not np.isfinite(y[j]):
@@ -169,6 +173,59 @@ def step_chunk(k0, k1, h, comp, set_real, get_real, do_step, get_int,
             if trip[2] <= 0.0:
                 return 8, k + 1
     return 0, k1
+
+
+# ---------------------------------------------------------------------- FMI 2 / FMI 3 calls
+# The loop calls the FMU through these three helpers. Which FMI version they speak is decided
+# when numba compiles step_chunk, from the C signature of the ctypes functions it is given
+# (Plant.entry_points: fmi2SetReal has 4 arguments, fmi3SetFloat64 5; fmi2DoStep 4, fmi3DoStep 8),
+# so each version gets its own machine code and the FMI 2 path is the same direct call as before:
+# no per-step test of the version.
+
+def fmi_set(f, comp, vr, n, values):
+    """fmi2SetReal(comp, vr, n, values) or fmi3SetFloat64(comp, vr, n, values, n)."""
+
+
+def fmi_get(f, comp, vr, n, values):
+    """fmi2GetReal / fmi2GetInteger (4 arguments) or fmi3GetFloat64 / fmi3GetInt32 (5)."""
+
+
+def fmi_do_step(f, comp, t, h, flags, last_time):
+    """fmi2DoStep(comp, t, h, 1), or fmi3DoStep(comp, t, h, 1, &eventHandlingNeeded,
+    &terminateSimulation, &earlyReturn, &lastSuccessfulTime) with the flags (uint8[3]) and
+    last_time (float64[1]) buffers; a terminateSimulation request comes back as status 9."""
+
+
+def _n_args(f):
+    sig = getattr(f, "sig", None)
+    return len(sig.args) if sig is not None else -1
+
+
+@overload(fmi_set, jit_options={"cache": True})
+def _ov_fmi_set(f, comp, vr, n, values):
+    if _n_args(f) == 5:
+        return lambda f, comp, vr, n, values: f(comp, vr.ctypes, n, values.ctypes, n)
+    return lambda f, comp, vr, n, values: f(comp, vr.ctypes, n, values.ctypes)
+
+
+@overload(fmi_get, jit_options={"cache": True})
+def _ov_fmi_get(f, comp, vr, n, values):
+    if _n_args(f) == 5:
+        return lambda f, comp, vr, n, values: f(comp, vr.ctypes, n, values.ctypes, n)
+    return lambda f, comp, vr, n, values: f(comp, vr.ctypes, n, values.ctypes)
+
+
+@overload(fmi_do_step, jit_options={"cache": True})
+def _ov_fmi_do_step(f, comp, t, h, flags, last_time):
+    if _n_args(f) == 8:
+        def step3(f, comp, t, h, flags, last_time):
+            flags[1] = 0
+            s = f(comp, t, h, 1, flags[0:1].ctypes, flags[1:2].ctypes, flags[2:3].ctypes, last_time.ctypes)
+            if s <= 1 and flags[1] != 0:
+                return 9
+            return s
+        return step3
+    return lambda f, comp, t, h, flags, last_time: f(comp, t, h, 1)
 
 
 CLOCK_MONOTONIC = 1

@@ -36,6 +36,17 @@ OPTIONAL = {"m_payload": "input",
 GROUPS = {"w": 4, "x": 3, "v": 3, "a": 3, "tau_applied": 4, "x_start": 3}
 
 
+def _is_fmi3(md):
+    return str(md.fmiVersion).startswith("3.")
+
+
+def _record(log, status, category, message):
+    """Keep one FMU log message (FMI 2 and 3 loggers)."""
+    log.append((int(status), (category or b"").decode("utf-8", "replace"),
+                (message or b"").decode("utf-8", "replace")))
+    del log[:-200]   # keep the last messages only: a chatty FMU must not grow memory
+
+
 def resolve_plant(plant):
     """Path of the FMU for ``--plant``: a built-in name (built on first use) or a file path."""
     if plant is None:
@@ -153,10 +164,10 @@ class Plant:
             raise ContractError(f"plant FMU '{path}' does not meet the R4 plant contract: "
                                 + "; ".join(problems))
         mi = md.coSimulation.modelIdentifier
-        plat = "binaries/linux64/"
+        plat = "binaries/x86_64-linux/" if _is_fmi3(md) else "binaries/linux64/"
         if not any(n.startswith(plat + mi + ".so") for n in names):
             have = sorted({n.split("/")[1] for n in names if n.startswith("binaries/") and n.count("/") >= 2})
-            raise PlantError(f"plant FMU '{path}' has no linux64 binary {plat}{mi}.so "
+            raise PlantError(f"plant FMU '{path}' has no {plat.split('/')[1]} binary {plat}{mi}.so "
                              f"(it has: {', '.join(have) or 'no binaries'}); rebuild it for this platform")
         self = cls(path=path, md=md)
         from fmpy import extract
@@ -178,18 +189,45 @@ class Plant:
             return "m_payload" in self.optional
         return all(f"{group}[{i}]" in self.optional for i in range(1, GROUPS[group] + 1))
 
+    def _load_slave(self, cls, instance_name):
+        try:
+            self.slave = cls(guid=self.md.guid, unzipDirectory=self.unzipdir,
+                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=instance_name)
+        except Exception as e:
+            raise PlantError(f"plant FMU '{self.path}': its binary fails to load: {e}") from None
+
+    @property
+    def fmi3(self):
+        """True for an FMI 3.0 plant (FMU3Slave, fmi3* entry points), False for FMI 2.0."""
+        return _is_fmi3(self.md)
+
+    def _instantiate3(self, instance_name):
+        from fmpy.fmi3 import FMU3Slave
+        log = self.log
+
+        def logger(env, status, category, message):
+            _record(log, status, category, message)
+
+        self._load_slave(FMU3Slave, instance_name)
+        try:
+            self.slave.instantiate(visible=False, loggingOn=False, eventModeUsed=False, earlyReturnAllowed=False,
+                                   logMessage=logger)   # fmpy keeps the callback alive
+        except Exception:
+            raise PlantError(f"plant FMU '{self.path}': fmi3InstantiateCoSimulation failed"
+                             f"{self.last_message(': ')}") from None
+
     def _instantiate(self, instance_name):
         from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, \
             fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
         from fmpy import calloc, free
+        if self.fmi3:
+            return self._instantiate3(instance_name)
         if self.md.fmiVersion != "2.0":
             raise PlantError(f"plant FMU '{self.path}' is FMI {self.md.fmiVersion}: this host steps FMI 2.0 FMUs")
         log = self.log
 
         def logger(env, name, status, category, message):
-            log.append((int(status), (category or b"").decode("utf-8", "replace"),
-                        (message or b"").decode("utf-8", "replace")))
-            del log[:-200]   # keep the last messages only: a chatty FMU must not grow memory
+            _record(log, status, category, message)
 
         cb = fmi2CallbackFunctions()
         cb.logger = fmi2CallbackLoggerTYPE(logger)
@@ -201,12 +239,7 @@ class Plant:
         except Exception:  # formatting of variadic messages is a nicety, not a requirement
             pass
         self._callbacks = cb
-        try:
-            self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzipdir,
-                                   modelIdentifier=self.md.coSimulation.modelIdentifier,
-                                   instanceName=instance_name)
-        except Exception as e:
-            raise PlantError(f"plant FMU '{self.path}': its binary fails to load: {e}") from None
+        self._load_slave(FMU2Slave, instance_name)
         try:
             self.slave.instantiate(callbacks=cb, loggingOn=False)
         except Exception as e:
@@ -231,10 +264,14 @@ class Plant:
                     val = float(value)
                     if not math.isfinite(val):
                         raise ValueError
-                    self._check(self.slave.fmi2SetReal(self.slave.component, (ctypes.c_uint * 1)(info.vr), 1,
-                                                       (ctypes.c_double * 1)(val)), f"setting {name} = {val}")
+                    vr, v = (ctypes.c_uint * 1)(info.vr), (ctypes.c_double * 1)(val)
+                    st = (self.slave.fmi3SetFloat64(self.slave.component, vr, 1, v, 1) if self.fmi3
+                          else self.slave.fmi2SetReal(self.slave.component, vr, 1, v))
+                    self._check(st, f"setting {name} = {val}")
                 elif info.type == "Integer":
                     self.slave.setInteger([info.vr], [int(value)])
+                elif info.type == "Int32":
+                    self.slave.setInt32([info.vr], [int(value)])
                 elif info.type == "Boolean":
                     self.slave.setBoolean([info.vr], [str(value).lower() in ("1", "true", "yes")])
                 else:
@@ -254,24 +291,38 @@ class Plant:
     def initialize(self, start_time=0.0):
         s = self.slave
         try:
-            s.setupExperiment(startTime=start_time)
-            s.enterInitializationMode()
+            if self.fmi3:
+                s.enterInitializationMode(startTime=start_time)
+            else:
+                s.setupExperiment(startTime=start_time)
+                s.enterInitializationMode()
             s.exitInitializationMode()
         except Exception:
             raise PlantError(f"plant FMU '{os.path.basename(self.path)}' failed to initialize"
                              f"{self.last_message(': ')}") from None
 
     def get_reals(self, names):
-        return list(self.slave.getReal([self.vr[n] for n in names]))
+        vrs = [self.vr[n] for n in names]
+        return list(self.slave.getFloat64(vrs) if self.fmi3 else self.slave.getReal(vrs))
 
     # ------------------------------------------------------------------ loop entry points
     def entry_points(self):
         """ctypes functions (set_real, get_real, do_step, get_integer) with void* pointers.
 
         ``dll[name]`` makes new function objects, so fmpy's own prototypes stay untouched.
+        FMI 3.0: fmi3SetFloat64, fmi3GetFloat64, fmi3DoStep, fmi3GetInt32 with their standard
+        signatures (the loop's helpers tell the versions apart by the number of arguments).
         """
         dll = self.slave.dll
         vp, sz, i32, dbl = ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int32, ctypes.c_double
+        if self.fmi3:
+            set_real = dll["fmi3SetFloat64"]; set_real.argtypes = [vp, vp, sz, vp, sz]; set_real.restype = i32
+            get_real = dll["fmi3GetFloat64"]; get_real.argtypes = [vp, vp, sz, vp, sz]; get_real.restype = i32
+            get_int = dll["fmi3GetInt32"]; get_int.argtypes = [vp, vp, sz, vp, sz]; get_int.restype = i32
+            # fmi3Boolean noSetFMUStatePriorToCurrentPoint passed as a 32-bit 1 (a valid C bool in any ABI)
+            do_step = dll["fmi3DoStep"]; do_step.argtypes = [vp, dbl, dbl, i32, vp, vp, vp, vp]
+            do_step.restype = i32
+            return set_real, get_real, do_step, get_int
         set_real = dll["fmi2SetReal"]; set_real.argtypes = [vp, vp, sz, vp]; set_real.restype = i32
         get_real = dll["fmi2GetReal"]; get_real.argtypes = [vp, vp, sz, vp]; get_real.restype = i32
         get_int = dll["fmi2GetInteger"]; get_int.argtypes = [vp, vp, sz, vp]; get_int.restype = i32

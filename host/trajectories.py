@@ -170,8 +170,25 @@ def pick_and_place(h=1e-4, t_move=0.08, cycles=2, height_m=0.025, z_m=-0.55, t_e
                             "payload_schedule_kg": payload_schedule_kg})
 
 
-#: the longest CSV trajectory accepted (s), as --t-end
+#: the longest CSV trajectory accepted (s), as --t-end; the widest median sample spacing (s)
 CSV_MAX_S = 86400.0
+CSV_MAX_SPACING_S = 1.0
+
+
+def _savgol(X, w, deriv, h):
+    """``savgol_filter(X, w, 3, deriv, delta=h, axis=0, mode="interp")`` with the interior done by
+    FFT convolution: the direct convolution costs N w operations (10 s for a 20 s file sampled
+    every 0.1 s, a hang for sparser or longer ones). Edges as scipy's: a cubic fitted to the first
+    (last) w samples, evaluated on the first (last) w // 2."""
+    from scipy.signal import fftconvolve, savgol_coeffs
+    n, half = X.shape[0], w // 2
+    c = savgol_coeffs(w, 3, deriv=deriv, delta=h, use="conv")
+    Y = fftconvolve(X, c[:, None], mode="same", axes=0)
+    s = np.arange(w, dtype=np.float64)
+    for rows, seg, at in ((slice(0, half), X[:w], s[:half]), (slice(n - half, n), X[n - w:], s[w - half:])):
+        for j in range(X.shape[1]):
+            Y[rows, j] = np.polynomial.Polynomial.fit(s, seg[:, j], 3).deriv(deriv)(at) / h ** deriv
+    return Y
 
 
 def from_csv(path, h=1e-4, window_s=51):
@@ -204,6 +221,9 @@ def from_csv(path, h=1e-4, window_s=51):
         i = int(np.argmax(bad))
         raise TrajectoryError(f"trajectory file {path}: row {i + 1 + skip} has a non-finite value: {data[i].tolist()}")
     tt = data[:, 0]
+    if np.median(np.diff(tt)) > CSV_MAX_SPACING_S:
+        raise TrajectoryError(f"trajectory file {path}: its samples are {np.median(np.diff(tt)):g} s apart "
+                              f"(median); give samples at most {CSV_MAX_SPACING_S:g} s apart")
     if np.any(np.diff(tt) <= 0):
         i = int(np.argmax(np.diff(tt) <= 0))
         raise TrajectoryError(f"trajectory file {path}: time is not strictly increasing at row {i + 2 + skip} "
@@ -221,8 +241,8 @@ def from_csv(path, h=1e-4, window_s=51):
     w = w if w % 2 else w + 1
     w = min(w, t.size if t.size % 2 else t.size - 1)
     if w >= 5:
-        V = savgol_filter(X, w, 3, deriv=1, delta=h, axis=0, mode="interp")
-        A = savgol_filter(X, w, 3, deriv=2, delta=h, axis=0, mode="interp")
+        V = _savgol(X, w, 1, h) if w > 201 else savgol_filter(X, w, 3, deriv=1, delta=h, axis=0, mode="interp")
+        A = _savgol(X, w, 2, h) if w > 201 else savgol_filter(X, w, 3, deriv=2, delta=h, axis=0, mode="interp")
     else:
         V = np.gradient(X, h, axis=0); A = np.gradient(V, h, axis=0)
     return Trajectory(f"csv:{path}", t, X, V, A, (0.0, float(t[-1])), numerical_derivatives=True,

@@ -64,6 +64,8 @@ def _build_parser():
     fb.add_argument("--model", default="all", help="model name or 'all' (default)")
     fb.add_argument("--out", help="output folder (default: build/fmu in a checkout, else the user cache)")
     fb.add_argument("--force", action="store_true", help="rebuild even when up to date")
+    fb.add_argument("--fmi", default="all", choices=("2", "3", "all"),
+                    help="FMI version: 2 (<Model>.fmu), 3 (<Model>_fmi3.fmu) or all (default)")
 
     r = sub.add_parser("run", help="one closed-loop co-simulation run")
     r.add_argument("trajectory", help="spiral, pick_and_place, vertical, or a CSV file with columns t,x,y,z")
@@ -82,6 +84,9 @@ def _build_parser():
     r.add_argument("--out", help="folder for run.npz, run.csv, run.json")
     r.add_argument("--json", action="store_true", help="print one JSON object (the summary) on stdout")
     r.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    r.add_argument("--guard", action="append", default=[], metavar="NAME=VALUE",
+                   help="emergency-stop bound (repeatable): torque_limit_Nm, workspace_radius_m, z_min_m, "
+                        "z_max_m, tracking_error_m, min_singular_value; 0 disables one (z bounds: -inf/inf)")
 
     rp = sub.add_parser("reproduce", help="the paper's experiments: results.json, report.md and figures")
     rp.add_argument("--plant", default="simplified", help="simplified (default), highfidelity, or an FMU path")
@@ -106,15 +111,15 @@ def _build_parser():
 
 
 def _cmd_fmu(args):
-    from r4cosim.fmu.build import MODELS, build_fmu
+    from r4cosim.fmu.build import MODELS, build_fmu, parse_fmi_option
     if args.fmu_cmd != "build":
         raise _UsageError("r4 fmu needs a subcommand: build")
     models = MODELS if args.model == "all" else (args.model,)
     for m in models:
         if m not in MODELS:
             raise _UsageError(f"unknown FMU model '{m}': choose one of {', '.join(MODELS)} or all")
-        path = build_fmu(m, out_dir=args.out, force=args.force)
-        print(path)
+        for v in parse_fmi_option(args.fmi):
+            print(build_fmu(m, out_dir=args.out, force=args.force, fmi_version=v))
     return 0
 
 
@@ -122,7 +127,7 @@ def _cmd_run(args):
     from r4cosim.host.run import run
     res = run(args.trajectory, controller=args.controller, plant=args.plant, payload_kg=args.payload,
               t_move=args.t_move, t_end=args.t_end, params=args.param, gains=_gains(args), delay=args.delay,
-              payload_schedule_kg=args.payload_schedule, out=args.out,
+              payload_schedule_kg=args.payload_schedule, out=args.out, guards=args.guard,
               progress=not (args.quiet or args.json), realtime=args.realtime)
     s = res.summary()
     from r4cosim.host.run import _jsonable

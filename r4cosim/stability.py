@@ -135,7 +135,7 @@ def _check_rest_point(X, geo=None):
     except (TypeError, ValueError):
         raise ConfigError(f"rest point must be three numbers X,Y,Z in m, got {X!r}") from None
     if X.shape != (3,) or not np.all(np.isfinite(X)):
-        raise ConfigError(f"rest point must be three finite numbers X,Y,Z in m, got {list(X)}")
+        raise ConfigError(f"rest point must be three finite numbers X,Y,Z in m, got {[float(v) for v in X]}")
     why = check_pose(X, geo)
     if why:
         raise ConfigError(f"rest point ({X[0]:g}, {X[1]:g}, {X[2]:g}) m is not a usable pose: {why}")
@@ -207,7 +207,16 @@ class _MEPlant:
             except (TypeError, ValueError):
                 raise ConfigError(f"plant parameter '{name}' needs a finite number, got '{value}'") from None
             try:
-                self.fmu.setReal([v.valueReference], [val])
+                if v.type == "Integer":
+                    if val != int(val):
+                        raise ConfigError(f"plant parameter '{name}' is an Integer, got '{value}'")
+                    self.fmu.setInteger([v.valueReference], [int(val)])
+                elif v.type == "Boolean":
+                    self.fmu.setBoolean([v.valueReference], [bool(val)])
+                else:
+                    self.fmu.setReal([v.valueReference], [val])
+            except ConfigError:
+                raise
             except Exception:
                 raise ConfigError(f"plant refused parameter {name} = {value}") from None
 
@@ -246,23 +255,34 @@ class _MEPlant:
         shutil.rmtree(self.unzipdir, ignore_errors=True)
 
 
-def _static_torque_me(me):
-    """tau* with zero state derivatives at the present (rest) state: minimum-norm Newton steps."""
+def _static_torque_me(me, X):
+    """Equilibrium at rest at X: tau* and the states other than the plate position (velocities,
+    drive states...) with zero state derivatives. Minimum-norm Newton steps on
+    f(x_free, tau) = 0, so tau* lies in the range of Jm (no internal torque)."""
+    import ctypes
     tau = np.zeros(4)
     me.set_tau(tau)
-    for _ in range(6):
+    pos = [k for k, n in enumerate(me.state_names) if n in ("x[1]", "x[2]", "x[3]")]
+    free = [k for k in range(me.nx) if k not in pos]
+    arr = (ctypes.c_double * me.nx)()
+    me.fmu.getContinuousStates(arr, me.nx)
+    x = np.array(arr[:])
+    for _ in range(8):
         f = me.derivatives()
         if np.max(np.abs(f)) < 1e-11:
             break
-        B = me.jac(me.der_refs, me.tau_refs)
-        tau = tau - np.linalg.pinv(B) @ f
+        J = np.hstack([me.jac(me.der_refs, [me.state_refs[k] for k in free]), me.jac(me.der_refs, me.tau_refs)])
+        step = np.linalg.pinv(J) @ f
+        x[free] -= step[:len(free)]
+        tau = tau - step[len(free):]
+        me.fmu.setContinuousStates((ctypes.c_double * me.nx)(*x), me.nx)
         me.set_tau(tau)
     return tau
 
 
 def _linearize_me(me, X):
     me.set_state(X)
-    tau0 = _static_torque_me(me)
+    tau0 = _static_torque_me(me, X)
     A = me.jac(me.der_refs, me.state_refs)
     B = me.jac(me.der_refs, me.tau_refs)
     C = me.jac(me.out_refs, me.state_refs)
@@ -584,7 +604,23 @@ def controller_model(controller="pid", gains=None, X=HOME, q0=None, tau0=None, g
     notes = []
     Kg = np.zeros((4, 4))
     if isinstance(ctrl, JointPID):
-        core = pid_core(g["Kp"], g["Ki"], g["Kd"], 4, h)
+        # ej = Jm dXd - dq stays in range(Jm) in the linearization (rigid plant: dq = Jm dX), so
+        # the integral's component along null(Jm^T) is constant: a mode at exactly z = 1 that
+        # neither moves the plate (its torque is internal) nor is driven by it. Keep the integral
+        # in an orthonormal basis U of range(Jm): I = U w (3 states instead of 4).
+        Kp_, Ki_, Kd_ = g["Kp"], g["Ki"], g["Kd"]
+        U = np.linalg.svd(Jm, full_matrices=False)[0]
+        A = np.block([[np.eye(3), np.zeros((3, 4))], [np.zeros((4, 7))]])
+        B = np.vstack([h * U.T, np.eye(4)])
+        C = np.hstack([Ki_ * U, -(Kd_ / h) * np.eye(4)])
+        D = (Kp_ + Kd_ / h) * np.eye(4) + Ki_ * h * U @ U.T
+        core = control.ss(A, B, C, D, h, inputs=[f"e[{i}]" for i in range(1, 5)],
+                          outputs=[f"F[{i}]" for i in range(1, 5)],
+                          states=[f"I_range[{i}]" for i in range(1, 4)] + [f"e_prev[{i}]" for i in range(1, 5)],
+                          name="joint_pid")
+        notes.append("joint-pid: the integral's component along null(Jm^T) (internal torque) is a mode at "
+                     "z = 1 that the linearized loop neither moves nor drives; it is left out. With a "
+                     "geometry mismatch it winds up (Sec. II-C), which no linearization about a rest point shows")
         return LinearController("joint-pid", core, np.eye(4), Jd, np.eye(4), Kg,
                                 [f"tau[{i}]" for i in range(1, 5)], g, notes)
     if isinstance(ctrl, ZeroTorque):
@@ -690,8 +726,9 @@ def closed_loop(plant_d, lc, delay=0, h=H_S):
         + [f"tau[{i}]" for i in range(1, P.ninputs + 1)]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        T = control.interconnect([P, Dl, core, mix], inplist=[f"r[{i}]" for i in range(1, n_ref + 1)],
-                                 outlist=outs, name="closed_loop")
+        ins = [f"r[{i}]" for i in range(1, n_ref + 1)]
+        T = control.interconnect([P, Dl, core, mix], inplist=ins, outlist=outs, inputs=ins, outputs=outs,
+                                 name="closed_loop")
     return T
 
 
@@ -709,14 +746,16 @@ def loop_transfers(plant_d, lc, delay=0, h=H_S):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         core, mix = _controller_blocks(lc, nq, n_ref, F_in="Fin", F_out="Fout", h=h)
-        LF = -control.interconnect([P, Dl, core, mix], inplist=[f"Fin[{i}]" for i in range(1, m + 1)],
-                                   outlist=[f"Fout[{i}]" for i in range(1, m + 1)], name="L_F")
+        ins, outs = [f"Fin[{i}]" for i in range(1, m + 1)], [f"Fout[{i}]" for i in range(1, m + 1)]
+        LF = -control.interconnect([P, Dl, core, mix], inplist=ins, outlist=outs, inputs=ins, outputs=outs,
+                                   name="L_F")
         core, mix = _controller_blocks(lc, nq, n_ref, h=h)
         Dl2 = delay_block(delay, P.ninputs, h, outputs=[f"uout[{i}]" for i in range(1, P.ninputs + 1)])
         P2 = control.ss(P.A, P.B, P.C, P.D, h, inputs=[f"uin[{i}]" for i in range(1, P.ninputs + 1)],
                         outputs=list(P.output_labels), name="plant")
-        Lu = -control.interconnect([P2, Dl2, core, mix], inplist=[f"uin[{i}]" for i in range(1, P.ninputs + 1)],
-                                   outlist=[f"uout[{i}]" for i in range(1, P.ninputs + 1)], name="L_u")
+        ins, outs = [f"uin[{i}]" for i in range(1, P.ninputs + 1)], [f"uout[{i}]" for i in range(1, P.ninputs + 1)]
+        Lu = -control.interconnect([P2, Dl2, core, mix], inplist=ins, outlist=outs, inputs=ins, outputs=outs,
+                                   name="L_u")
     return LF, Lu
 
 
@@ -756,10 +795,11 @@ def spectral_radius(A):
     return float(np.max(np.abs(np.linalg.eigvals(A)))) if A.size else 0.0
 
 
-def delay_margin_samples(Phi, Gam, Cq, lc, delay=0, d_max=400):
+def delay_margin_samples(Phi, Gam, Cq, lc, delay=0, d_max=100):
     """Largest number of extra samples of delay with the closed loop still stable.
 
-    Returns -1 if the loop is unstable already, ``d_max`` (a floor) if still stable there.
+    Returns -1 if the loop is unstable already, ``d_max`` (a floor: "at least") if still stable
+    there; 100 samples (10 ms) is also the host's largest delay option.
     Bisection, assuming stability is lost once and for all as the delay grows (checked on
     both sides of the answer).
     """
@@ -768,9 +808,9 @@ def delay_margin_samples(Phi, Gam, Cq, lc, delay=0, d_max=400):
     if not stable(0):
         return -1
     hi = 8
-    while hi <= d_max and stable(hi):
+    while hi < d_max and stable(hi):
         hi *= 2
-    if hi > d_max:
+    if hi >= d_max:
         return d_max if stable(d_max) else _bisect(stable, hi // 2, d_max)
     return _bisect(stable, hi // 2 if hi > 8 else 0, hi)
 
@@ -873,7 +913,7 @@ def axis_margins(LF, h=H_S, labels=None):
             Li = Lc[i, i]
             # frequency-response method: the polynomial one is ill-conditioned with the triple
             # pole at z = 1 (double integrator + integral) and poles near it
-            Lfr = control.frd(Li, _omega(h, 4000), smooth=True)
+            Lfr = control.frd(Li, _omega(h, 1500), smooth=True)
             gm, pm, sm, wpc, wgc, wms = control.stability_margins(Lfr, returnall=True, method="frd")
         gm = np.atleast_1d(gm).astype(float); pm = np.atleast_1d(pm).astype(float)
         wpc = np.atleast_1d(wpc).astype(float); wgc = np.atleast_1d(wgc).astype(float)
@@ -972,6 +1012,26 @@ def analyze(controller="pid", plant="simplified", at=HOME, params=None, gains=No
     Pd = discretize(P)
     lc = controller_model(controller, gains, X, q0=info["q0"], tau0=info["tau0"], geo=geo)
     res = _analyze_linear(Pd, lc, delay, margins)
+    if np.any(np.abs(info["tau0"]) > 1e-9):
+        if lc.kind == "zero":
+            res["stable"] = False
+            lc.notes.append("the rest point needs a static torque (gravity) that the zero controller does not "
+                            "apply: it is no equilibrium, whatever the poles say")
+        elif lc.kind.startswith("adaptive"):
+            Fs = np.linalg.lstsq(lc.Hout, info["tau0"], rcond=None)[0]
+            lc.notes.append(f"adaptive (no integral) holds the static force with an error F*/Kp = "
+                            f"{np.round(1e3 * Fs / lc.gains['Kp'], 3).tolist()} mm: its equilibrium is that far "
+                            "from X*; the loop is linearized at X*")
+    iv = [k for k, n in enumerate(P.state_labels) if n in ("v[1]", "v[2]", "v[3]")]
+    if method == "me" and len(iv) == 3 and np.max(np.abs(P.A[np.ix_(iv, iv)])) > 1e-6:
+        lc.notes.append("the plant has damping at rest (velocity block of A up to "
+                        f"{np.max(np.abs(P.A[np.ix_(iv, iv)])):.3g} 1/s): friction linearized at w = 0 (a smoothed "
+                        "Coulomb law has its steepest slope there), so the margins hold for small motions only; "
+                        "try --param friction_on=0 for the loop without it")
+    if P.nstates > 6:
+        lc.notes.append(f"the plant has {P.nstates} states ({', '.join(P.state_labels[6:])} beyond x, v)")
+    if res.get("delay_margin_samples") == 100:
+        lc.notes.append("delay margin: still stable with 100 extra samples (10 ms), the largest checked")
     res.update({
         "controller": controller, "gains": lc.gains, "controller_model": lc.kind,
         "at": X.tolist(), "plant": {"argument": plant, "path": path, "method": method,
@@ -1038,34 +1098,46 @@ def _analyze_linear(Pd, lc, delay=0, margins=True):
 # ======================================================================== Theorem 1
 
 def meq_derivative_norm(X, Mtot, Itot, geo=None, eps=1e-6):
-    """|M| = max over unit v of || sum_k v_k dMeq/dX_k ||_2 (kg/m) at X; dMeq/dX by central differences."""
+    """|M| = max over unit v of || sum_k v_k dMeq/dX_k ||_2 (kg/m) at X; dMeq/dX by central differences.
+
+    The maximum over the sphere: a 256-point Fibonacci half-sphere (the norm is even in v), then
+    Nelder-Mead on the two angles from the best point.
+    """
     X = np.asarray(X, float)
     D = []
     for k in range(3):
         dx = np.zeros(3); dx[k] = eps
         D.append((cartesian_mass_matrix(X + dx, Mtot, Itot, geo) - cartesian_mass_matrix(X - dx, Mtot, Itot, geo)) / (2 * eps))
     D = np.array(D)
-
-    def neg(v):
-        v = v / np.linalg.norm(v)
-        return -np.linalg.norm(np.tensordot(v, D, 1), 2)
-    # coarse sphere (half of it: the norm is even in v), then a local refinement
-    n = 200
+    D = 0.5 * (D + D.transpose(0, 2, 1))          # Meq is symmetric: so is each dMeq/dX_k
+    n = 256
     i = np.arange(n) + 0.5
-    th = np.arccos(1 - i / n)          # upper hemisphere
+    th = np.arccos(1 - i / n)
     ph = math.pi * (1 + 5 ** 0.5) * i
-    V = np.stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)], 1)
-    vals = [neg(v) for v in V]
-    v0 = V[int(np.argmin(vals))]
-    r = scipy.optimize.minimize(neg, v0, method="Nelder-Mead", options={"xatol": 1e-8, "fatol": 1e-12})
-    return float(-min(r.fun, min(vals)))
+
+    def unit(t, p):
+        return np.stack([np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), np.cos(t)], -1)
+
+    def norms(V):                                  # spectral norm of symmetric 3x3 = max |eig|
+        return np.abs(np.linalg.eigvalsh(np.einsum("...k,kij->...ij", V, D))).max(-1)
+    vals = norms(unit(th, ph))
+    b = int(np.argmax(vals))
+    r = scipy.optimize.minimize(lambda a: -norms(unit(a[0], a[1])), [th[b], ph[b]], method="Nelder-Mead",
+                                options={"xatol": 1e-6, "fatol": 1e-10})
+    return float(max(-r.fun, vals[b]))
 
 
 def _region_points(traj, geo=None, n=(7, 7, 3)):
+    """Grid of the region a trajectory visits: its bounding box, limited to the largest x-y radius
+    it reaches (the pick-and-place box whole, the spiral's disk, the vertical's line), reachable."""
     lo, hi = traj.Xd.min(0), traj.Xd.max(0)
+    rmax = float(np.max(np.hypot(traj.Xd[:, 0], traj.Xd[:, 1])))
+    if hi[0] - lo[0] < 1e-9 and hi[1] - lo[1] < 1e-9:
+        n = (1, 1, 11)                  # a vertical line: sample it finely
     axes = [np.linspace(lo[i], hi[i], n[i]) if hi[i] - lo[i] > 1e-9 else np.array([lo[i]]) for i in range(3)]
     pts = np.array(np.meshgrid(*axes, indexing="ij")).reshape(3, -1).T
-    return [p for p in pts if check_pose(p, geo) is None], (lo, hi)
+    pts = [p for p in pts if math.hypot(p[0], p[1]) <= rmax * (1 + 1e-9) + 1e-12 and check_pose(p, geo) is None]
+    return pts, (lo, hi, rmax)
 
 
 def theorem1(Kp=8000.0, Kd=40.0, lambda0=LAMBDA0_DEFAULT, Mtot=MTOT_DEFAULT, Itot=ITOT_DEFAULT, geo=None,
@@ -1101,7 +1173,7 @@ def theorem1(Kp=8000.0, Kd=40.0, lambda0=LAMBDA0_DEFAULT, Mtot=MTOT_DEFAULT, Ito
            "trajectories": {}}
     for name, tr in trajectories.items():
         rho1 = float(np.max(np.linalg.norm(tr.Xd_dot, axis=1)))
-        pts, (lo, hi) = _region_points(tr, geo)
+        pts, (lo, hi, rmax) = _region_points(tr, geo)
         Ms = [meq_derivative_norm(p, Mtot, Itot, geo) for p in pts]
         lams = [float(np.max(np.linalg.eigvalsh(cartesian_mass_matrix(p, Mtot, Itot, geo)))) for p in pts]
         Mn = max(Ms)
@@ -1110,7 +1182,8 @@ def theorem1(Kp=8000.0, Kd=40.0, lambda0=LAMBDA0_DEFAULT, Mtot=MTOT_DEFAULT, Ito
         lmin = float(np.min(np.linalg.eigvalsh(Q)))
         lam = max(lams)
         out["trajectories"][name] = {
-            "rho1_m_s": rho1, "region": {"min": lo.tolist(), "max": hi.tolist(), "points": len(pts)},
+            "rho1_m_s": rho1, "region": {"box_min": lo.tolist(), "box_max": hi.tolist(), "max_xy_radius": rmax,
+                                          "points": len(pts)},
             "M_norm": Mn, "Q": Q.tolist(),
             "condition_a": {"holds": bool(lmin > 0), "lambda_min_Q": lmin,
                             "M_norm_limit": M_pd / rho1 if rho1 > 0 else float("inf"),
@@ -1161,7 +1234,8 @@ def register(subparsers):
                    help="linearization: Model Exchange directional derivatives (me), CS finite differences (cs)")
     s.add_argument("--map", action="store_true", help="also draw the workspace and (Kp, Kd) maps (PNG + JSON)")
     s.add_argument("--grid", default="7,7,3", metavar="NX,NY,NZ", help="map grid (default 7,7,3)")
-    s.add_argument("--out", default="r4_stability", metavar="DIR", help="folder for the maps and stability.json")
+    s.add_argument("--out", default=None, metavar="DIR",
+                   help="folder for stability.json (and the maps; default r4_stability with --map)")
     s.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     s.set_defaults(handler=_cmd_stability)
 
@@ -1188,6 +1262,10 @@ def _cmd_stability(args):
     gains = load_gains(args.config, args.gain)
     at = _parse_at(args.at)
     res = analyze(args.controller, args.plant, at, args.param, gains, args.delay, args.method, args.payload)
+    out = args.out or ("r4_stability" if args.map else None)
+    if out:
+        from r4cosim.host.run import _check_writable
+        _check_writable(out)
     if args.map:
         try:
             grid = tuple(int(v) for v in args.grid.split(","))
@@ -1195,12 +1273,11 @@ def _cmd_stability(args):
                 raise ValueError
         except ValueError:
             raise ConfigError(f"--grid needs three whole numbers NX,NY,NZ, got '{args.grid}'") from None
-        m = stability_map(args.controller, args.plant, args.param, gains, args.delay, grid=grid, out=args.out,
+        m = stability_map(args.controller, args.plant, args.param, gains, args.delay, grid=grid, out=out,
                           method=args.method, payload_kg=args.payload)
         res["map"] = {k: m[k] for k in ("files", "worst", "n_points", "all_stable", "elapsed_s")}
-    if args.out and (args.map or not args.json):
-        os.makedirs(args.out, exist_ok=True)
-        with open(os.path.join(args.out, "stability.json"), "w", encoding="utf-8") as f:
+    if out:
+        with open(os.path.join(out, "stability.json"), "w", encoding="utf-8") as f:
             json.dump(_jsonable(res), f, indent=2)
     if args.json:
         print(json.dumps(_jsonable(res)))

@@ -36,6 +36,7 @@ import os
 import re
 import sys
 import time
+import warnings
 
 import numpy as np
 
@@ -43,7 +44,8 @@ from r4cosim.host.errors import ConfigError, R4Error
 
 __all__ = ["sweep", "parse_vary", "parse_random", "grid_points", "random_points", "classify_names",
            "run_point", "plot_rmse", "plot_rmse_histogram", "kffc_curve", "move_time_curve",
-           "monte_carlo", "RUN_OPTIONS", "register"]
+           "monte_carlo", "standard_figures", "prepare_workers", "start_local_cluster", "RUN_OPTIONS",
+           "register"]
 
 #: names of run options that can be varied, with their meaning
 RUN_OPTIONS = {"payload": "constant payload on the plate (kg)",
@@ -291,18 +293,20 @@ def classify_names(names, controller, plant_path):
 _WORKER_PLANTS = {}
 
 
-def _local_plant(path):
+def _local_plant(path, local_directory=None):
     """The FMU on this worker: the client's path when it exists here, else the uploaded copy."""
     got = _WORKER_PLANTS.get(path)
     if got is not None:
         return got
     local = path
     if not os.path.exists(path):
-        try:
-            from distributed import get_worker
-            cand = os.path.join(get_worker().local_directory, os.path.basename(path))
-        except (ImportError, ValueError):
-            cand = None
+        cand = None
+        if local_directory is None:
+            with contextlib.suppress(ImportError, ValueError):
+                from distributed import get_worker
+                local_directory = get_worker().local_directory
+        if local_directory is not None:
+            cand = os.path.join(local_directory, os.path.basename(path))
         if cand is None or not os.path.exists(cand):
             raise ConfigError(f"plant FMU '{path}' is not on this worker (and no uploaded copy)")
         local = cand
@@ -310,8 +314,12 @@ def _local_plant(path):
     return local
 
 
-def _warm_worker(plant, controller, quiet_stdout):
-    """Run once on each worker: load the FMU and the compiled loop (a short run)."""
+def _sees_file(path):
+    return os.path.isfile(path)
+
+
+def _warm_worker(plant, controller, quiet_stdout, dask_worker=None):
+    """Run once on each worker (by ``Client.run``): load the FMU and the compiled loop (a short run)."""
     if quiet_stdout:
         # a worker of our own local cluster shares our stdout: keep it for the JSON
         sys.stdout = sys.stderr
@@ -319,7 +327,7 @@ def _warm_worker(plant, controller, quiet_stdout):
             os.dup2(2, 1)
     logging.getLogger("distributed").setLevel(logging.ERROR)
     from r4cosim.host.run import run
-    path = _local_plant(plant)
+    path = _local_plant(plant, getattr(dask_worker, "local_directory", None))
     t0 = time.perf_counter()
     with contextlib.suppress(R4Error, ValueError):
         run("pick_and_place", controller=controller, plant=path, t_end=0.002)
@@ -399,13 +407,18 @@ def _flatten(d, prefix=""):
     return out
 
 
+#: runs.csv and runs.json are rewritten at most this often (s) while runs come in, and at the end;
+#: runs.jsonl gets every run as it arrives
+CSV_REWRITE_INTERVAL_S = 0.5
+
+
 class _Writer:
     """runs.jsonl appended per run; runs.csv and runs.json rewritten (atomically) as runs arrive."""
 
-    def __init__(self, out, names, meta, min_interval=0.5):
+    def __init__(self, out, names, meta, min_interval=None):
         self.out, self.names, self.meta = out, list(names), meta
         self.rows = []
-        self.min_interval = min_interval
+        self.min_interval = CSV_REWRITE_INTERVAL_S if min_interval is None else min_interval
         self._last = 0.0
         self.paths = {"jsonl": os.path.join(out, "runs.jsonl"), "csv": os.path.join(out, "runs.csv"),
                       "json": os.path.join(out, "runs.json")}
@@ -495,6 +508,39 @@ def _quiet_dask():
         logging.getLogger(name).setLevel(logging.ERROR)
 
 
+#: Dask settings of the local cluster: the statistical profiler samples the worker thread every
+#: 10 ms and, as a run holds the GIL in compiled code, costs it throughput on a busy machine
+LOCAL_CLUSTER_CONFIG = {"distributed.worker.profile.enabled": False,
+                        "distributed.logging.distributed": "error"}
+
+
+def start_local_cluster(n_workers):
+    """A LocalCluster of ``n_workers`` single-threaded worker processes and its Client, quiet.
+
+    Parameters
+    ----------
+    n_workers : int
+
+    Returns
+    -------
+    (distributed.LocalCluster, distributed.Client)
+    """
+    import dask
+    distributed = _import_distributed()
+    _quiet_dask()
+    with warnings.catch_warnings(), dask.config.set(LOCAL_CLUSTER_CONFIG):
+        warnings.simplefilter("ignore")
+        cluster = distributed.LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+                                           dashboard_address=None, worker_dashboard_address=None,
+                                           silence_logs=logging.ERROR)
+        try:
+            client = distributed.Client(cluster)
+        except BaseException:
+            cluster.close()
+            raise
+    return cluster, client
+
+
 @contextlib.contextmanager
 def _client(workers=None, scheduler=None, client=None):
     """A distributed.Client: the one given, one connected to ``scheduler``, or a new LocalCluster.
@@ -518,13 +564,7 @@ def _client(workers=None, scheduler=None, client=None):
                 c.close()
         return
     n = workers or os.cpu_count() or 1
-    import warnings
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                           dashboard_address=None, worker_dashboard_address=None,
-                                           silence_logs=logging.ERROR)
-        c = distributed.Client(cluster)
+    cluster, c = start_local_cluster(n)
     try:
         yield c, True
     finally:
@@ -554,8 +594,8 @@ def prepare_workers(client, plant_path, controller="ff", owned=False):
     dict
         ``{worker address: {"pid", "warm_s"}}``.
     """
-    if not owned:
-        # workers may not share this file system: give each its own copy (once per worker)
+    if not owned and not all(client.run(_sees_file, plant_path).values()):
+        # workers that do not share this file system get their own copy (once per worker)
         from distributed.diagnostics.plugin import UploadFile
         client.register_plugin(UploadFile(plant_path, load=False))
     return client.run(_warm_worker, plant_path, controller, owned)
@@ -586,7 +626,8 @@ def _check_base(trajectory, controller, gains, payload, t_move, t_end):
 
 def sweep(trajectory="pick_and_place", controller="ff", vary=None, random=None, samples=None, seed=0,
           points=None, plant="simplified", payload=0.0, t_move=None, t_end=None, params=None, gains=None,
-          delay=0, workers=None, scheduler=None, client=None, out=DEFAULT_OUT, progress=True, figures=True):
+          delay=0, workers=None, scheduler=None, client=None, out=DEFAULT_OUT, progress=True, figures=True,
+          on_workers=None):
     """Run a sweep of closed-loop co-simulations on Dask and return every run's params and metrics.
 
     Parameters
@@ -619,6 +660,8 @@ def sweep(trajectory="pick_and_place", controller="ff", vary=None, random=None, 
         Address of an existing Dask scheduler (``tcp://host:8786``) instead of a local cluster.
     client : distributed.Client, optional
         An existing client to use (neither started nor closed here).
+    on_workers : list of str, optional
+        Addresses of the workers to run on (default: every worker of the cluster).
     out : str or None
         Folder for ``runs.jsonl``, ``runs.csv``, ``runs.json`` and the figures (None: write nothing).
     progress : bool
@@ -643,6 +686,8 @@ def sweep(trajectory="pick_and_place", controller="ff", vary=None, random=None, 
     from r4cosim.host.plant import resolve_plant
     from r4cosim.host.run import parse_param_values
     t_start = time.perf_counter()
+    if workers is not None and (not isinstance(workers, (int, np.integer)) or not 1 <= workers <= 1024):
+        raise ConfigError(f"--workers must be a whole number from 1 to 1024, got {workers}")
     # -- points
     if points is not None:
         if vary or random:
@@ -687,8 +732,6 @@ def sweep(trajectory="pick_and_place", controller="ff", vary=None, random=None, 
             "samples": (20 if samples is None else samples) if rnd else None, "gains": gains,
             "params": params, "payload": spec["payload"], "t_move": t_move, "t_end": t_end, "delay": delay,
             "n_runs": len(points)}
-    if workers is not None and (not isinstance(workers, (int, np.integer)) or not 1 <= workers <= 1024):
-        raise ConfigError(f"--workers must be a whole number from 1 to 1024, got {workers}")
     writer = _Writer(out, names, meta) if out is not None else None
     rows = []
     prog = _Progress(len(points), progress)
@@ -702,7 +745,8 @@ def sweep(trajectory="pick_and_place", controller="ff", vary=None, random=None, 
             futures, where = [], {}
             stamp = f"{os.getpid()}-{time.time_ns()}"
             for i, p in enumerate(points):
-                f = c.submit(run_point, i, p, spec, pure=False, key=f"r4-sweep-{stamp}-{i}")
+                f = c.submit(run_point, i, p, spec, pure=False, key=f"r4-sweep-{stamp}-{i}",
+                             workers=on_workers)
                 futures.append(f)
                 where[f.key] = (i, p)
             from distributed import as_completed
@@ -1135,6 +1179,11 @@ def _cmd_sweep(args):
         print(json.dumps(_jsonable(res)))
     else:
         print(format_result(res))
+    parts = [res["ff"], res["adaptive"]] if "ff" in res and "adaptive" in res else [res]
+    if all(r["n_completed"] == 0 for r in parts):
+        first = next((r["runs"][0]["error"] for r in parts if r["runs"]), "no run finished")
+        print(f"r4: error: no run of the sweep completed (first error: {first})", file=sys.stderr)
+        return 3
     return 0
 
 

@@ -134,7 +134,7 @@ def test_missing_compiler(tmp_path, monkeypatch):
 
 
 def test_unknown_model(tmp_path):
-    assert MODELS == ("R4Simplified",)
+    assert MODELS[0] == "R4Simplified" and "R4HighFidelity" in MODELS
     with pytest.raises(ValueError, match="known models: R4Simplified"):
         build_fmu("R4Nothing", out_dir=tmp_path)
 
@@ -151,7 +151,7 @@ def test_default_build_dir(tmp_path, monkeypatch):
 def test_ensure_fmu_and_command_line(tmp_path):
     p = ensure_fmu()
     assert p == default_build_dir() / "R4Simplified.fmu" and p.is_file()
-    r = subprocess.run([sys.executable, "-m", "r4cosim.fmu.build", "--out", str(tmp_path)],
-                       capture_output=True, text=True, timeout=120)
+    r = subprocess.run([sys.executable, "-m", "r4cosim.fmu.build", "--out", str(tmp_path),
+                        "--model", "R4Simplified"], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == str(tmp_path / "R4Simplified.fmu")

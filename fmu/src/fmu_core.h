@@ -62,7 +62,7 @@ int fmu_set_values(ModelInstance *c, const char *fn, const unsigned vr[], size_t
                    const int *iv);
 /* get / set of a type the model has no variable of (type_name: "Boolean", "String"...) */
 int fmu_no_values(ModelInstance *c, const char *fn, const unsigned vr[], size_t nvr, const char *type_name);
-/* a function the FMU does not support: fmi error with the reason */
+/* a function the FMU does not support: error "<fn>: not supported<why>" (why starts with " (" or ": ") */
 int fmu_not_supported(ModelInstance *c, const char *fn, const char *why);
 
 /* FMU states: a copy of the instance's SimData */
@@ -78,6 +78,9 @@ int fmu_do_step(ModelInstance *c, const char *fn, double current_point, double s
 double fmu_time(const ModelInstance *c);
 
 /* model exchange */
+int fmu_enter_mode(ModelInstance *c, const char *fn, ModelState state); /* event or continuous-time mode */
+/* out-arguments: fmi error naming them (e.g. "'enterEventMode' and 'terminateSimulation'") unless all_set */
+int fmu_require_args(ModelInstance *c, const char *fn, int all_set, const char *names);
 int fmu_set_time(ModelInstance *c, const char *fn, double time);
 int fmu_set_continuous_states(ModelInstance *c, const char *fn, const double x[], size_t nx);
 int fmu_get_continuous_states(ModelInstance *c, const char *fn, double x[], size_t nx);

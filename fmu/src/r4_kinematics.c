@@ -75,3 +75,50 @@ double r4_angle(double cq, double sq)
 {
     return atan2(sq, cq);
 }
+
+int r4_kinematics_legs(const R4Geometry g[R4_NLEGS], const double X[3], const double V[3], R4KinematicsLegs *kl,
+                       int *bad_leg)
+{
+    int i;
+    R4Kinematics *k = &kl->k;
+    for (i = 0; i < R4_NLEGS; i++) {
+        const R4Geometry *gi = &g[i];
+        const double ux = UX[i], uy = UY[i];
+        double cq, sq, *d = kl->d[i], *r = kl->r[i], *sv = kl->s[i], dr_, inv, qd, dd[3];
+        if (r4_leg_ik(gi, i, X, &cq, &sq) != R4_KIN_OK) {
+            *bad_leg = i + 1;
+            return R4_KIN_UNREACHABLE;
+        }
+        {
+            const double radial = gi->rtp - gi->rb - gi->l * cq;
+            d[0] = X[0] + radial * ux;
+            d[1] = X[1] + radial * uy;
+            d[2] = X[2] + gi->l * sq;
+        }
+        r[0] = -gi->l * sq * ux;
+        r[1] = -gi->l * sq * uy;
+        r[2] = -gi->l * cq;
+        sv[0] = -gi->l * cq * ux;
+        sv[1] = -gi->l * cq * uy;
+        sv[2] = gi->l * sq;
+        dr_ = d[0] * r[0] + d[1] * r[1] + d[2] * r[2];
+        if (!(fabs(dr_) > 1e-9 * gi->l * gi->L)) {
+            *bad_leg = i + 1;
+            return R4_KIN_SINGULAR;
+        }
+        inv = 1.0 / dr_;
+        k->c[i] = cq;
+        k->s[i] = sq;
+        k->Jm[i][0] = d[0] * inv;
+        k->Jm[i][1] = d[1] * inv;
+        k->Jm[i][2] = d[2] * inv;
+        qd = (d[0] * V[0] + d[1] * V[1] + d[2] * V[2]) * inv;
+        k->w[i] = qd;
+        dd[0] = V[0] - r[0] * qd;
+        dd[1] = V[1] - r[1] * qd;
+        dd[2] = V[2] - r[2] * qd;
+        k->jdv[i] = (dd[0] * dd[0] + dd[1] * dd[1] + dd[2] * dd[2]
+                     - (d[0] * sv[0] + d[1] * sv[1] + d[2] * sv[2]) * qd * qd) * inv;
+    }
+    return R4_KIN_OK;
+}

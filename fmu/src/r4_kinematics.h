@@ -49,4 +49,19 @@ int r4_kinematics(const R4Geometry *g, const double X[3], const double V[3], R4K
 /* the arm angle q from cos q, sin q */
 double r4_angle(double cq, double sq);
 
+/* ---- per-leg geometry (a built robot whose legs differ), used by R4HighFidelity ----
+ * Leg i uses g[i] (its own rb, rtp, l, L). Besides the quantities of R4Kinematics it returns
+ * r_i = dA_i/dq_i and s_i = d2A_i/dq_i^2 (the elbow's velocity is r_i qdot_i, its acceleration
+ * r_i qddot_i + s_i qdot_i^2) and d_i = B_i - A_i. */
+typedef struct {
+    R4Kinematics k;
+    double r[R4_NLEGS][3];
+    double s[R4_NLEGS][3];
+    double d[R4_NLEGS][3];
+} R4KinematicsLegs;
+
+/* as r4_kinematics, with leg i of geometry g[i] */
+int r4_kinematics_legs(const R4Geometry g[R4_NLEGS], const double X[3], const double V[3], R4KinematicsLegs *k,
+                       int *bad_leg);
+
 #endif /* R4_KINEMATICS_H */

@@ -1,0 +1,733 @@
+/* fmu_core.c: the FMI glue written once for FMI 2.0 and FMI 3.0 (see fmu_core.h). fmi2_glue.c and
+ * fmi3_glue.c only map their API onto these functions; the physics comes from the model file
+ * through the model_* functions of fmu_glue.h.
+ *
+ * Conventions
+ * - Every entry point checks the instance, the state it is called in, its pointers and array
+ *   sizes and every value reference, and says through the logger what was wrong and what to do.
+ * - A refused call changes nothing. Bad inputs (NaN torque, negative payload) refuse the step
+ *   and leave the instance usable; a state that leaves the model's domain during a step puts
+ *   the instance in the error state (set an FMU state or reset to recover it).
+ * - Co-simulation time is start_time + n * h_internal (never accumulated); a communication step
+ *   must be an integer multiple of h_internal. Fixed-step RK4 inside; per-stage quantities of
+ *   the model (aux) are averaged with the RK4 weights over the communication step.
+ */
+#include <math.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#define FMU_DEFINE_VAR_TABLE
+#include "fmu_core.h"
+
+#define FMUSTATE_MAGIC 0x52344653u /* "R4FS" */
+
+typedef struct {
+    unsigned magic;
+    SimData s;
+} FMUStateCopy;
+
+/* names of FMI functions that messages point to, per version */
+enum { N_SET_STATE, N_GET_STATE, N_RESET, N_DO_STEP, N_EXIT_INIT, N_FREE };
+static const char *const API_NAMES[2][6] = {
+    {"fmi2SetFMUstate", "fmi2GetFMUstate", "fmi2Reset", "fmi2DoStep", "fmi2ExitInitializationMode", "fmi2FreeInstance"},
+    {"fmi3SetFMUState", "fmi3GetFMUState", "fmi3Reset", "fmi3DoStep", "fmi3ExitInitializationMode", "fmi3FreeInstance"},
+};
+
+static const char *api(const ModelInstance *c, int which)
+{
+    return API_NAMES[c->fmi_version == 3 ? 1 : 0][which];
+}
+
+/* ------------------------------------------------------------------ logging */
+
+static void vlog(const ModelInstance *c, int status, const char *category, const char *fmt, va_list ap)
+{
+    char buf[1024], msg[2048];
+    size_t i, j = 0;
+    if (!c)
+        return;
+    vsnprintf(buf, sizeof buf, fmt, ap);
+    if (c->fmi_version == 3) { /* FMI 3: the message is plain text */
+        if (c->log_message)
+            c->log_message(c->env, (fmi3Status)status, category, buf);
+        return;
+    }
+    if (!c->logger)
+        return;
+    /* FMI 2: the logger treats the message as a printf format: escape any percent sign */
+    for (i = 0; buf[i] && j + 2 < sizeof msg; i++) {
+        if (buf[i] == '%')
+            msg[j++] = '%';
+        msg[j++] = buf[i];
+    }
+    msg[j] = '\0';
+    c->logger(c->env, c->name ? c->name : "?", (fmi2Status)status, category, msg);
+}
+
+void fmu_log_error(const ModelInstance *c, const char *fmt, ...)
+{
+    va_list ap;
+    va_start(ap, fmt);
+    vlog(c, FMU_ERROR, "logStatusError", fmt, ap);
+    va_end(ap);
+}
+
+void fmu_log_info(const ModelInstance *c, const char *fmt, ...)
+{
+    va_list ap;
+    if (!c || !c->logging_on)
+        return;
+    va_start(ap, fmt);
+    vlog(c, FMU_OK, "logEvents", fmt, ap);
+    va_end(ap);
+}
+
+const char *fmu_var_name(unsigned vr)
+{
+    return vr < N_VR && VAR_INFO[vr].type != VT_NONE ? VAR_INFO[vr].name : "?";
+}
+
+static const char *state_name(const ModelInstance *c, ModelState s)
+{
+    int v3 = c->fmi_version == 3;
+    switch (s) {
+    case ST_INSTANTIATED: return "instantiated";
+    case ST_INITIALIZATION: return "initialization mode";
+    case ST_STEP_COMPLETE: return v3 ? "step mode" : "step complete";
+    case ST_EVENT: return "event mode";
+    case ST_CONTINUOUS: return "continuous-time mode";
+    case ST_TERMINATED: return "terminated";
+    case ST_ERROR:
+        return v3 ? "error (after a failed call: fmi3SetFMUState, fmi3Reset or fmi3FreeInstance)"
+                  : "error (after a failed call: fmi2SetFMUstate, fmi2Reset or fmi2FreeInstance)";
+    }
+    return "unknown";
+}
+
+int fmu_bad_state(ModelInstance *c, const char *fn, unsigned allowed)
+{
+    char list[400];
+    unsigned b;
+    if (c->s.state & allowed)
+        return 0;
+    list[0] = '\0';
+    for (b = 1; b <= ST_ERROR; b <<= 1)
+        if (allowed & b) {
+            if (list[0])
+                strncat(list, ", ", sizeof list - strlen(list) - 1);
+            strncat(list, state_name(c, (ModelState)b), sizeof list - strlen(list) - 1);
+        }
+    fmu_log_error(c, "%s must not be called in state '%s'; allowed in: %s", fn, state_name(c, c->s.state), list);
+    return 1;
+}
+
+int fmu_require_type(ModelInstance *c, const char *fn, fmi2Type t)
+{
+    if (c->type == t)
+        return 0;
+    fmu_log_error(c, "%s is a %s function but this instance was instantiated for %s", fn,
+                  t == fmi2CoSimulation ? "co-simulation" : "model-exchange",
+                  c->type == fmi2CoSimulation ? "co-simulation" : "model exchange");
+    return 1;
+}
+
+/* ------------------------------------------------------------------ helpers */
+
+static void set_defaults(ModelInstance *c)
+{
+    unsigned vr;
+    memset(&c->s, 0, sizeof c->s);
+    for (vr = 0; vr < N_VR; vr++) {
+        if (!VAR_INFO[vr].has_start)
+            continue;
+        if (VAR_INFO[vr].type == VT_REAL)
+            c->s.d.r[vr] = VAR_INFO[vr].start;
+        else if (VAR_INFO[vr].type == VT_INTEGER)
+            c->s.d.i[vr] = (int)VAR_INFO[vr].start;
+    }
+    c->s.state = ST_INSTANTIATED;
+    c->s.dirty = 1;
+    c->s.params_dirty = 1;
+}
+
+static int ensure_parameters(ModelInstance *c)
+{
+    if (!c->s.params_dirty)
+        return FMU_OK;
+    if (model_validate_parameters(c) != fmi2OK)
+        return FMU_ERROR;
+    c->s.params_dirty = 0;
+    return FMU_OK;
+}
+
+/* before initialization is complete the states are those set by the start parameters */
+static void sync_start_states(ModelInstance *c)
+{
+    if (c->s.state & (ST_INSTANTIATED | ST_INITIALIZATION)) {
+        double x[NX];
+        model_start_states(c, x);
+        model_set_states(c, x);
+    }
+}
+
+/* recompute outputs from the present states and inputs if they are stale */
+static int ensure_outputs(ModelInstance *c, const char *fn)
+{
+    if (!c->s.dirty)
+        return FMU_OK;
+    if (ensure_parameters(c) != FMU_OK || model_check_inputs(c) != fmi2OK) {
+        fmu_log_error(c, "%s: the outputs cannot be computed (see the previous message)", fn);
+        return FMU_ERROR;
+    }
+    sync_start_states(c);
+    if (model_eval(c) != 0) {
+        fmu_log_error(c, "%s: the outputs cannot be computed at t = %.17g s (see the previous message)", fn, c->s.time);
+        return FMU_ERROR;
+    }
+    c->s.dirty = 0;
+    return FMU_OK;
+}
+
+static int outputs_follow_inputs(const ModelInstance *c)
+{
+    /* model exchange and initialization: outputs are functions of the present states and inputs;
+     * co-simulation after initialization: outputs are those of the last step */
+    return c->type == fmi2ModelExchange || (c->s.state & (ST_INSTANTIATED | ST_INITIALIZATION));
+}
+
+static int is_computed(VarCausality k)
+{
+    return k == CAUS_OUTPUT || k == CAUS_LOCAL || k == CAUS_CALCULATED_PARAMETER;
+}
+
+static int check_vr(ModelInstance *c, const char *fn, unsigned vr, VarType t)
+{
+    if (vr >= N_VR || VAR_INFO[vr].type != t) {
+        const char *tname = t == VT_REAL ? (c->fmi_version == 3 ? "Float64" : "Real")
+                                         : (c->fmi_version == 3 ? "Int32" : "Integer");
+        if (vr < N_VR && VAR_INFO[vr].type != VT_NONE)
+            fmu_log_error(c, "%s: value reference %u is %s, which is not of type %s", fn, vr, VAR_INFO[vr].name, tname);
+        else
+            fmu_log_error(c, "%s: unknown value reference %u (see modelDescription.xml for the valid ones)", fn, vr);
+        return FMU_ERROR;
+    }
+    return FMU_OK;
+}
+
+/* ------------------------------------------------------------------ life cycle */
+
+ModelInstance *fmu_instantiate(const ModelInstance *proto, const char *fn, const char *instance_name,
+                               const char *token)
+{
+    ModelInstance tmp = *proto, *c;
+    size_t n;
+    tmp.name = (char *)(instance_name ? instance_name : "?");
+    if (!instance_name || !instance_name[0]) {
+        fmu_log_error(&tmp, "%s: instanceName must be a non-empty string", fn);
+        return NULL;
+    }
+    if (!token || strcmp(token, MODEL_GUID) != 0) {
+        fmu_log_error(&tmp, "%s: %s '%s' does not match this binary's '%s': the binary and "
+                            "modelDescription.xml come from different builds; rebuild the FMU",
+                      fn, proto->fmi_version == 3 ? "instantiationToken" : "GUID", token ? token : "(null)", MODEL_GUID);
+        return NULL;
+    }
+    c = proto->allocate ? (ModelInstance *)proto->allocate(1, sizeof *c) : (ModelInstance *)calloc(1, sizeof *c);
+    if (!c) {
+        fmu_log_error(&tmp, "%s: out of memory", fn);
+        return NULL;
+    }
+    *c = *proto;
+    n = strlen(instance_name) + 1;
+    c->name = c->allocate ? (char *)c->allocate(n, 1) : (char *)calloc(n, 1);
+    if (!c->name) {
+        if (c->free_memory) c->free_memory(c); else free(c);
+        fmu_log_error(&tmp, "%s: out of memory", fn);
+        return NULL;
+    }
+    memcpy(c->name, instance_name, n);
+    set_defaults(c);
+    fmu_log_info(c, "%s: %s instance of %s", fn, c->type == fmi2CoSimulation ? "co-simulation" : "model-exchange",
+                 MODEL_NAME);
+    return c;
+}
+
+void fmu_free_instance(ModelInstance *c)
+{
+    fmi2CallbackFreeMemory fr;
+    if (!c)
+        return;
+    fr = c->free_memory;
+    if (fr) { fr(c->name); fr(c); }
+    else { free(c->name); free(c); }
+}
+
+int fmu_set_debug_logging(ModelInstance *c, const char *fn, int on, size_t n, const char *const categories[])
+{
+    size_t k;
+    CHECK_PTR(int, fn, categories, n);
+    for (k = 0; k < n; k++) {
+        const char *s = categories[k];
+        if (!s || (strcmp(s, "logStatusError") && strcmp(s, "logStatusWarning") && strcmp(s, "logEvents"))) {
+            fmu_log_error(c, "%s: unknown log category '%s' (known: logStatusError, logStatusWarning, logEvents)", fn,
+                          s ? s : "(null)");
+            return FMU_ERROR;
+        }
+    }
+    c->logging_on = on ? 1 : 0;
+    return FMU_OK;
+}
+
+int fmu_setup_experiment(ModelInstance *c, const char *fn, double start_time, int stop_time_defined, double stop_time)
+{
+    if (!isfinite(start_time) || (stop_time_defined && !(stop_time >= start_time))) {
+        fmu_log_error(c, "%s: need a finite startTime and stopTime >= startTime (got %g, %g)", fn, start_time, stop_time);
+        return FMU_ERROR;
+    }
+    c->s.start_time = start_time;
+    c->s.time = start_time;
+    c->s.stop_time = stop_time;
+    c->s.stop_time_defined = stop_time_defined ? 1 : 0;
+    return FMU_OK;
+}
+
+int fmu_enter_initialization(ModelInstance *c)
+{
+    c->s.state = ST_INITIALIZATION;
+    c->s.dirty = 1;
+    return FMU_OK;
+}
+
+int fmu_exit_initialization(ModelInstance *c, const char *fn)
+{
+    double x[NX];
+    c->s.params_dirty = 1;
+    if (ensure_parameters(c) != FMU_OK) {
+        fmu_log_error(c, "%s: initialization failed: fix the parameter named above", fn);
+        return FMU_ERROR;
+    }
+    if (model_check_inputs(c) != fmi2OK) {
+        fmu_log_error(c, "%s: initialization failed: fix the input named above", fn);
+        return FMU_ERROR;
+    }
+    model_start_states(c, x);
+    model_set_states(c, x);
+    if (model_eval(c) != 0) {
+        fmu_log_error(c, "%s: initialization failed at the start state (see the previous message): choose x_start "
+                         "inside the reachable workspace", fn);
+        return FMU_ERROR;
+    }
+    c->s.dirty = 0;
+    c->s.time = c->s.start_time;
+    c->s.n_steps = 0;
+    c->s.state = c->type == fmi2CoSimulation ? ST_STEP_COMPLETE : ST_EVENT;
+    fmu_log_info(c, "%s: initialized at t = %g s", fn, c->s.time);
+    return FMU_OK;
+}
+
+int fmu_terminate(ModelInstance *c)
+{
+    c->s.state = ST_TERMINATED;
+    return FMU_OK;
+}
+
+int fmu_reset(ModelInstance *c)
+{
+    set_defaults(c);
+    return FMU_OK;
+}
+
+/* ------------------------------------------------------------------ get / set */
+
+int fmu_get_values(ModelInstance *c, const char *fn, const unsigned vr[], size_t nvr, VarType t, double *rv, int *iv)
+{
+    size_t k;
+    int need_eval = 0, need_params = 0;
+    for (k = 0; k < nvr; k++) {
+        if (check_vr(c, fn, vr[k], t) != FMU_OK)
+            return FMU_ERROR;
+        if (VAR_INFO[vr[k]].causality == CAUS_CALCULATED_PARAMETER)
+            need_params = 1;
+        else if (is_computed(VAR_INFO[vr[k]].causality))
+            need_eval = 1;
+    }
+    if (need_params && ensure_parameters(c) != FMU_OK)
+        return FMU_ERROR;
+    if (need_eval && outputs_follow_inputs(c) && ensure_outputs(c, fn) != FMU_OK)
+        return FMU_ERROR;
+    for (k = 0; k < nvr; k++) {
+        if (t == VT_REAL)
+            rv[k] = c->s.d.r[vr[k]];
+        else
+            iv[k] = c->s.d.i[vr[k]];
+    }
+    return FMU_OK;
+}
+
+int fmu_set_values(ModelInstance *c, const char *fn, const unsigned vr[], size_t nvr, VarType t, const double *rv,
+                   const int *iv)
+{
+    size_t k;
+    /* check all first: a refused call changes nothing */
+    for (k = 0; k < nvr; k++) {
+        const VarInfo *info;
+        if (check_vr(c, fn, vr[k], t) != FMU_OK)
+            return FMU_ERROR;
+        info = &VAR_INFO[vr[k]];
+        switch (info->causality) {
+        case CAUS_INPUT:
+            break;
+        case CAUS_PARAMETER:
+            if (info->variability == VAR_FIXED && !(c->s.state & (ST_INSTANTIATED | ST_INITIALIZATION))) {
+                fmu_log_error(c, "%s: %s is a fixed parameter: set it before %s (or call %s first)", fn, info->name,
+                              api(c, N_EXIT_INIT), api(c, N_RESET));
+                return FMU_ERROR;
+            }
+            if (c->s.state == ST_CONTINUOUS) {
+                fmu_log_error(c, "%s: parameter %s can only be set in event mode or before initialization, "
+                                 "not in continuous-time mode", fn, info->name);
+                return FMU_ERROR;
+            }
+            break;
+        default:
+            fmu_log_error(c, "%s: %s is %s and cannot be set", fn, info->name,
+                          info->causality == CAUS_OUTPUT ? "an output"
+                          : info->causality == CAUS_CALCULATED_PARAMETER ? "a calculated parameter"
+                                                                          : "a local variable");
+            return FMU_ERROR;
+        }
+    }
+    for (k = 0; k < nvr; k++) {
+        if (t == VT_REAL)
+            c->s.d.r[vr[k]] = rv[k];
+        else
+            c->s.d.i[vr[k]] = iv[k];
+        if (VAR_INFO[vr[k]].causality == CAUS_PARAMETER)
+            c->s.params_dirty = 1;
+    }
+    if (nvr > 0 && outputs_follow_inputs(c))
+        c->s.dirty = 1;
+    return FMU_OK;
+}
+
+int fmu_no_values(ModelInstance *c, const char *fn, const unsigned vr[], size_t nvr, const char *type_name)
+{
+    if (nvr > 0) {
+        fmu_log_error(c, "%s: unknown value reference %u: %s has no %s variables", fn, vr[0], MODEL_NAME, type_name);
+        return FMU_ERROR;
+    }
+    return FMU_OK;
+}
+
+int fmu_not_supported(ModelInstance *c, const char *fn, const char *why)
+{
+    fmu_log_error(c, "%s: not supported%s", fn, why ? why : "");
+    return FMU_ERROR;
+}
+
+/* ------------------------------------------------------------------ FMU states */
+
+int fmu_get_fmu_state(ModelInstance *c, const char *fn, void **state)
+{
+    FMUStateCopy *st;
+    if (!state) {
+        fmu_log_error(c, "%s: argument 'FMUstate' is NULL", fn);
+        return FMU_ERROR;
+    }
+    st = (FMUStateCopy *)*state;
+    if (st && st->magic != FMUSTATE_MAGIC) {
+        fmu_log_error(c, "%s: *FMUstate is neither NULL nor a state made by this FMU", fn);
+        return FMU_ERROR;
+    }
+    if (!st) {
+        st = c->allocate ? (FMUStateCopy *)c->allocate(1, sizeof *st) : (FMUStateCopy *)calloc(1, sizeof *st);
+        if (!st) {
+            fmu_log_error(c, "%s: out of memory", fn);
+            return FMU_ERROR;
+        }
+        st->magic = FMUSTATE_MAGIC;
+    }
+    st->s = c->s;
+    *state = st;
+    return FMU_OK;
+}
+
+int fmu_set_fmu_state(ModelInstance *c, const char *fn, const void *state)
+{
+    const FMUStateCopy *st = (const FMUStateCopy *)state;
+    if (!st || st->magic != FMUSTATE_MAGIC) {
+        fmu_log_error(c, "%s: FMUstate is NULL or not a state made by %s of this FMU", fn, api(c, N_GET_STATE));
+        return FMU_ERROR;
+    }
+    c->s = st->s;
+    return FMU_OK;
+}
+
+int fmu_free_fmu_state(ModelInstance *c, const char *fn, void **state)
+{
+    FMUStateCopy *st;
+    if (!state || !*state)
+        return FMU_OK;
+    st = (FMUStateCopy *)*state;
+    if (st->magic != FMUSTATE_MAGIC) {
+        fmu_log_error(c, "%s: not a state made by %s of this FMU", fn, api(c, N_GET_STATE));
+        return FMU_ERROR;
+    }
+    st->magic = 0;
+    if (c->free_memory) c->free_memory(st); else free(st);
+    *state = NULL;
+    return FMU_OK;
+}
+
+/* ------------------------------------------------------------------ directional derivatives */
+
+/* central finite differences of the continuous-time model (outputs and state derivatives as
+ * functions of states and inputs at the present point), along the direction dv_known */
+int fmu_directional_derivative(ModelInstance *c, const char *fn, const unsigned unknowns[], size_t n_unknown,
+                               const unsigned knowns[], size_t n_known, const double dv_known[], double dv_unknown[])
+{
+    ModelInstance plus, minus;
+    double zmax = 1.0, dmax = 0.0, delta;
+    size_t k;
+    CHECK_PTR(int, fn, unknowns, n_unknown);
+    CHECK_PTR(int, fn, dv_unknown, n_unknown);
+    CHECK_PTR(int, fn, knowns, n_known);
+    CHECK_PTR(int, fn, dv_known, n_known);
+    for (k = 0; k < n_unknown; k++) {
+        if (check_vr(c, fn, unknowns[k], VT_REAL) != FMU_OK)
+            return FMU_ERROR;
+        if (!is_computed(VAR_INFO[unknowns[k]].causality)) {
+            fmu_log_error(c, "%s: unknown %s must be an output or a state derivative", fn, VAR_INFO[unknowns[k]].name);
+            return FMU_ERROR;
+        }
+    }
+    for (k = 0; k < n_known; k++) {
+        if (check_vr(c, fn, knowns[k], VT_REAL) != FMU_OK)
+            return FMU_ERROR;
+        if (VAR_INFO[knowns[k]].causality != CAUS_INPUT && !VAR_INFO[knowns[k]].is_state) {
+            fmu_log_error(c, "%s: known %s must be an input or a continuous state", fn, VAR_INFO[knowns[k]].name);
+            return FMU_ERROR;
+        }
+        if (!isfinite(dv_known[k])) {
+            fmu_log_error(c, "%s: dvKnown[%lu] = %g is not finite", fn, (unsigned long)k, dv_known[k]);
+            return FMU_ERROR;
+        }
+        if (fabs(c->s.d.r[knowns[k]]) > zmax)
+            zmax = fabs(c->s.d.r[knowns[k]]);
+        if (fabs(dv_known[k]) > dmax)
+            dmax = fabs(dv_known[k]);
+    }
+    if (ensure_parameters(c) != FMU_OK || model_check_inputs(c) != fmi2OK) {
+        fmu_log_error(c, "%s: cannot evaluate the model (see the previous message)", fn);
+        return FMU_ERROR;
+    }
+    if (dmax == 0.0) {
+        for (k = 0; k < n_unknown; k++)
+            dv_unknown[k] = 0.0;
+        return FMU_OK;
+    }
+    sync_start_states(c);
+    delta = 1e-6 * zmax / dmax;
+    plus = *c;
+    minus = *c;
+    for (k = 0; k < n_known; k++) {
+        plus.s.d.r[knowns[k]] += delta * dv_known[k];
+        minus.s.d.r[knowns[k]] -= delta * dv_known[k];
+    }
+    if (model_eval(&plus) != 0 || model_eval(&minus) != 0) {
+        fmu_log_error(c, "%s: the model cannot be evaluated near the present point (see the previous message)", fn);
+        return FMU_ERROR;
+    }
+    for (k = 0; k < n_unknown; k++)
+        dv_unknown[k] = (plus.s.d.r[unknowns[k]] - minus.s.d.r[unknowns[k]]) / (2.0 * delta);
+    return FMU_OK;
+}
+
+/* ------------------------------------------------------------------ co-simulation */
+
+double fmu_time(const ModelInstance *c)
+{
+    return c->s.time;
+}
+
+int fmu_do_step(ModelInstance *c, const char *fn, double current_point, double step_size)
+{
+    double x[NX], xs[NX], k1[NX], k2[NX], k3[NX], k4[NX];
+    double a1[NAUX], a2[NAUX], a3[NAUX], a4[NAUX], aux_sum[NAUX];
+    double hi, h, t_end;
+    unsigned flags = 0;
+    long long n_sub, n;
+    int j;
+    if (fmu_require_type(c, fn, fmi2CoSimulation))
+        return FMU_ERROR;
+    if (ensure_parameters(c) != FMU_OK) {
+        fmu_log_error(c, "%s: step refused: fix the parameter named above", fn);
+        return FMU_ERROR;
+    }
+    hi = model_internal_step(c);
+    h = step_size;
+    if (!(h > 0.0) || !isfinite(h)) {
+        fmu_log_error(c, "%s: communicationStepSize = %g s must be positive and finite", fn, h);
+        return FMU_ERROR;
+    }
+    n_sub = llround(h / hi);
+    if (n_sub < 1 || fabs((double)n_sub * hi - h) > 1e-9 * h) {
+        fmu_log_error(c, "%s: communicationStepSize = %.17g s is not an integer multiple of h_internal = %.17g s: "
+                         "use a multiple of h_internal (e.g. %.17g s) or set h_internal before initialization",
+                      fn, h, hi, n_sub < 1 ? hi : (double)n_sub * hi);
+        return FMU_ERROR;
+    }
+    if (!(fabs(current_point - c->s.time) <= 0.5 * hi)) {
+        fmu_log_error(c, "%s: currentCommunicationPoint = %.17g s does not match the FMU's time %.17g s: "
+                         "steps must follow each other (no gaps, no repeats; use %s to go back)",
+                      fn, current_point, c->s.time, api(c, N_SET_STATE));
+        return FMU_ERROR;
+    }
+    t_end = c->s.start_time + (double)(c->s.n_steps + (uint64_t)n_sub) * hi;
+    if (c->s.stop_time_defined && t_end > c->s.stop_time + 0.5 * hi) {
+        fmu_log_error(c, "%s: the step would end at t = %.17g s, after stopTime = %.17g s of %s", fn, t_end,
+                      c->s.stop_time, c->fmi_version == 3 ? "fmi3EnterInitializationMode" : "fmi2SetupExperiment");
+        return FMU_ERROR;
+    }
+    if (model_check_inputs(c) != fmi2OK) {
+        fmu_log_error(c, "%s: step from t = %.17g s refused; the FMU state is unchanged: set a valid input and "
+                         "call %s again", fn, c->s.time, api(c, N_DO_STEP));
+        return FMU_ERROR;
+    }
+
+    model_get_states(c, x);
+    for (j = 0; j < NAUX; j++)
+        aux_sum[j] = 0.0;
+    for (n = 0; n < n_sub; n++) {
+        if (model_rhs(c, x, k1, a1, &flags)) goto fail;
+        for (j = 0; j < NX; j++) xs[j] = x[j] + 0.5 * hi * k1[j];
+        if (model_rhs(c, xs, k2, a2, &flags)) goto fail;
+        for (j = 0; j < NX; j++) xs[j] = x[j] + 0.5 * hi * k2[j];
+        if (model_rhs(c, xs, k3, a3, &flags)) goto fail;
+        for (j = 0; j < NX; j++) xs[j] = x[j] + hi * k3[j];
+        if (model_rhs(c, xs, k4, a4, &flags)) goto fail;
+        for (j = 0; j < NX; j++) {
+            x[j] += hi / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]);
+            if (!isfinite(x[j])) {
+                fmu_log_error(c, "%s: the state became non-finite (state %d = %g)", fn, j + 1, x[j]);
+                goto fail;
+            }
+        }
+        for (j = 0; j < NAUX; j++)
+            aux_sum[j] += (a1[j] + 2.0 * a2[j] + 2.0 * a3[j] + a4[j]) / 6.0;
+    }
+    for (j = 0; j < NAUX; j++)
+        aux_sum[j] /= (double)n_sub;
+    if (model_step_outputs(c, x, aux_sum, flags))
+        goto fail;
+    model_set_states(c, x);
+    c->s.n_steps += (uint64_t)n_sub;
+    c->s.time = c->s.start_time + (double)c->s.n_steps * hi;
+    return FMU_OK;
+
+fail:
+    fmu_log_error(c, "%s: the step from t = %.17g s failed (see the previous message); the FMU keeps its state at "
+                     "that time and is now in the error state: restore a state with %s or call %s",
+                  fn, c->s.time, api(c, N_SET_STATE), api(c, N_RESET));
+    c->s.state = ST_ERROR;
+    return FMU_ERROR;
+}
+
+/* ------------------------------------------------------------------ model exchange */
+
+int fmu_enter_mode(ModelInstance *c, const char *fn, ModelState state)
+{
+    if (fmu_require_type(c, fn, fmi2ModelExchange))
+        return FMU_ERROR;
+    c->s.state = state;
+    return FMU_OK;
+}
+
+int fmu_require_args(ModelInstance *c, const char *fn, int all_set, const char *names)
+{
+    if (all_set)
+        return FMU_OK;
+    fmu_log_error(c, "%s: arguments %s must not be NULL", fn, names);
+    return FMU_ERROR;
+}
+
+int fmu_set_time(ModelInstance *c, const char *fn, double time)
+{
+    if (fmu_require_type(c, fn, fmi2ModelExchange))
+        return FMU_ERROR;
+    if (!isfinite(time)) {
+        fmu_log_error(c, "%s: time = %g is not finite", fn, time);
+        return FMU_ERROR;
+    }
+    c->s.time = time;
+    return FMU_OK;
+}
+
+static int check_nx(ModelInstance *c, const char *fn, const void *p, size_t nx)
+{
+    if (nx != NX) {
+        fmu_log_error(c, "%s: nx = %lu but %s has %d continuous states", fn, (unsigned long)nx, MODEL_NAME, NX);
+        return FMU_ERROR;
+    }
+    if (!p) {
+        fmu_log_error(c, "%s: the state array is NULL", fn);
+        return FMU_ERROR;
+    }
+    return FMU_OK;
+}
+
+int fmu_set_continuous_states(ModelInstance *c, const char *fn, const double x[], size_t nx)
+{
+    if (fmu_require_type(c, fn, fmi2ModelExchange) || check_nx(c, fn, x, nx) != FMU_OK)
+        return FMU_ERROR;
+    model_set_states(c, x);
+    c->s.dirty = 1;
+    return FMU_OK;
+}
+
+int fmu_get_continuous_states(ModelInstance *c, const char *fn, double x[], size_t nx)
+{
+    if (check_nx(c, fn, x, nx) != FMU_OK)
+        return FMU_ERROR;
+    sync_start_states(c);
+    model_get_states(c, x);
+    return FMU_OK;
+}
+
+int fmu_get_nominals(ModelInstance *c, const char *fn, double x_nominal[], size_t nx)
+{
+    if (check_nx(c, fn, x_nominal, nx) != FMU_OK)
+        return FMU_ERROR;
+    model_nominals(c, x_nominal);
+    return FMU_OK;
+}
+
+int fmu_get_derivatives(ModelInstance *c, const char *fn, double dx[], size_t nx)
+{
+    double x[NX], aux[NAUX];
+    unsigned flags = 0;
+    if (check_nx(c, fn, dx, nx) != FMU_OK)
+        return FMU_ERROR;
+    if (ensure_parameters(c) != FMU_OK || model_check_inputs(c) != fmi2OK) {
+        fmu_log_error(c, "%s: refused at t = %.17g s (see the previous message)", fn, c->s.time);
+        return FMU_ERROR;
+    }
+    sync_start_states(c);
+    model_get_states(c, x);
+    if (model_rhs(c, x, dx, aux, &flags)) {
+        fmu_log_error(c, "%s: the model cannot be evaluated at t = %.17g s (see the previous message)", fn, c->s.time);
+        return FMU_ERROR;
+    }
+    return FMU_OK;
+}
+
+int fmu_get_event_indicators(ModelInstance *c, const char *fn, size_t ni)
+{
+    if (ni != 0) {
+        fmu_log_error(c, "%s: ni = %lu but %s has no event indicators", fn, (unsigned long)ni, MODEL_NAME);
+        return FMU_ERROR;
+    }
+    return FMU_OK;
+}

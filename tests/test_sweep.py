@@ -1,0 +1,184 @@
+"""r4 sweep: grids and Monte Carlo on Dask (one 2-worker LocalCluster for the module)."""
+
+import csv
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+pytest.importorskip("distributed")
+
+from r4cosim import sweep as S  # noqa: E402
+from r4cosim.host.errors import ConfigError  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def client():
+    cluster, c = S.start_local_cluster(2)
+    yield c
+    c.close()
+    cluster.close()
+
+
+def _csv_rows(path):
+    with open(path, newline="", encoding="utf-8") as f:
+        return list(csv.DictReader(f))
+
+
+# ------------------------------------------------------------------ parsing, no cluster
+def test_parse_vary_range_and_list():
+    assert S.parse_vary("Kffc=0.425:1.025:7") == ("Kffc", [0.425, 0.525, 0.625, 0.725, 0.825, 0.925, 1.025])
+    assert S.parse_vary("payload=0,0.2") == ("payload", [0.0, 0.2])
+    assert S.parse_vary("t_move=0.1:0.2:1") == ("t_move", [0.1])
+
+
+@pytest.mark.parametrize("spec", ["Kffc", "Kffc=", "Kffc=0.4:0.5", "Kffc=0.4:0.5:x", "Kffc=a:0.5:3",
+                                  "Kffc=0.4:0.5:0", "Kffc=0.4:nan:3", "=0.4:0.5:3", "Kffc=0.4:0.5:3:4"])
+def test_bad_range_is_config_error(spec):
+    with pytest.raises(ConfigError):
+        S.parse_vary(spec)
+
+
+@pytest.mark.parametrize("spec", ["l_arm=lognormal(0.2,0.1)", "l_arm=normal(0.2)", "l_arm=normal(0.2,-1)",
+                                  "payload=uniform(0.2,0)", "l_arm"])
+def test_bad_distribution_is_config_error(spec):
+    with pytest.raises(ConfigError):
+        S.parse_random(spec)
+
+
+def test_random_points_are_seeded():
+    rnd = ["l_arm=normal(0.2,0.0002)", "payload=uniform(0,0.2)"]
+    a, b = S.random_points(rnd, 5, seed=3), S.random_points(rnd, 5, seed=3)
+    assert a == b and len(a) == 5
+    assert a != S.random_points(rnd, 5, seed=4)
+    assert all(0 <= p["payload"] <= 0.2 for p in a)
+
+
+def test_grid_is_the_cross_product():
+    pts = S.grid_points(["Kffc=0.5:0.7:3", "payload=0,0.2"])
+    assert len(pts) == 6 and pts[0] == {"Kffc": 0.5, "payload": 0.0} and pts[-1] == {"Kffc": 0.7, "payload": 0.2}
+
+
+def test_names_are_classified(plant_fmu):
+    kinds = S.classify_names(["Kffc", "payload", "t_move", "l_arm", "M_plate"], "ff", plant_fmu)
+    assert kinds == {"Kffc": "gain", "payload": "option", "t_move": "option", "l_arm": "param",
+                     "M_plate": "param"}
+
+
+def test_unknown_name_lists_valid_ones(plant_fmu, tmp_path):
+    with pytest.raises(ConfigError) as e:
+        S.sweep("pick_and_place", "ff", vary=["Kfc=0.4:0.6:3"], plant=plant_fmu, out=str(tmp_path))
+    msg = str(e.value)
+    assert "Kfc" in msg and "\n" not in msg
+    for valid in ("Kffc", "Kp", "payload", "t_move", "l_arm", "M_plate"):
+        assert valid in msg
+
+
+def test_other_refusals(plant_fmu, tmp_path):
+    with pytest.raises(ConfigError, match="numbers"):       # a two-number gain
+        S.sweep("pick_and_place", "adaptive", vary=["gamma=0.1:0.2:2"], plant=plant_fmu, out=str(tmp_path))
+    with pytest.raises(ConfigError, match="nothing to sweep"):
+        S.sweep("pick_and_place", "ff", plant=plant_fmu, out=str(tmp_path))
+    with pytest.raises(ConfigError, match="controller"):
+        S.sweep("pick_and_place", "nope", vary=["Kp=1:2:2"], plant=plant_fmu, out=str(tmp_path))
+    with pytest.raises(ConfigError):
+        S.sweep("pick_and_place", "ff", vary=["Kffc=0.5:0.6:2"], random=["Kffc=normal(0.6,0.1)"],
+                plant=plant_fmu, out=str(tmp_path))
+
+
+# ------------------------------------------------------------------ on the cluster
+def test_kffc_minima_sit_at_mtot(client, plant_fmu, tmp_path):
+    res = S.kffc_curve(out=str(tmp_path), plant=plant_fmu, client=client, progress=False)
+    step = 0.1
+    (c0, c1) = res["cases"].values()
+    assert c0["Mtot_kg"] == pytest.approx(0.625) and c1["Mtot_kg"] == pytest.approx(0.825)
+    assert abs(c0["kffc_min"] - 0.625) <= step + 1e-9
+    assert abs(c1["kffc_min"] - 0.825) <= step + 1e-9
+    assert res["n_runs"] == 14 and res["n_failed"] == 0
+    assert os.path.getsize(res["figure"]) > 10_000
+
+
+def test_failing_point_is_recorded_and_others_complete(client, plant_fmu, tmp_path):
+    res = S.sweep("pick_and_place", "ff", vary={"L_forearm": [-1.0, 0.53]}, plant=plant_fmu, client=client,
+                  out=str(tmp_path), progress=False)
+    bad, good = res["runs"]
+    assert not bad["completed"] and ("L_forearm" in bad["error"] or "initialize" in bad["error"])
+    assert bad["metrics"] == {}
+    assert good["completed"] and good["metrics"]["rmse_mm"] > 0
+    assert res["n_failed"] == 1 and res["best"]["params"] == {"L_forearm": 0.53}
+    rows = _csv_rows(res["files"]["csv"])
+    assert [r["completed"] for r in rows] == ["False", "True"] and rows[0]["error"]
+
+
+def test_diverging_gain_is_recorded(client, plant_fmu, tmp_path):
+    res = S.sweep("pick_and_place", "ff", vary={"Kp": [8000.0, 1e9]}, plant=plant_fmu, client=client,
+                  out=str(tmp_path), progress=False, figures=False)
+    ok, bad = res["runs"]
+    assert ok["completed"] and not bad["completed"]
+    assert "emergency stop" in bad["error"] and bad["partial_metrics"]
+
+
+def test_results_are_written_as_they_come(client, plant_fmu, tmp_path, monkeypatch):
+    monkeypatch.setattr(S, "CSV_REWRITE_INTERVAL_S", 0.0)
+    seen = []
+    orig = S._Writer.add
+
+    def add(self, rec, total):
+        orig(self, rec, total)
+        with open(self.paths["jsonl"], encoding="utf-8") as f:
+            n_jsonl = sum(1 for _ in f)
+        seen.append((len(self.rows), n_jsonl, len(_csv_rows(self.paths["csv"]))))
+
+    monkeypatch.setattr(S._Writer, "add", add)
+    res = S.sweep("pick_and_place", "ff", vary=["Kffc=0.5:0.8:4"], plant=plant_fmu, client=client,
+                  out=str(tmp_path), progress=False, figures=False)
+    assert seen == [(k, k, k) for k in range(1, 5)]
+    with open(res["files"]["json"], encoding="utf-8") as f:
+        doc = json.load(f)
+    assert [r["params"]["Kffc"] for r in doc["runs"]] == [0.5, 0.6, 0.7, 0.8]
+
+
+def test_grid_of_options_and_params(client, plant_fmu, tmp_path):
+    res = S.sweep("pick_and_place", "ff", vary=["payload=0,0.2", "M_plate=0.495,0.695"], t_move=0.1,
+                  gains={"Kffc": 0.825}, plant=plant_fmu, client=client, out=str(tmp_path), progress=False)
+    assert res["kinds"] == {"payload": "option", "M_plate": "param"}
+    r = {(x["params"]["payload"], x["params"]["M_plate"]): x["metrics"]["rmse_mm"] for x in res["runs"]}
+    # Kffc 0.825 matches Mtot with 200 g on the nominal plate, and with no load on the 200 g heavier plate
+    assert r[(0.2, 0.495)] < 0.5 and r[(0.0, 0.695)] < 0.5 and r[(0.0, 0.495)] > 3
+    assert any(f.endswith("rmse_vs_payload.png") for f in res["figures"])
+
+
+def test_monte_carlo_histogram(client, plant_fmu, tmp_path):
+    res = S.monte_carlo(out=str(tmp_path), samples=6, seed=1, plant=plant_fmu, client=client, progress=False)
+    assert res["n_runs"] == 6 and res["n_completed"] == 6
+    assert len({r["params"]["l_arm"] for r in res["runs"]}) == 6
+    assert res["rmse_mm_stats"]["n"] == 6 and os.path.exists(res["figure"])
+
+
+# ------------------------------------------------------------------ command line
+def _r4(*args, **kw):
+    return subprocess.run([sys.executable, "-m", "r4cosim.cli", *args], capture_output=True, text=True,
+                          timeout=120, **kw)
+
+
+def test_cli_json_is_one_object(plant_fmu, tmp_path):
+    p = _r4("sweep", "pick_and_place", "--controller", "ff", "--vary", "Kffc=0.525:0.725:3", "--workers", "2",
+            "--plant", plant_fmu, "--out", str(tmp_path / "o"), "--json")
+    assert p.returncode == 0, p.stderr
+    doc = json.loads(p.stdout)
+    assert [r["params"] for r in doc["runs"]] == [{"Kffc": 0.525}, {"Kffc": 0.625}, {"Kffc": 0.725}]
+    assert all(r["completed"] and r["status"] == "completed" and r["metrics"]["rmse_mm"] > 0 for r in doc["runs"])
+    assert min(doc["runs"], key=lambda r: r["metrics"]["rmse_mm"])["params"]["Kffc"] == 0.625
+    for name in ("runs.csv", "runs.json", "runs.jsonl", "rmse_vs_Kffc.png"):
+        assert os.path.exists(tmp_path / "o" / name)
+
+
+def test_cli_errors_are_one_line(plant_fmu, tmp_path):
+    for args in (["--vary", "Kfc=0.4:0.6:3"], ["--vary", "Kffc=0.4:0.6"]):
+        p = _r4("sweep", "pick_and_place", "--controller", "ff", *args, "--plant", plant_fmu,
+                "--out", str(tmp_path))
+        assert p.returncode != 0
+        assert p.stderr.startswith("r4: error:") and p.stderr.count("\n") == 1, p.stderr
+        assert "Traceback" not in p.stderr
