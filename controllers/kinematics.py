@@ -24,7 +24,7 @@ __all__ = [
     "GEOMETRY_NOMINAL", "GEOMETRY_FIELDS", "geometry", "WorkspaceError",
     "inverse_kinematics", "forward_kinematics", "jacobian", "jacobian_dot_times",
     "pseudo_inverse", "min_singular_value", "cartesian_mass_matrix",
-    "ik_into", "inv3_into", "solve3_sym", "jacobian_into", "jdot_xdot_into", "fk_into", "check_pose", "internal_torque",
+    "ik_into", "solve3_sym", "jacobian_into", "jdot_xdot_into", "fk_into", "check_pose", "internal_torque",
 ]
 
 #: Field order of a geometry vector: base radius, plate radius, arm length, forearm length (m).

@@ -2,7 +2,9 @@
 
 One numba function steps the FMU through its C entry points and calls the controller's C step
 (a compiled cfunc, or a ctypes callback wrapping a Python controller: the same loop serves
-both). It allocates nothing per step, logs nothing, and records into arrays the caller owns.
+both). It logs nothing and records into arrays the caller owns; the only allocation is the
+singularity guard's eigenvalue call every SIGMA_EVERY steps. Recorded rows: X, q and w at t_k,
+the commanded torque of sample k, and tau_applied as the plant's mean over [t_k, t_k+1].
 The caller runs it in chunks, so that progress is shown and Ctrl-C is honoured between chunks.
 
 Timing convention (R4_PAPER.md 5b): at t_k = k h the loop reads the plant's outputs y(t_k),
@@ -65,7 +67,7 @@ def step_chunk(k0, k1, h, comp, set_real, get_real, do_step, get_int,
     """
     n_in = vr_in.size
     n_out = vr_out.size
-    n_sig = sig.size
+    n_sig = rec_sig.shape[1]          # sig may be a 1-element dummy for a controller without signals
     nh = delay + 1
     Jm = np.empty((4, 3))
     step_flags = np.zeros(3, dtype=np.uint8)   # FMI 3 doStep out-arguments (unused with FMI 2)
@@ -89,6 +91,7 @@ def step_chunk(k0, k1, h, comp, set_real, get_real, do_step, get_int,
             rec_X[k, j] = X_meas[j]
         for j in range(4):
             rec_q[k, j] = y[j]
+            rec_w[k, j] = y[i_w + j] if i_w >= 0 else np.nan   # speeds at t_k, like q
         # -- guards on the measurement (a bound of 0 disables the guard; z bounds use +-inf)
         g = -1
         val = 0.0
@@ -164,8 +167,7 @@ def step_chunk(k0, k1, h, comp, set_real, get_real, do_step, get_int,
             if not np.isfinite(y[j]):
                 return (8 if stopping else 6), k + 1
         for j in range(4):
-            rec_ta[k, j] = y[i_ta + j] if i_ta >= 0 else u[j]
-            rec_w[k, j] = y[i_w + j] if i_w >= 0 else np.nan
+            rec_ta[k, j] = y[i_ta + j] if i_ta >= 0 else u[j]     # mean over [t_k, t_k+1]
         if paced:
             lat[k] = (_now_ns(clock, ts) - due) * 1e-9
         if stopping:

@@ -360,7 +360,8 @@ def _run_on_plant(p, traj, ctrl, payload_kg, pvals, delay, gvals, progress, out,
     vr_out = np.array([p.vr[n] for n in out_names], dtype=np.uint32)
     y = np.array(p.get_reals(out_names), dtype=np.float64)
     if not np.all(np.isfinite(y)):
-        raise RunError(f"plant returned non-finite outputs after initialization: {dict(zip(out_names, y))}")
+        bad = ", ".join(f"{n} = {v}" for n, v in zip(out_names, y.tolist()) if not math.isfinite(v))
+        raise RunError(f"plant returned non-finite outputs after initialization: {bad}")
     X0 = y[idx["x"]:idx["x"] + 3].copy() if "x" in idx else forward_kinematics(y[:4], traj.Xd[0], ctrl.geometry)
     in_names = [f"tau[{i}]" for i in range(1, 5)] + (["m_payload"] if p.has("m_payload") else [])
     vr_in = np.array([p.vr[n] for n in in_names], dtype=np.uint32)

@@ -120,21 +120,30 @@ def _quintic(s):
 PNP_POINTS_XY = ((-0.1, 0.1), (0.1, -0.1), (0.1, 0.1), (-0.1, -0.1), (-0.1, 0.1))
 
 
+#: the plate holds the pick-and-place start this long before the first move (s)
+PNP_HOLD_S = 0.2
+
+
 def pick_and_place(h=1e-4, t_move=0.08, cycles=2, height_m=0.025, z_m=-0.55, t_end=None,
-                   payload_schedule_kg=None):
+                   payload_schedule_kg=None, t_hold=PNP_HOLD_S):
     """Eqs. 42-43: quintic moves through the four corners, ``cycles`` times, no dwell.
 
     Interpretation: z rises by ``height_m`` with a quintic over the first half of each move and
     falls with one over the second half. ``payload_schedule_kg`` (a mass) attaches the payload
     at each pick point and releases it at each place point: moves 1, 3, 5, 7 carry it.
-    The run lasts ``t_end`` (default: the moves plus 0.1 s of hold), metrics over the moves
-    (cut at ``t_end`` if that is shorter).
+    The plate first holds its start for ``t_hold`` (so that a plant with gravity has settled
+    under the controller, as the robot has before an experiment), then moves from t_hold; the run
+    lasts ``t_end`` (default: hold, moves and 0.1 s of hold after them); metrics over the moves,
+    [t_hold, t_hold + 8 t_move] (cut at ``t_end`` if that is shorter).
     """
     n_moves = 4 * cycles
     t_moves = n_moves * t_move
     if t_end is None:
-        t_end = t_moves + 0.1
-    t = _grid(t_end, h)
+        t_end = t_hold + t_moves + 0.1
+    t_all = _grid(t_end, h)
+    # the moves on their own clock, which starts at t_hold (before it: the start, at rest)
+    n_hold = int(round(t_hold / h))
+    t = np.maximum(t_all - n_hold * h, 0.0)
     X = np.zeros((t.size, 3)); V = np.zeros_like(X); A = np.zeros_like(X)
     # move index per sample; after the last move the plate holds the final point
     k = np.minimum((t / t_move).astype(np.int64), n_moves - 1)
@@ -158,15 +167,16 @@ def pick_and_place(h=1e-4, t_move=0.08, cycles=2, height_m=0.025, z_m=-0.55, t_e
     X[:, 2] = z_m + height_m * np.where(up, rz, 1.0 - rz)
     V[:, 2] = height_m * np.where(up, rz1, -rz1) / half
     A[:, 2] = height_m * np.where(up, rz2, -rz2) / half**2
-    hold = t >= t_moves
+    hold = (t >= t_moves) | (t_all < n_hold * h - 1e-12)
     V[hold] = 0.0; A[hold] = 0.0
     payload = None
     if payload_schedule_kg is not None:
         payload = np.where((k % 2 == 0) & ~hold, float(payload_schedule_kg), 0.0)
     label = PNP_MOVE_TIMES_S.get(round(t_move, 6))
-    return Trajectory("pick_and_place", t, X, V, A, (0.0, min(t_moves, float(t[-1]))), paper_label_G=label,
-                      payload_kg=payload,
-                      info={"t_move_s": t_move, "cycles": cycles, "height_m": height_m,
+    t0 = n_hold * h
+    return Trajectory("pick_and_place", t_all, X, V, A, (t0, min(t0 + t_moves, float(t_all[-1]))),
+                      paper_label_G=label, payload_kg=payload,
+                      info={"t_move_s": t_move, "cycles": cycles, "height_m": height_m, "t_hold_s": t0,
                             "payload_schedule_kg": payload_schedule_kg})
 
 

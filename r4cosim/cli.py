@@ -93,6 +93,9 @@ def _build_parser():
     rp.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="plant parameter for every run")
     rp.add_argument("--out", default="r4_results", help="output folder (default r4_results)")
     rp.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    rp.add_argument("--compare", default="simplified", metavar="PLANT",
+                    help="also run the cells on this plant and put both beside the paper (default simplified; "
+                         "'none' to skip; nothing is added when --plant is that plant)")
     rp.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
     for name, mod in _command_modules():
@@ -175,11 +178,13 @@ def format_summary(s):
 def _cmd_reproduce(args):
     from r4cosim.reproduce import reproduce
     res = reproduce(plant=args.plant, out=args.out, params=args.param, progress=not args.quiet,
-                    figures=not args.no_figures)
+                    figures=not args.no_figures, compare_with=None if args.compare == "none" else args.compare)
     print(f"wrote {os.path.join(args.out, 'results.json')}, {os.path.join(args.out, 'report.md')} and "
           f"{len(res.get('figures', []))} figures in {res['elapsed_s']:.1f} s")
     for c in res["claims"]:
-        print(f"  [{'reproduced' if c['reproduced'] else 'NOT reproduced':>14}] {c['claim']}")
+        verdict = "reproduced" if c["reproduced"] else ("not evaluated" if not c["evaluated"] else "NOT reproduced")
+        check = "" if c["check"] is None else f"  (check {c['check']['rule']}: {'pass' if c['check']['passed'] else 'FAIL'})"
+        print(f"  [{verdict:>14}] {c['claim']}{check}")
     return 0
 
 

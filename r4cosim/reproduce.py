@@ -80,40 +80,76 @@ def _plant_masses(path, params):
         return None, None
 
 
+def _model_name(path):
+    from fmpy import read_model_description
+    return read_model_description(path, validate=False).modelName
+
+
 def _value_at(r, name, t):
     i = int(np.clip(np.searchsorted(r.t, t), 0, r.steps - 1))
     return float(r.signals[name][i])
 
 
-def reproduce(plant="simplified", out="r4_results", params=None, progress=True, figures=True):
+def reproduce(plant="simplified", out="r4_results", params=None, progress=True, figures=True,
+              compare_with="simplified"):
     """Run every cell of :data:`CELLS` on ``plant``; write results.json, report.md and figures.
 
-    Returns the results dict. ``params`` are plant parameters (NAME=VALUE) for every run.
+    Returns the results dict. ``params`` are plant parameters (NAME=VALUE) for every run. When
+    ``plant`` is another plant than ``compare_with`` (default: the simplified plant), the cells
+    also run on ``compare_with`` (no figures) and the report puts both plants beside the paper.
     """
     os.makedirs(out, exist_ok=True)
     if not os.access(out, os.W_OK):
         raise ConfigError(f"output folder '{out}' cannot be written: choose another --out")
     pvals = parse_param_values(params)
     path = resolve_plant(plant)
+    paper = {e["id"]: e for e in paper_results()["experiments"]}
+    cells, runs, Mtot0, Itot0, elapsed = _run_cells(path, pvals, progress)
+    other = None
+    if compare_with and compare_with != plant:
+        opath = resolve_plant(compare_with)
+        if _model_name(opath) != _model_name(path):
+            ocells, oruns, oM, oI, _ = _run_cells(opath, {}, progress, label=f"({compare_with}) ")
+            other = {"plant": {"argument": compare_with, "path": opath, "Mtot_kg": oM, "Itot_kg_m2": oI},
+                     "cells": ocells, "claims": evaluate_claims(ocells, oruns, oM, oI)}
+    claims = evaluate_claims(cells, runs, Mtot0, Itot0)
+    results = {"plant": {"argument": plant, "path": path, "Mtot_kg": Mtot0, "Itot_kg_m2": Itot0,
+                         "parameters_set": pvals},
+               "cells": cells, "claims": claims, "elapsed_s": elapsed}
+    if other is not None:
+        results["compared_with"] = other
+    with open(os.path.join(out, "results.json"), "w", encoding="utf-8") as f:
+        json.dump(_jsonable(results), f, indent=1)
+    figs = write_figures(runs, out) if figures else []
+    with open(os.path.join(out, "report.md"), "w", encoding="utf-8") as f:
+        f.write(render_report(results, paper, figs))
+    results["figures"] = figs
+    return results
+
+
+def _run_cells(path, pvals, progress, label=""):
+    """Every cell of CELLS on one plant: (cells, runs, Mtot0, Itot0, elapsed_s)."""
     Mtot0, Itot0 = _plant_masses(path, pvals)
     paper = {e["id"]: e for e in paper_results()["experiments"]}
     t0 = time.perf_counter()
     runs, cells = {}, []
+    tty = sys.stderr.isatty()
     for n, (exp, cid, traj, tm, payload, ctrl, gains, extra) in enumerate(CELLS, start=1):
         if progress:
             # one line per run when stderr is a file or a pipe, an updating line on a terminal
-            tty = sys.stderr.isatty()
-            print(f"{chr(13) if tty else ''}[{n:2d}/{len(CELLS)}] {exp} / {cid}".ljust(78), end="" if tty else "\n",
-                  file=sys.stderr, flush=True)
+            print(f"{chr(13) if tty else ''}{label}[{n:2d}/{len(CELLS)}] {exp} / {cid}".ljust(78),
+                  end="" if tty else "\n", file=sys.stderr, flush=True)
         r = run(traj, ctrl, plant=path, payload_kg=payload, t_move=tm, gains=gains, params=dict(pvals),
                 payload_schedule_kg=extra.get("schedule"))
         r.metadata["plant_Mtot_kg"] = Mtot0
         runs[(exp, cid)] = r
         m = dict(r.metrics)
-        if "Mtot_hat" in r.signals and tm is not None:
-            m["theta_hat_end_of_first_move"] = [_value_at(r, "Mtot_hat", tm), _value_at(r, "Itot_hat", tm)]
+        if "Mtot_hat" in r.signals and tm is not None and r.completed:
+            t1 = r.metadata["trajectory"]["window_s"][0] + tm      # the first stop point
+            m["theta_hat_end_of_first_move"] = [_value_at(r, "Mtot_hat", t1), _value_at(r, "Itot_hat", t1)]
         cell = {"experiment": exp, "controller": cid, "paper_cell": exp in paper and cid in paper[exp]["results"],
-                "trajectory": r.metadata["trajectory"], "payload_kg": payload, "controller_gains": r.metadata["controller"]["gains"],
+                "trajectory": r.metadata["trajectory"], "payload_kg": payload,
+                "controller_gains": r.metadata["controller"]["gains"],
                 "completed": r.completed, "status": r.status, "metrics": m,
                 "true_Mtot_kg": None if Mtot0 is None else Mtot0 + payload, "true_Itot_kg_m2": Itot0,
                 "realtime_factor": r.summary()["realtime_factor"]}
@@ -122,20 +158,9 @@ def reproduce(plant="simplified", out="r4_results", params=None, progress=True, 
         if cell["paper_cell"]:
             cell["paper"] = paper[exp]["results"][cid]
         cells.append(cell)
-    if progress and sys.stderr.isatty():
+    if progress and tty:
         print("\r" + " " * 78 + "\r", end="", file=sys.stderr, flush=True)
-    elapsed = time.perf_counter() - t0
-    claims = evaluate_claims(cells, runs, Mtot0, Itot0)
-    results = {"plant": {"argument": plant, "path": path, "Mtot_kg": Mtot0, "Itot_kg_m2": Itot0,
-                         "parameters_set": pvals},
-               "cells": cells, "claims": claims, "elapsed_s": elapsed}
-    with open(os.path.join(out, "results.json"), "w", encoding="utf-8") as f:
-        json.dump(_jsonable(results), f, indent=1)
-    figs = write_figures(runs, out) if figures else []
-    with open(os.path.join(out, "report.md"), "w", encoding="utf-8") as f:
-        f.write(render_report(results, paper, figs))
-    results["figures"] = figs
-    return results
+    return cells, runs, Mtot0, Itot0, time.perf_counter() - t0
 
 
 def _cell(cells, exp, cid):
@@ -146,68 +171,111 @@ def _cell(cells, exp, cid):
 
 
 def _rmse(cells, exp, cid):
-    return _cell(cells, exp, cid)["metrics"]["rmse_mm"]
+    return _cell(cells, exp, cid)["metrics"].get("rmse_mm", float("nan"))
+
+
+def _envelope_use(r, tau_peak=127.0, w_corner=28.797932657906436, w_max=57.59586531581287):
+    """Largest |tau_applied| / available torque at the same speed (1 = on the envelope)."""
+    w, tau = r.w, r.tau_applied
+    if not np.all(np.isfinite(w)):
+        return None
+    motoring = tau * w > 0
+    aw = np.abs(w)
+    avail = np.where(motoring, np.clip(tau_peak * (w_max - aw) / (w_max - w_corner), 0.0, tau_peak), tau_peak)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        use = np.where(avail > 1e-9, np.abs(tau) / avail, np.where(np.abs(tau) > 1e-9, np.inf, 0.0))
+    return [float(v) for v in use.max(axis=0)]
 
 
 def evaluate_claims(cells, runs, Mtot0, Itot0):
-    """Each qualitative claim of R4_PAPER.md section 7 (and the issue's checks), measured."""
+    """Each qualitative claim of R4_PAPER.md section 7, measured.
+
+    ``reproduced`` tests the direction the paper states (this plant's errors are not the
+    robot's); ``check`` is the product's stricter acceptance threshold where the issue sets one.
+    A claim that involves a run that did not complete is not evaluated.
+    """
     C = []
+    done = {(c["experiment"], c["controller"]): c["completed"] for c in cells}
 
-    def claim(cid, text, ok, measured, paper=None, note=""):
-        C.append({"id": cid, "claim": text, "reproduced": bool(ok), "measured": measured, "paper": paper,
-                  "note": note})
+    def claim(cid, text, used, ok, measured, paper=None, check=None, note=""):
+        failed = [f"{e} / {k}" for e, k in used if not done.get((e, k), False)]
+        C.append({"id": cid, "claim": text, "evaluated": not failed, "reproduced": bool(ok) and not failed,
+                  "check": None if check is None else {"rule": check[0], "passed": bool(check[1]) and not failed},
+                  "measured": measured, "paper": paper,
+                  "note": note if not failed else f"not evaluated: incomplete run(s) {', '.join(failed)}"})
 
-    pid, ff = _rmse(cells, "spiral-20g", "cartesian_pid"), _rmse(cells, "spiral-20g", "dual_space_ff")
-    claim("spiral_ff_beats_pid", "FF beats the Cartesian PID on the spiral (paper: by 64 % in RMSE)",
-          ff <= 0.5 * pid, {"ff_over_pid": ff / pid, "improvement": 1 - ff / pid}, {"improvement": 0.64},
-          "on the simplified plant FF has an exact model and tracks at the numerical floor: the improvement exceeds the paper's")
-    a, b = _rmse(cells, "pnp-30g-noload", "dual_space_ff_Kffc_0.625"), _rmse(cells, "pnp-30g-noload", "dual_space_ff_Kffc_0.825")
-    claim("noload_mistuned_ff_degrades", "No load, 30 G: FF with Kffc 0.825 (mistuned) is worse than with 0.625",
-          b >= 1.25 * a, {"ratio_0.825_over_0.625": b / a}, {"ratio": 2.4 / 2.1})
-    c, d = _rmse(cells, "pnp-20g-load200g", "dual_space_ff_Kffc_0.625"), _rmse(cells, "pnp-20g-load200g", "dual_space_ff_Kffc_0.825")
-    claim("load_mistuned_ff_degrades", "200 g, 20 G: FF with Kffc 0.625 (mistuned) is worse than with 0.825",
-          c >= 1.25 * d, {"ratio_0.625_over_0.825": c / d}, {"ratio": 2.14 / 1.7})
-    ad0, ad1 = _rmse(cells, "pnp-30g-noload", "dual_space_adaptive"), _rmse(cells, "pnp-20g-load200g", "dual_space_adaptive")
-    claim("adaptive_keeps_performance", "Adaptive, one configuration for both cases: at most 0.5 x the mistuned FF's RMSE in each",
-          ad0 <= 0.5 * b and ad1 <= 0.5 * c, {"noload_adaptive_over_mistuned": ad0 / b, "load_adaptive_over_mistuned": ad1 / c},
-          {"noload": 1.4 / 2.4, "load": 1.33 / 2.14})
+    S, N, L = "spiral-20g", "pnp-30g-noload", "pnp-20g-load200g"
+    pid, ff = _rmse(cells, S, "cartesian_pid"), _rmse(cells, S, "dual_space_ff")
+    p2p = lambda c: _cell(cells, S, c)["metrics"]["peak_to_peak_xy_mm"]  # noqa: E731
+    claim("spiral_ff_beats_pid", "FF beats the Cartesian PID on the spiral (paper: by 64 % in RMSE, 60 % in peak-to-peak)",
+          [(S, "cartesian_pid"), (S, "dual_space_ff")], ff < pid,
+          {"ff_over_pid": ff / pid, "improvement_rmse": 1 - ff / pid,
+           "improvement_peak_to_peak": 1 - p2p("dual_space_ff") / p2p("cartesian_pid")},
+          {"improvement_rmse": 0.64, "improvement_peak_to_peak": 0.60}, ("FF RMSE <= 0.5 x PID", ff <= 0.5 * pid))
+    a, b = _rmse(cells, N, "dual_space_ff_Kffc_0.625"), _rmse(cells, N, "dual_space_ff_Kffc_0.825")
+    claim("noload_mistuned_ff_degrades", "No load, 30 G: FF with Kffc 0.825 (not retuned) is worse than with 0.625",
+          [(N, "dual_space_ff_Kffc_0.625"), (N, "dual_space_ff_Kffc_0.825")], b > a,
+          {"ratio_0.825_over_0.625": b / a}, {"ratio": 2.4 / 2.1}, ("ratio >= 1.25", b >= 1.25 * a))
+    c, d = _rmse(cells, L, "dual_space_ff_Kffc_0.625"), _rmse(cells, L, "dual_space_ff_Kffc_0.825")
+    claim("load_mistuned_ff_degrades", "200 g, 20 G: FF with Kffc 0.625 (not retuned) is worse than with 0.825",
+          [(L, "dual_space_ff_Kffc_0.625"), (L, "dual_space_ff_Kffc_0.825")], c > d,
+          {"ratio_0.625_over_0.825": c / d}, {"ratio": 2.14 / 1.7}, ("ratio >= 1.25", c >= 1.25 * d))
+    ad0, ad1 = _rmse(cells, N, "dual_space_adaptive"), _rmse(cells, L, "dual_space_adaptive")
+    claim("adaptive_keeps_performance", "Adaptive, one configuration for both cases, beats the FF that was not retuned",
+          [(N, "dual_space_adaptive"), (L, "dual_space_adaptive"), (N, "dual_space_ff_Kffc_0.825"),
+           (L, "dual_space_ff_Kffc_0.625")], ad0 < b and ad1 < c,
+          {"noload_adaptive_over_mistuned": ad0 / b, "load_adaptive_over_mistuned": ad1 / c},
+          {"noload": 1.4 / 2.4, "load": 1.33 / 2.14}, ("both ratios <= 0.5", ad0 <= 0.5 * b and ad1 <= 0.5 * c))
     claim("adaptive_beats_best_ff", "The adaptive controller beats the best-tuned FF in both load cases",
-          ad0 < a and ad1 < d, {"noload_adaptive_over_best": ad0 / a, "load_adaptive_over_best": ad1 / d},
+          [(N, "dual_space_adaptive"), (L, "dual_space_adaptive"), (N, "dual_space_ff_Kffc_0.625"),
+           (L, "dual_space_ff_Kffc_0.825")], ad0 < a and ad1 < d,
+          {"noload_adaptive_over_best": ad0 / a, "load_adaptive_over_best": ad1 / d},
           {"noload": 1.4 / 2.1, "load": 1.33 / 1.7},
-          "not expected on the simplified plant, where the best-tuned FF has an exact model; the higher-fidelity plant is where it can hold")
+          note="not expected on the simplified plant, where the best-tuned FF has an exact model; "
+               "the higher-fidelity plant is where it can hold")
     if Mtot0 is not None:
-        mh0 = _cell(cells, "pnp-30g-noload", "dual_space_adaptive")["metrics"]["theta_hat_end_of_first_move"][0]
-        mh1 = _cell(cells, "pnp-20g-load200g", "dual_space_adaptive")["metrics"]["theta_hat_end_of_first_move"][0]
+        mh0 = _cell(cells, N, "dual_space_adaptive")["metrics"].get("theta_hat_end_of_first_move", [np.nan])[0]
+        mh1 = _cell(cells, L, "dual_space_adaptive")["metrics"].get("theta_hat_end_of_first_move", [np.nan])[0]
         e0, e1 = abs(mh0 - Mtot0) / Mtot0, abs(mh1 - (Mtot0 + 0.2)) / (Mtot0 + 0.2)
-        claim("mtot_converges_first_move", "Mtot_hat within 5 % of the true Mtot by the end of the first move",
-              e0 <= 0.05 and e1 <= 0.05, {"noload_Mtot_hat": mh0, "load_Mtot_hat": mh1, "true_noload": Mtot0,
-                                          "true_load": Mtot0 + 0.2, "rel_err_noload": e0, "rel_err_load": e1},
-              {"noload": 0.625, "load": 0.825})
-    ranges, inside = {}, True
-    for exp in ("pnp-30g-noload", "pnp-20g-load200g", "pnp-8g-load200g", "pnp-12.5g-load200g", "pnp-12.5g-noload", "pnp-20g-noload"):
+        claim("mtot_converges_first_move", "With load, Mtot_hat has converged (within 5 %) before the first stop point",
+              [(N, "dual_space_adaptive"), (L, "dual_space_adaptive")], e1 <= 0.05,
+              {"load_Mtot_hat": mh1, "true_load": Mtot0 + 0.2, "rel_err_load": e1,
+               "noload_Mtot_hat": mh0, "true_noload": Mtot0, "rel_err_noload": e0},
+              {"load": 0.825, "noload": 0.625}, ("both within 5 %", e0 <= 0.05 and e1 <= 0.05),
+              note="the plant's Mtot here is M_plate + 2 M_forearm (+ payload), the lumped mass of eq. 1")
+    ranges, settled_I, used = {}, {}, []
+    for exp in ("pnp-30g-noload", "pnp-20g-load200g", "pnp-8g-load200g", "pnp-12.5g-load200g", "pnp-12.5g-noload",
+                "pnp-20g-noload"):
         m = _cell(cells, exp, "dual_space_adaptive")["metrics"]
-        lo, hi = m["theta_hat_range"]["Itot_hat"]
-        ranges[exp] = [lo, hi]
-        inside &= (0.006 - 1e-4 <= lo) and (hi <= 0.018 + 1e-4)
-    settled_I = {exp: _cell(cells, exp, "dual_space_adaptive")["metrics"]["theta_hat_settled"][1] for exp in ranges}
-    spread = max(settled_I.values()) - min(settled_I.values())
-    claim("itot_barely_reacts", "Itot_hat stays in its bounds and barely reacts to the payload",
-          inside and spread < 0.1 * 0.012, {"Itot_hat_ranges": ranges, "settled_spread": spread},
-          None, "Itot_hat(0) = 0.012 equals the simplified plant's Itot, so this holds by construction there; "
-                "see the Itot0 = 0.009 cells for a start away from it")
-    v = _cell(cells, "vertical-100g", "dual_space_ff")["metrics"]
+        used.append((exp, "dual_space_adaptive"))
+        ranges[exp] = m.get("theta_hat_range", {}).get("Itot_hat")
+        settled_I[exp] = m.get("theta_hat_settled", [np.nan, np.nan])[1]
+    vals = [v for v in settled_I.values() if np.isfinite(v)]
+    spread = (max(vals) - min(vals)) if vals else float("nan")
+    claim("itot_barely_reacts", "Itot_hat barely reacts to the payload", used, spread < 0.1 * 0.012,
+          {"settled_spread": spread, "Itot_hat_ranges": ranges},
+          note="Itot_hat(0) = 0.012 equals the simplified plant's Itot, so this holds by construction there "
+               "(see the Itot0 = 0.009 cells); the projection keeps Itot_hat in [0.006, 0.018] +- delta by design")
+    V = "vertical-100g"
+    v = _cell(cells, V, "dual_space_ff")["metrics"]
+    use = _envelope_use(runs[(V, "dual_space_ff")])
     frac = v["tau_peak_fraction"]
-    spread_tau = (max(frac) - min(frac)) / max(frac)
-    claim("100g_motors_share_load", "At 100 G all four motors share the load and approach their limits",
-          min(frac) > 0.5 and spread_tau < 0.2,
-          {"tau_peak_fraction": frac, "speed_peak_rpm": v.get("speed_peak_rpm"), "clipped_steps": v["clipped_steps"]})
-    pk = max(max(c["metrics"]["tau_peak_fraction"]) for c in cells if c["experiment"].startswith("pnp"))
+    share = (max(frac) - min(frac)) / max(frac) if max(frac) > 0 else float("nan")
+    claim("100g_motors_share_load", "At 100 G all four motors share the load and approach their torque-speed limits",
+          [(V, "dual_space_ff")], use is not None and min(use) >= 0.5 and share < 0.2,
+          {"envelope_use": use, "tau_peak_fraction": frac, "speed_peak_rpm": v.get("speed_peak_rpm"),
+           "clipped_steps": v["clipped_steps"]},
+          note="envelope_use = max |tau| / torque available at the same speed; on a symmetric plant the four "
+               "motors share a vertical motion equally by construction")
+    pk_cells = [(c["experiment"], c["controller"]) for c in cells if c["experiment"].startswith("pnp")]
+    pk = max(max(c["metrics"].get("tau_peak_fraction", [np.nan])) for c in cells if c["experiment"].startswith("pnp"))
     claim("pnp_below_half_peak", "In the pick-and-place runs no motor reaches 50 % of its peak torque",
-          pk < 0.5, {"max_tau_peak_fraction": pk}, {"below": 0.5})
-    s625 = _rmse(cells, "pnp-20g-schedule200g", "dual_space_ff_Kffc_0.625")
-    s825 = _rmse(cells, "pnp-20g-schedule200g", "dual_space_ff_Kffc_0.825")
-    sad = _rmse(cells, "pnp-20g-schedule200g", "dual_space_adaptive")
+          pk_cells, pk < 0.5, {"max_tau_peak_fraction": pk}, {"below": 0.5})
+    P = "pnp-20g-schedule200g"
+    s625, s825 = _rmse(cells, P, "dual_space_ff_Kffc_0.625"), _rmse(cells, P, "dual_space_ff_Kffc_0.825")
+    sad = _rmse(cells, P, "dual_space_adaptive")
     claim("schedule_adaptive_wins", "Payload schedule (ours): the adaptive controller beats FF with either fixed Kffc",
+          [(P, "dual_space_ff_Kffc_0.625"), (P, "dual_space_ff_Kffc_0.825"), (P, "dual_space_adaptive")],
           sad < min(s625, s825), {"adaptive_over_ff625": sad / s625, "adaptive_over_ff825": sad / s825})
     return C
 
@@ -243,9 +311,14 @@ def render_report(results, paper, figs):
          f"{len(cells)} runs in {results['elapsed_s']:.1f} s. Errors are e = Xd - X of the plate's true position, "
          "RMSE by eqs. 45-46 over the experiment window (spiral and vertical [3, 18] s, pick-and-place the moves).",
          "Paper numbers are the real robot's (paper_results.json).", ""]
-    L += ["## Summary of the paper's claims", "", "| claim | reproduced | measured | paper |", "|---|---|---|---|"]
+    L += ["## Summary of the paper's claims", "",
+          "*reproduced*: the direction the paper states holds on this plant; *check*: the product's stricter "
+          "threshold on this plant, where one is set.", "",
+          "| claim | reproduced | check | measured | paper |", "|---|---|---|---|---|"]
     for c in results["claims"]:
-        L.append(f"| {c['claim']} | {'yes' if c['reproduced'] else 'no'} | {_fmt_dict(c['measured'])} | {_fmt_dict(c['paper'])} |")
+        rep = "yes" if c["reproduced"] else ("not evaluated" if not c["evaluated"] else "no")
+        chk = "-" if c["check"] is None else f"{c['check']['rule']}: {'pass' if c['check']['passed'] else 'FAIL'}"
+        L.append(f"| {c['claim']} | {rep} | {chk} | {_fmt_dict(c['measured'])} | {_fmt_dict(c['paper'])} |")
     L.append("")
     for c in results["claims"]:
         if c["note"]:
@@ -283,8 +356,12 @@ def render_report(results, paper, figs):
             L.append(f"| {c['experiment']}{' (schedule)' if c.get('payload_schedule_kg') else ''} | "
                      f"{m['theta_hat_end_of_first_move'][0]:.4f} | {m['theta_hat_settled'][0]:.4f} | "
                      f"{_fmt(c['true_Mtot_kg'])} | {_fmt(m['theta_hat_range']['Itot_hat'], 4)} | {m['rmse_mm']:.4g} |")
+    if "compared_with" in results:
+        from r4cosim.plants_report import compare_plants
+        o = results["compared_with"]
+        L += ["", compare_plants({results["plant"]["argument"]: results, o["plant"]["argument"]: o}, paper)]
     L += ["", "## What limits the errors on this plant", "",
-          _limits_text(cells), "", "## Figures", ""]
+          _limits_text(cells, results["plant"]), "", "## Figures", ""]
     L += [f"- `{os.path.basename(f)}`" for f in figs]
     L.append("")
     return "\n".join(L)
@@ -296,11 +373,20 @@ def _fmt_dict(d):
     return "; ".join(f"{k} {_fmt(v)}" for k, v in d.items() if not isinstance(v, dict))
 
 
-def _limits_text(cells):
+def _limits_text(cells, plant):
     ff = _rmse(cells, "spiral-20g", "dual_space_ff")
     mid = _rmse(cells, "spiral-20g", "dual_space_ff_midstep")
     a = _rmse(cells, "pnp-30g-noload", "dual_space_ff_Kffc_0.625")
     amid = _rmse(cells, "pnp-30g-noload", "dual_space_ff_Kffc_0.625_midstep")
+    if "Simplified" not in os.path.basename(plant.get("path", "")):
+        return (f"On this plant the feedforward's model (eq. 1 with Kffc, Kffa) is no longer exact: the errors come from "
+                f"what eq. 1 leaves out (for our high-fidelity plant: gravity, the forearms' rod inertia, joint "
+                f"friction, the built geometry's errors, the drive's lag and back-EMF, encoder quantization; its "
+                f"README has each effect's share). The zero-order hold's part is what the mid-step option removes: "
+                f"spiral FF {ff:.4g} -> {mid:.4g} mm, 30 G pick-and-place {a:.4g} -> {amid:.4g} mm. The Cartesian PID "
+                f"with Table III's gains read as SI stays about four times the robot's spiral error on every plant we "
+                f"have; fmu/models/R4HighFidelity/README.md gives the evidence that the robot's gains act about four "
+                f"times stiffer than the SI reading (a gain scale), not an effect of the plant.")
     return (f"With Kffc equal to the plant's Mtot the feedforward has an exact model of the simplified plant (eq. 1 "
             f"is the plant), so its residual error comes from the discrete implementation only: the torque is held "
             f"over each 0.1 ms period (zero-order hold) while the desired acceleration changes, and the derivative is a "

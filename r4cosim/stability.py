@@ -62,7 +62,6 @@ Maps (:func:`stability_map`, in :mod:`r4cosim.stability_map`): spectral radius a
 over the workspace and the stable (Kp, Kd) region at the worst point.
 """
 
-import argparse
 import json
 import math
 import os
@@ -73,13 +72,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import control
-import scipy.linalg
 import scipy.optimize
 
 from r4cosim.controllers import make_controller, GainError
 from r4cosim.controllers.adaptive import DualSpaceAdaptive
 from r4cosim.controllers.joint_pid import JointPID
-from r4cosim.controllers.kinematics import (GEOMETRY_NOMINAL, WorkspaceError, cartesian_mass_matrix,
+from r4cosim.controllers.kinematics import (GEOMETRY_NOMINAL, cartesian_mass_matrix,
                                             check_pose, forward_kinematics, inverse_kinematics,
                                             jacobian_into)
 from r4cosim.controllers.open_loop import ZeroTorque
@@ -96,6 +94,12 @@ MTOT_DEFAULT, ITOT_DEFAULT = 0.625, 0.012
 #: lambda0 of Table V (the adaptive controller), used by Theorem 1 for every controller
 LAMBDA0_DEFAULT = 100.0
 _OMEGA_N = 600
+#: switch of a non-differentiable output effect (encoder quantization in R4HighFidelity): off for
+#: the linearization unless the user sets it (a quantized q has no derivative; the FMU's finite
+#: differences of it are multiples of one count over the step)
+NONSMOOTH_SWITCH = "quantization_on"
+QUANT_NOTE = ("encoder quantization switched off for the linearization (quantization_on = 0): a quantized q has "
+              "no derivative; it acts on the loop as measurement noise of one count")
 
 
 try:  # control.disk_margins needs slycot's ab13md for MIMO loops
@@ -178,6 +182,10 @@ class _MEPlant:
                              modelIdentifier=md.modelExchange.modelIdentifier, instanceName="r4stability")
         self.fmu.instantiate()
         pv = _parse_params(params)
+        self.notes = []
+        if NONSMOOTH_SWITCH in self.vars and NONSMOOTH_SWITCH not in pv:
+            pv[NONSMOOTH_SWITCH] = 0
+            self.notes.append(QUANT_NOTE)
         if all(f"x_start[{i}]" in self.vars for i in range(1, 4)):
             for i in range(3):
                 pv.setdefault(f"x_start[{i + 1}]", float(X0[i]))
@@ -309,6 +317,10 @@ def _open_cs(path, params, payload_kg, X):
             raise PlantError(f"plant FMU '{path}' cannot get and set its state (canGetAndSetFMUstate=false): "
                              "the CS linearization needs fmi2GetFMUstate/fmi2SetFMUstate")
         pv = _parse_params(params)
+        p.stability_notes = []
+        if NONSMOOTH_SWITCH in p.parameters and NONSMOOTH_SWITCH not in pv:
+            pv[NONSMOOTH_SWITCH] = 0
+            p.stability_notes.append(QUANT_NOTE)
         if p.has("x_start"):
             for i in range(3):
                 pv.setdefault(f"x_start[{i + 1}]", float(X[i]))
@@ -430,7 +442,6 @@ def _linearize_cs(cs, X, H_ctrl):
             s.freeFMUstate(st)
         except Exception:
             pass
-    zp, _ = (None, None)
     return Phi, Gam, Cq, tau0, q0, z0
 
 
@@ -487,7 +498,7 @@ def linearize_plant(plant_path, X=HOME, params=None, method="me", payload_kg=0.0
                              outputs=[f"q[{i}]" for i in range(1, 5)] + [f"x[{i}]" for i in range(1, 4)],
                              states=states, name="plant")
             info = {"method": "cs", "tau0": tau0, "q0": q0, "state_source": cs.mode,
-                    "x_output": "state (x,v outputs)"}
+                    "x_output": "state (x,v outputs)", "notes": list(getattr(p, "stability_notes", []))}
         finally:
             p.close()
     else:
@@ -507,7 +518,8 @@ def _me_system(me, X, geo):
         x_out = "linearized FK of q (the FMU has no x output)"
     sys = control.ss(A, B, C, D, inputs=[f"tau[{i}]" for i in range(1, 5)], outputs=outs,
                      states=list(me.state_names), name="plant")
-    return sys, {"method": "me", "tau0": tau0, "q0": q0, "static_residual": resid, "x_output": x_out}
+    return sys, {"method": "me", "tau0": tau0, "q0": q0, "static_residual": resid, "x_output": x_out,
+                 "notes": list(me.notes)}
 
 
 def discretize(plant, h=H_S):
@@ -1012,6 +1024,16 @@ def analyze(controller="pid", plant="simplified", at=HOME, params=None, gains=No
     Pd = discretize(P)
     lc = controller_model(controller, gains, X, q0=info["q0"], tau0=info["tau0"], geo=geo)
     res = _analyze_linear(Pd, lc, delay, margins)
+    lc.notes.extend(info.get("notes", []))
+    Jm_model = np.empty((4, 3)); jacobian_into(X, inverse_kinematics(X, geo), geo, Jm_model)
+    iq = [list(Pd.output_labels).index(f"q[{i}]") for i in range(1, 5)]
+    iX = [k for k, n in enumerate(P.state_labels) if n in ("x[1]", "x[2]", "x[3]")]
+    dev = None
+    if len(iX) == 3:
+        dev = float(np.max(np.abs(P.C[np.ix_(iq, iX)] - Jm_model)) / np.max(np.abs(Jm_model)))
+        if dev > 0.05:
+            lc.notes.append(f"the plant's dq/dx differs from the controller model's Jm by {100 * dev:.1f} %: a geometry "
+                            "mismatch, or an output that is not differentiable")
     if np.any(np.abs(info["tau0"]) > 1e-9):
         if lc.kind == "zero":
             res["stable"] = False
@@ -1039,7 +1061,8 @@ def analyze(controller="pid", plant="simplified", at=HOME, params=None, gains=No
                                                       if method == "me" else
                                                       "CS finite differences via fmi2Get/SetFMUstate, one 1e-4 s step"),
                                     "x_output": info.get("x_output"), "static_torque_Nm": info["tau0"].tolist(),
-                                    "parameters_set": _parse_params(params), "payload_kg": payload_kg},
+                                    "parameters_set": _parse_params(params), "payload_kg": payload_kg,
+                                    "dq_dx_vs_model_rel": dev},
         "delay_samples": delay,
         "timing": ("tau_k from q(t_k) held over [t_k, t_k+1]" if delay == 0 else
                    f"tau_k from q(t_k) applied over [t_k+{delay}, t_k+{delay + 1}]"),

@@ -122,6 +122,7 @@ def stability_map(controller="pid", plant="simplified", params=None, gains=None,
                   "spectral_radius": worst["spectral_radius"]},
         "largest_spectral_radius": {"X": worst_rho["X"], "spectral_radius": worst_rho["spectral_radius"]},
         "gain_region": region,
+        "notes": list(rows[0]["_info"].get("notes", [])),
     }
     res["files"] = []
     if out:

@@ -52,7 +52,6 @@ RUN_OPTIONS = {"payload": "constant payload on the plate (kg)",
                "t_move": "pick-and-place move time (s)"}
 DEFAULT_OUT = "r4_sweep"
 _MAX_POINTS = 1_000_000
-_LOG = logging.getLogger("r4cosim.sweep")
 
 
 # ---------------------------------------------------------------------------------- parsing
@@ -674,8 +673,10 @@ def sweep(trajectory="pick_and_place", controller="ff", vary=None, random=None, 
     dict
         ``runs`` (one dict per point in order: ``params`` with the names as given, ``metrics``,
         ``status``, ``completed``, ``error``, ...), ``names``, ``n_runs``, ``n_completed``,
-        ``n_failed``, ``best`` (the completed run of least ``rmse_mm``), ``elapsed_s``,
-        ``runs_per_s``, ``workers``, ``plant``, ``files``, ``figures``.
+        ``n_failed``, ``best`` (the completed run of least ``rmse_mm``), ``elapsed_s`` (all of
+        it), ``runs_s`` (first submission to last result), ``runs_per_s``, ``workers``,
+        ``plant``, ``kinds`` (gain / option / param of each name), ``files``, ``figures``; the
+        same document is in ``runs.json``.
 
     Raises
     ------

@@ -182,3 +182,38 @@ def test_cli_errors_are_one_line(plant_fmu, tmp_path):
         assert p.returncode != 0
         assert p.stderr.startswith("r4: error:") and p.stderr.count("\n") == 1, p.stderr
         assert "Traceback" not in p.stderr
+
+
+def test_move_time_curve_ff_and_adaptive(client, plant_fmu, tmp_path):
+    res = S.move_time_curve(out=str(tmp_path), plant=plant_fmu, n=3, client=client, progress=False)
+    for name in ("ff", "adaptive"):
+        r = res[name]
+        assert r["controller"] == name and r["n_completed"] == 3
+        assert [x["params"]["t_move"] for x in r["runs"]] == [0.08, 0.115, 0.15]
+    ff = [x["metrics"]["rmse_mm"] for x in res["ff"]["runs"]]
+    assert ff[0] > ff[-1]           # slower moves, smaller error
+    assert os.path.exists(res["figure"])
+
+
+@pytest.mark.slow
+def test_interrupted_sweep_keeps_what_finished(plant_fmu, tmp_path):
+    import signal
+    import time
+    out = tmp_path / "o"
+    p = subprocess.Popen([sys.executable, "-m", "r4cosim.cli", "sweep", "pick_and_place", "--controller", "ff",
+                          "--vary", "Kffc=0.4:1.0:400", "--workers", "2", "--plant", plant_fmu, "--out", str(out)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    jsonl = out / "runs.jsonl"
+    t0 = time.time()
+    while time.time() - t0 < 60 and (not jsonl.exists() or sum(1 for _ in open(jsonl)) < 10):
+        time.sleep(0.2)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130, err
+    n = sum(1 for _ in open(jsonl))
+    assert 10 <= n < 400
+    assert len(_csv_rows(out / "runs.csv")) == n
+    with open(out / "runs.json", encoding="utf-8") as f:
+        doc = json.load(f)
+    assert doc["interrupted"] is True and len(doc["runs"]) == n

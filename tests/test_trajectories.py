@@ -42,14 +42,16 @@ def test_modulation():
 def test_pick_and_place_geometry_and_schedule():
     tf = 0.1
     tr = trj.pick_and_place(t_move=tf, payload_schedule_kg=0.2)
-    k = lambda t: int(round(t / 1e-4))  # noqa: E731
+    t0 = trj.PNP_HOLD_S
+    k = lambda t: int(round((t0 + t) / 1e-4))  # noqa: E731
+    assert np.all(tr.Xd[:k(0)] == tr.Xd[0]) and np.all(tr.Xd_dot[:k(0)] == 0)   # the hold
     corners = [[(-0.1, 0.1), (0.1, -0.1), (0.1, 0.1), (-0.1, -0.1)][m % 4] for m in range(9)]
     for m in range(9):
         assert_allclose(tr.Xd[k(m * tf), :2], corners[m], atol=1e-12)
         assert tr.Xd[k(m * tf), 2] == pytest.approx(-0.55)
     assert tr.Xd[k(0.5 * tf), 2] == pytest.approx(-0.525)
     assert np.max(tr.Xd[:, 2]) == pytest.approx(-0.525)
-    assert tr.window == (0.0, 8 * tf)
+    assert tr.window == pytest.approx((t0, t0 + 8 * tf))
     # payload on during moves 1, 3, 5, 7 (pick at their start, place at their end)
     for m in range(8):
         assert tr.payload_kg[k((m + 0.5) * tf)] == (0.2 if m % 2 == 0 else 0.0)

@@ -1,0 +1,46 @@
+/* A faulty plant for the hardening tests: a shared library that stands in front of the real
+ * R4Simplified binary (linked as a dependency, so every FMI function it does not define is the
+ * real one) and breaks two of them after FAULT_AFTER calls of fmi2DoStep:
+ *   FAULT_MODE 1: fmi2GetReal returns NaN in its first value (fmi2OK)  -> "NaN in the outputs"
+ *   FAULT_MODE 2: fmi2DoStep returns fmi2Discard
+ *   FAULT_MODE 3: fmi2DoStep returns fmi2Error
+ * Build: cc -shared -fPIC -DFAULT_MODE=1 -DFAULT_AFTER=500 fault_shim.c -L<dir> -l:real.so
+ *        -Wl,-rpath,'$ORIGIN' -ldl   (see tests/fuzz/tools.py) */
+#define _GNU_SOURCE
+#include <dlfcn.h>
+#include <math.h>
+#include "fmi2Functions.h"
+
+#ifndef FAULT_MODE
+#define FAULT_MODE 1
+#endif
+#ifndef FAULT_AFTER
+#define FAULT_AFTER 500
+#endif
+
+static long n_steps = 0;
+
+fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, fmi2String res,
+                              const fmi2CallbackFunctions *cb, fmi2Boolean vis, fmi2Boolean log) {
+    fmi2InstantiateTYPE *real = (fmi2InstantiateTYPE *)dlsym(RTLD_NEXT, "fmi2Instantiate");
+    n_steps = 0;
+    return real ? real(name, type, guid, res, cb, vis, log) : NULL;
+}
+
+fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean no_set) {
+    fmi2DoStepTYPE *real = (fmi2DoStepTYPE *)dlsym(RTLD_NEXT, "fmi2DoStep");
+    if (!real) return fmi2Fatal;
+    n_steps++;
+    if (FAULT_MODE == 2 && n_steps > FAULT_AFTER) return fmi2Discard;
+    if (FAULT_MODE == 3 && n_steps > FAULT_AFTER) return fmi2Error;
+    return real(c, t, h, no_set);
+}
+
+fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
+    fmi2GetRealTYPE *real = (fmi2GetRealTYPE *)dlsym(RTLD_NEXT, "fmi2GetReal");
+    fmi2Status s;
+    if (!real) return fmi2Fatal;
+    s = real(c, vr, nvr, value);
+    if (FAULT_MODE == 1 && n_steps >= FAULT_AFTER && s <= fmi2Warning && nvr > 0 && value) value[0] = NAN;
+    return s;
+}
