@@ -117,10 +117,13 @@ class DualSpaceAdaptive(Controller):
         g = self.gains
         if g["delta"] <= 0:
             raise GainError("gain delta of controller 'adaptive' must be > 0")
-        for name in ("Mtot_bounds", "Itot_bounds"):
+        for i, name in enumerate(("Mtot_bounds", "Itot_bounds")):
             lo, hi = g[name]
             if not lo < hi:
                 raise GainError(f"gain {name} of controller 'adaptive' needs lower < upper, got {g[name]}")
+            if not lo <= g["theta0"][i] <= hi:
+                raise GainError(f"gain theta0 of controller 'adaptive': its {('Mtot', 'Itot')[i]} start "
+                                f"{g['theta0'][i]} is outside {name} {g[name]} (the projection assumes it inside)")
 
     def reset(self, h=1e-4, geometry=None, X0=None):
         super().reset(h, geometry, X0)

@@ -155,6 +155,13 @@ class DualSpaceFeedforwardNumpy(CartesianPIDNumpy, DualSpaceFeedforward):
     name = "ff-numpy"
     GAINS = DualSpaceFeedforward.GAINS
 
+    def validate(self):
+        super().validate()
+        if self.gains["midstep"] != 0.0:
+            from r4cosim.controllers.base import GainError
+            raise GainError("controller 'ff-numpy' implements the paper's form only (midstep = 0); "
+                            "use 'ff' for the mid-step option")
+
     def step(self, k, t, q, ref, tau, sig):
         _, H, ec, F = self._pid(q, ref)
         g = self.gains

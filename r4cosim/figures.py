@@ -5,7 +5,7 @@ import os
 import numpy as np
 
 __all__ = ["plot_errors", "plot_torques", "plot_torque_speed", "plot_acceleration", "plot_estimates",
-           "plot_payload_schedule"]
+           "plot_payload_schedule", "plot_internal_torque"]
 
 
 def _plt():
@@ -130,4 +130,15 @@ def plot_payload_schedule(runs, path, title):
     for ax in axes:
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8); axes[2].legend(fontsize=8)
+    return _save(fig, path)
+
+
+def plot_internal_torque(series, path, title):
+    """Fig. 4 of ours: internal torque (N.m) over time, {label: {"t": ..., "tau_internal": ...}}."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for label, d in series.items():
+        ax.plot(d["t"], d["tau_internal"], lw=1.2, label=label)
+    ax.set_xlabel("t (s)"); ax.set_ylabel("internal torque (N.m)"); ax.set_title(title)
+    ax.grid(alpha=0.3); ax.legend(fontsize=8)
     return _save(fig, path)

@@ -61,6 +61,34 @@ CELLS = [
 ]
 
 
+#: Sec. II-C / Fig. 4 demonstration: the high-fidelity plant with only its built-geometry errors on
+#: (sub-millimetre arm and forearm lengths, base radius, encoder zeros), the plate held off-centre
+SEC2C_PLANT = "highfidelity"
+SEC2C_PARAMS = {"gravity_on": 0, "rod_forearms": 0, "friction_on": 0, "drive_on": 0, "quantization_on": 0,
+                "geometry_errors_on": 1}
+SEC2C_HOLD_X = (0.1, 0.1, -0.55)
+SEC2C_HOLD_S = 5.0
+
+
+def internal_torque_demo(hold_s=SEC2C_HOLD_S, X=SEC2C_HOLD_X, plant=SEC2C_PLANT, params=None, every=100):
+    """Joint-space PID against Cartesian PID holding X on a plant whose geometry differs from the
+    controllers' model: the internal torque (the part of tau in the null space of Jm^T, which moves
+    nothing) of each, every ``every`` samples. Returns {controller: {"t", "tau_internal", "run"}}."""
+    from r4cosim.controllers.kinematics import internal_torque, jacobian
+    h = 1e-4
+    t = np.arange(int(round(hold_s / h)) + 1) * h
+    Xd = np.tile(np.asarray(X, float), (t.size, 1))
+    Z = np.zeros_like(Xd)
+    traj = trj.Trajectory("hold", t, Xd, Z, Z.copy(), (0.0, hold_s), info={"hold_at_m": list(X)})
+    out = {}
+    for c in ("joint-pid", "pid"):
+        r = run(traj, c, plant=plant, params=dict(SEC2C_PARAMS if params is None else params))
+        idx = np.arange(0, r.steps, every)
+        ti = np.array([internal_torque(jacobian(r.X[k]), r.tau_cmd[k]) for k in idx])
+        out[c] = {"t": r.t[idx], "tau_internal": ti, "run": r}
+    return out
+
+
 def paper_results():
     with resources.files("r4cosim").joinpath("data/paper_results.json").open("r", encoding="utf-8") as f:
         return json.load(f)
@@ -113,6 +141,29 @@ def reproduce(plant="simplified", out="r4_results", params=None, progress=True, 
             other = {"plant": {"argument": compare_with, "path": opath, "Mtot_kg": oM, "Itot_kg_m2": oI},
                      "cells": ocells, "claims": evaluate_claims(ocells, oruns, oM, oI)}
     claims = evaluate_claims(cells, runs, Mtot0, Itot0)
+    demo = None
+    try:
+        demo = internal_torque_demo()
+    except Exception as e:  # noqa: BLE001 - a plant without the geometry parameters: say so, go on
+        claims.append({"id": "sec2c_internal_torque", "claim": "Sec. II-C: joint-space PID internal torque grows",
+                       "evaluated": False, "reproduced": False, "check": None, "measured": None, "paper": None,
+                       "note": f"not evaluated: {e}"})
+    if demo is not None:
+        j, c = demo["joint-pid"]["tau_internal"], demo["pid"]["tau_internal"]
+        growth = float(abs(j[-1] - j[0]))
+        cart = float(np.max(np.abs(c)))
+        ok = demo["joint-pid"]["run"].completed and demo["pid"]["run"].completed
+        claims.append({"id": "sec2c_internal_torque",
+                       "claim": "Sec. II-C / Fig. 4: with the built geometry off the model, the joint-space PID's "
+                                "integrals fight (internal torque grows); the Cartesian PID's do not",
+                       "evaluated": ok, "reproduced": ok and growth > 10 * cart, "check": None,
+                       "measured": {"joint_pid_internal_torque_start_Nm": float(j[0]),
+                                    "joint_pid_internal_torque_end_Nm": float(j[-1]),
+                                    "joint_pid_growth_Nm_per_s": growth / SEC2C_HOLD_S,
+                                    "cartesian_pid_max_internal_torque_Nm": cart},
+                       "paper": None,
+                       "note": f"plate held at {SEC2C_HOLD_X} m for {SEC2C_HOLD_S} s on the high-fidelity plant with "
+                               "only its geometry errors on; internal torque = tau along the null vector of Jm^T"})
     results = {"plant": {"argument": plant, "path": path, "Mtot_kg": Mtot0, "Itot_kg_m2": Itot0,
                          "parameters_set": pvals},
                "cells": cells, "claims": claims, "elapsed_s": elapsed}
@@ -121,6 +172,11 @@ def reproduce(plant="simplified", out="r4_results", params=None, progress=True, 
     with open(os.path.join(out, "results.json"), "w", encoding="utf-8") as f:
         json.dump(_jsonable(results), f, indent=1)
     figs = write_figures(runs, out) if figures else []
+    if figures and demo is not None:
+        from r4cosim import figures as F
+        figs.append(F.plot_internal_torque({"joint-space PID": demo["joint-pid"], "Cartesian PID": demo["pid"]},
+                                           os.path.join(out, "fig04_internal_torque.png"),
+                                           "Sec. II-C: internal torque with the built geometry off the model"))
     with open(os.path.join(out, "report.md"), "w", encoding="utf-8") as f:
         f.write(render_report(results, paper, figs))
     results["figures"] = figs
