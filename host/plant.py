@@ -8,6 +8,7 @@ functions the 10 kHz loop calls (pointers as ``void*`` so that compiled and Pyth
 both pass numpy buffers).
 """
 
+import atexit
 import ctypes
 import math
 import os
@@ -60,6 +61,38 @@ def resolve_plant(plant):
     if os.path.isdir(plant):
         raise PlantError(f"plant '{plant}' is a folder: give the .fmu file")
     return os.path.abspath(plant)
+
+
+#: FMUs already unzipped in this process: (path, mtime, size) -> (description, members, folder).
+#: A sweep or `r4 reproduce` opens the same FMU for every run; unzipping and parsing it each time
+#: cost 20 ms of a 45 ms pick-and-place run. The folders go when the process ends.
+_EXTRACTED = {}
+
+
+def _extract(path):
+    from fmpy import extract
+    d = tempfile.mkdtemp(prefix="r4fmu_")
+    extract(path, d)
+    return d
+
+
+def _extracted(path):
+    """(model description, member names, unzipped folder) of an FMU, unzipped once per process."""
+    st = os.stat(path)
+    key = (os.path.abspath(path), st.st_mtime_ns, st.st_size)
+    hit = _EXTRACTED.get(key)
+    if hit is None:
+        md, names = _read_description(path)
+        if check_contract(md, path):
+            return md, names, None           # refused by the caller; nothing to keep
+        hit = _EXTRACTED[key] = (md, names, _extract(path))
+    return hit
+
+
+@atexit.register
+def _remove_extracted():
+    for _, _, d in _EXTRACTED.values():
+        shutil.rmtree(d, ignore_errors=True)
 
 
 def _read_description(path):
@@ -158,7 +191,7 @@ class Plant:
     # ------------------------------------------------------------------ loading
     @classmethod
     def open(cls, path, instance_name="r4"):
-        md, names = _read_description(path)
+        md, names, unzipdir = _extracted(path)
         problems = check_contract(md, path)
         if problems:
             raise ContractError(f"plant FMU '{path}' does not meet the R4 plant contract: "
@@ -170,10 +203,7 @@ class Plant:
             raise PlantError(f"plant FMU '{path}' has no {plat.split('/')[1]} binary {plat}{mi}.so "
                              f"(it has: {', '.join(have) or 'no binaries'}); rebuild it for this platform")
         self = cls(path=path, md=md)
-        from fmpy import extract
-        self.unzipdir = tempfile.mkdtemp(prefix="r4fmu_")
-        self._own_unzipdir = True
-        extract(path, self.unzipdir)
+        self.unzipdir = unzipdir or _extract(path)
         self.vr = {v.name: v.valueReference for v in md.modelVariables}
         self.optional = {n for n in OPTIONAL if n in self.vr}
         self.parameters = {v.name: ParameterInfo(v.name, v.type, v.start, getattr(v, "unit", None) or
