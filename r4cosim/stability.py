@@ -120,17 +120,8 @@ def _resolve(plant):
 
 
 def _parse_params(params):
-    if params is None:
-        return {}
-    if isinstance(params, dict):
-        return dict(params)
-    out = {}
-    for item in params:
-        if "=" not in item:
-            raise ConfigError(f"--param needs NAME=VALUE, got '{item}'")
-        k, v = item.split("=", 1)
-        out[k.strip()] = v.strip()
-    return out
+    from r4cosim.host.run import parse_param_values
+    return parse_param_values(params)
 
 
 def _check_rest_point(X, geo=None):

@@ -800,19 +800,7 @@ def sweep(trajectory="pick_and_place", controller="ff", vary=None, random=None, 
 
 
 # ---------------------------------------------------------------------------------- figures
-def _plt():
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    return plt
-
-
-def _save(fig, path):
-    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    _plt().close(fig)
-    return path
+from r4cosim.figures import _plt, _save  # noqa: E402 - one figure setup for the product
 
 
 def _ok(runs):

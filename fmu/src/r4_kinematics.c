@@ -26,47 +26,57 @@ int r4_leg_ik(const R4Geometry *g, int i, const double X[3], double *cq, double 
     return R4_KIN_OK;
 }
 
+/* leg i at (X, V): q (as cos, sin), its row of Jm, its speed and (Jm_dot V)_i into k; d = B - A,
+ * r = dA/dq and s = d2A/dq2 into the caller's arrays */
+static int leg_kinematics(const R4Geometry *g, int i, const double X[3], const double V[3], R4Kinematics *k,
+                          double d[3], double r[3], double sv[3])
+{
+    const double ux = UX[i], uy = UY[i];
+    double cq, sq, dr_, inv, qd, dd[3];
+    if (r4_leg_ik(g, i, X, &cq, &sq) != R4_KIN_OK)
+        return R4_KIN_UNREACHABLE;
+    /* d = B - A = X + rtp u - (rb + l cos q) u + l sin q e_z */
+    {
+        const double radial = g->rtp - g->rb - g->l * cq;
+        d[0] = X[0] + radial * ux;
+        d[1] = X[1] + radial * uy;
+        d[2] = X[2] + g->l * sq;
+    }
+    r[0] = -g->l * sq * ux;
+    r[1] = -g->l * sq * uy;
+    r[2] = -g->l * cq;
+    sv[0] = -g->l * cq * ux;
+    sv[1] = -g->l * cq * uy;
+    sv[2] = g->l * sq;
+    dr_ = d[0] * r[0] + d[1] * r[1] + d[2] * r[2];
+    if (!(fabs(dr_) > 1e-9 * g->l * g->L))
+        return R4_KIN_SINGULAR;
+    inv = 1.0 / dr_;
+    k->c[i] = cq;
+    k->s[i] = sq;
+    k->Jm[i][0] = d[0] * inv;
+    k->Jm[i][1] = d[1] * inv;
+    k->Jm[i][2] = d[2] * inv;
+    qd = (d[0] * V[0] + d[1] * V[1] + d[2] * V[2]) * inv;
+    k->w[i] = qd;
+    dd[0] = V[0] - r[0] * qd;
+    dd[1] = V[1] - r[1] * qd;
+    dd[2] = V[2] - r[2] * qd;
+    k->jdv[i] = (dd[0] * dd[0] + dd[1] * dd[1] + dd[2] * dd[2]
+                 - (d[0] * sv[0] + d[1] * sv[1] + d[2] * sv[2]) * qd * qd) * inv;
+    return R4_KIN_OK;
+}
+
 int r4_kinematics(const R4Geometry *g, const double X[3], const double V[3], R4Kinematics *k, int *bad_leg)
 {
-    int i;
+    int i, st;
+    double d[3], r[3], sv[3];
     for (i = 0; i < R4_NLEGS; i++) {
-        const double ux = UX[i], uy = UY[i];
-        double cq, sq, d[3], r[3], sv[3], dr_, inv, qd, dd[3];
-        if (r4_leg_ik(g, i, X, &cq, &sq) != R4_KIN_OK) {
+        st = leg_kinematics(g, i, X, V, k, d, r, sv);
+        if (st != R4_KIN_OK) {
             *bad_leg = i + 1;
-            return R4_KIN_UNREACHABLE;
+            return st;
         }
-        /* d = B - A = X + rtp u - (rb + l cos q) u + l sin q e_z */
-        {
-            const double radial = g->rtp - g->rb - g->l * cq;
-            d[0] = X[0] + radial * ux;
-            d[1] = X[1] + radial * uy;
-            d[2] = X[2] + g->l * sq;
-        }
-        r[0] = -g->l * sq * ux;
-        r[1] = -g->l * sq * uy;
-        r[2] = -g->l * cq;
-        sv[0] = -g->l * cq * ux;
-        sv[1] = -g->l * cq * uy;
-        sv[2] = g->l * sq;
-        dr_ = d[0] * r[0] + d[1] * r[1] + d[2] * r[2];
-        if (!(fabs(dr_) > 1e-9 * g->l * g->L)) {
-            *bad_leg = i + 1;
-            return R4_KIN_SINGULAR;
-        }
-        inv = 1.0 / dr_;
-        k->c[i] = cq;
-        k->s[i] = sq;
-        k->Jm[i][0] = d[0] * inv;
-        k->Jm[i][1] = d[1] * inv;
-        k->Jm[i][2] = d[2] * inv;
-        qd = (d[0] * V[0] + d[1] * V[1] + d[2] * V[2]) * inv;
-        k->w[i] = qd;
-        dd[0] = V[0] - r[0] * qd;
-        dd[1] = V[1] - r[1] * qd;
-        dd[2] = V[2] - r[2] * qd;
-        k->jdv[i] = (dd[0] * dd[0] + dd[1] * dd[1] + dd[2] * dd[2]
-                     - (d[0] * sv[0] + d[1] * sv[1] + d[2] * sv[2]) * qd * qd) * inv;
     }
     return R4_KIN_OK;
 }
@@ -79,46 +89,13 @@ double r4_angle(double cq, double sq)
 int r4_kinematics_legs(const R4Geometry g[R4_NLEGS], const double X[3], const double V[3], R4KinematicsLegs *kl,
                        int *bad_leg)
 {
-    int i;
-    R4Kinematics *k = &kl->k;
+    int i, st;
     for (i = 0; i < R4_NLEGS; i++) {
-        const R4Geometry *gi = &g[i];
-        const double ux = UX[i], uy = UY[i];
-        double cq, sq, *d = kl->d[i], *r = kl->r[i], *sv = kl->s[i], dr_, inv, qd, dd[3];
-        if (r4_leg_ik(gi, i, X, &cq, &sq) != R4_KIN_OK) {
+        st = leg_kinematics(&g[i], i, X, V, &kl->k, kl->d[i], kl->r[i], kl->s[i]);
+        if (st != R4_KIN_OK) {
             *bad_leg = i + 1;
-            return R4_KIN_UNREACHABLE;
+            return st;
         }
-        {
-            const double radial = gi->rtp - gi->rb - gi->l * cq;
-            d[0] = X[0] + radial * ux;
-            d[1] = X[1] + radial * uy;
-            d[2] = X[2] + gi->l * sq;
-        }
-        r[0] = -gi->l * sq * ux;
-        r[1] = -gi->l * sq * uy;
-        r[2] = -gi->l * cq;
-        sv[0] = -gi->l * cq * ux;
-        sv[1] = -gi->l * cq * uy;
-        sv[2] = gi->l * sq;
-        dr_ = d[0] * r[0] + d[1] * r[1] + d[2] * r[2];
-        if (!(fabs(dr_) > 1e-9 * gi->l * gi->L)) {
-            *bad_leg = i + 1;
-            return R4_KIN_SINGULAR;
-        }
-        inv = 1.0 / dr_;
-        k->c[i] = cq;
-        k->s[i] = sq;
-        k->Jm[i][0] = d[0] * inv;
-        k->Jm[i][1] = d[1] * inv;
-        k->Jm[i][2] = d[2] * inv;
-        qd = (d[0] * V[0] + d[1] * V[1] + d[2] * V[2]) * inv;
-        k->w[i] = qd;
-        dd[0] = V[0] - r[0] * qd;
-        dd[1] = V[1] - r[1] * qd;
-        dd[2] = V[2] - r[2] * qd;
-        k->jdv[i] = (dd[0] * dd[0] + dd[1] * dd[1] + dd[2] * dd[2]
-                     - (d[0] * sv[0] + d[1] * sv[1] + d[2] * sv[2]) * qd * qd) * inv;
     }
     return R4_KIN_OK;
 }
