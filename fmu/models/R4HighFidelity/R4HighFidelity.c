@@ -35,24 +35,14 @@
 #include "fmu_glue.h"
 #include "r4_kinematics.h"
 #include "r4_motor.h"
+#include "r4_plant.h"
 
 #define R(vr) (c->s.d.r[(vr)])
 #define I(vr) (c->s.d.i[(vr)])
 
-static const ValueReference VR_TAU[4] = {VR_tau_1, VR_tau_2, VR_tau_3, VR_tau_4};
-static const ValueReference VR_Q[4] = {VR_q_1, VR_q_2, VR_q_3, VR_q_4};
 static const ValueReference VR_QT[4] = {VR_q_true_1, VR_q_true_2, VR_q_true_3, VR_q_true_4};
-static const ValueReference VR_W[4] = {VR_w_1, VR_w_2, VR_w_3, VR_w_4};
-static const ValueReference VR_TAU_APPLIED[4] = {VR_tau_applied_1, VR_tau_applied_2, VR_tau_applied_3,
-                                                 VR_tau_applied_4};
 static const ValueReference VR_TAU_M[4] = {VR_tau_m_1, VR_tau_m_2, VR_tau_m_3, VR_tau_m_4};
 static const ValueReference VR_DER_TAU_M[4] = {VR_der_tau_m_1, VR_der_tau_m_2, VR_der_tau_m_3, VR_der_tau_m_4};
-static const ValueReference VR_X[3] = {VR_x_1, VR_x_2, VR_x_3};
-static const ValueReference VR_V[3] = {VR_v_1, VR_v_2, VR_v_3};
-static const ValueReference VR_A[3] = {VR_a_1, VR_a_2, VR_a_3};
-static const ValueReference VR_DER_X[3] = {VR_der_x_1, VR_der_x_2, VR_der_x_3};
-static const ValueReference VR_DER_V[3] = {VR_der_v_1, VR_der_v_2, VR_der_v_3};
-static const ValueReference VR_X_START[3] = {VR_x_start_1, VR_x_start_2, VR_x_start_3};
 static const ValueReference VR_DL_ARM[4] = {VR_dl_arm_1, VR_dl_arm_2, VR_dl_arm_3, VR_dl_arm_4};
 static const ValueReference VR_DL_FORE[4] = {VR_dL_forearm_1, VR_dL_forearm_2, VR_dL_forearm_3, VR_dL_forearm_4};
 static const ValueReference VR_DQ0[4] = {VR_dq0_1, VR_dq0_2, VR_dq0_3, VR_dq0_4};
@@ -101,38 +91,17 @@ static int evaluate(const ModelInstance *c, const double x[NX], R4KinematicsLegs
     const double Itot = R(VR_I_act) + R(VR_I_arm);
     const double Mp = R(VR_M_plate) + pay + (rod ? 0.0 : 2.0 * mf);
     const double gacc = grav ? R(VR_g) : 0.0;
-    double M[3][3], b[3], c00, c01, c02, c11, c12, c22, det;
+    double M[3][3], b[3];
     int leg = 0, i, j, st;
 
     built_geometry(c, g);
-    if (c->s.d.kin_valid && X[0] == c->s.d.kin_x[0] && X[1] == c->s.d.kin_x[1] && X[2] == c->s.d.kin_x[2] &&
-        V[0] == c->s.d.kin_x[3] && V[1] == c->s.d.kin_x[4] && V[2] == c->s.d.kin_x[5]) {
+    if (r4_plant_kin_hit(c, X, V)) {
         *k = c->s.d.kin;
         st = R4_KIN_OK;
     } else
         st = r4_kinematics_legs(g, X, V, k, &leg);
-    if (st == R4_KIN_UNREACHABLE) {
-        char legs[32] = "";
-        int n = 0;
-        for (i = 0; i < 4; i++) {
-            double cq, sq;
-            if (r4_leg_ik(&g[i], i, X, &cq, &sq) != R4_KIN_OK) {
-                legs[2 * n] = (char)('1' + i);
-                legs[2 * n + 1] = ' ';
-                n++;
-            }
-        }
-        if (n > 0)
-            legs[2 * n - 1] = '\0';
-        fmu_log_error(c, "plate position x = (%.6g, %.6g, %.6g) m: %s %s cannot reach it (outside the reachable "
-                         "workspace, or not finite)", X[0], X[1], X[2], n > 1 ? "legs" : "leg", legs);
-        return -1;
-    }
-    if (st != R4_KIN_OK) {
-        fmu_log_error(c, "plate position x = (%.6g, %.6g, %.6g) m: leg %d is singular there (forearm tangent to the "
-                         "arm's circle)", X[0], X[1], X[2], leg);
-        return -1;
-    }
+    if (st != R4_KIN_OK)
+        return r4_plant_kin_error(c, g, 4, X, st, leg);
 
     for (i = 0; i < 3; i++) {
         b[i] = 0.0;
@@ -155,10 +124,10 @@ static int evaluate(const ModelInstance *c, const double x[NX], R4KinematicsLegs
                 lo = -tp;
             if (hi < lo) /* beyond twice the no-load speed: only the voltage limit's midpoint is left */
                 hi = lo = 0.5 * (hi + lo);
-            e->dtau_m[i] = (clamp(R(VR_TAU[i]), lo, hi, &cl) - tau_m[i]) / R(VR_tau_drive);
+            e->dtau_m[i] = (clamp(R(R4_VR_TAU[i]), lo, hi, &cl) - tau_m[i]) / R(VR_tau_drive);
             ta = clamp(tau_m[i], lo, hi, &cl);
         } else {
-            ta = r4_envelope(R(VR_TAU[i]), w, R(VR_tau_peak), R(VR_w_corner), R(VR_w_max), &cl);
+            ta = r4_envelope(R(R4_VR_TAU[i]), w, R(VR_tau_peak), R(VR_w_corner), R(VR_w_max), &cl);
             e->dtau_m[i] = 0.0;
         }
         if (cl)
@@ -201,23 +170,7 @@ static int evaluate(const ModelInstance *c, const double x[NX], R4KinematicsLegs
     M[0][0] += Mp;
     M[1][1] += Mp;
     M[2][2] += Mp;
-    /* symmetric 3x3 solve by the adjugate (M is symmetric positive definite) */
-    c00 = M[1][1] * M[2][2] - M[1][2] * M[1][2];
-    c01 = M[0][2] * M[1][2] - M[0][1] * M[2][2];
-    c02 = M[0][1] * M[1][2] - M[0][2] * M[1][1];
-    c11 = M[0][0] * M[2][2] - M[0][2] * M[0][2];
-    c12 = M[0][1] * M[0][2] - M[0][0] * M[1][2];
-    c22 = M[0][0] * M[1][1] - M[0][1] * M[0][1];
-    det = 1.0 / (M[0][0] * c00 + M[0][1] * c01 + M[0][2] * c02);
-    e->A[0] = (c00 * b[0] + c01 * b[1] + c02 * b[2]) * det;
-    e->A[1] = (c01 * b[0] + c11 * b[1] + c12 * b[2]) * det;
-    e->A[2] = (c02 * b[0] + c12 * b[1] + c22 * b[2]) * det;
-    if (!(isfinite(e->A[0]) && isfinite(e->A[1]) && isfinite(e->A[2]))) {
-        fmu_log_error(c, "plate acceleration is not finite at x = (%.6g, %.6g, %.6g) m, v = (%.6g, %.6g, %.6g) m/s",
-                      X[0], X[1], X[2], V[0], V[1], V[2]);
-        return -1;
-    }
-    return 0;
+    return r4_plant_solve(c, M, b, X, V, e->A);
 }
 
 /* kinetic and potential energy at state x with kinematics k (diagnostic outputs) */
@@ -261,79 +214,42 @@ static void write_outputs(ModelInstance *c, const double x[NX], const R4Kinemati
     const int geo = I(VR_geometry_errors_on), quant = I(VR_quantization_on);
     const double step = 2.0 * 3.14159265358979323846 / R(VR_counts_per_rev);
     double Ek, Ep;
-    int i, n = 0;
+    double q[4];
+    int i;
     c->s.d.kin = *k;
-    for (i = 0; i < 6; i++)
-        c->s.d.kin_x[i] = x[i];
-    c->s.d.kin_valid = 1;
+    r4_plant_kin_store(c, x, x + 3);
     for (i = 0; i < 4; i++) {
         const double qt = r4_angle(k->k.c[i], k->k.s[i]);
         double qm = qt + (geo ? R(VR_DQ0[i]) : 0.0);
         if (quant)
             qm = step * floor(qm / step + 0.5);
         R(VR_QT[i]) = qt;
-        R(VR_Q[i]) = qm;
-        R(VR_W[i]) = k->k.w[i];
-        R(VR_TAU_APPLIED[i]) = tau_app[i];
+        q[i] = qm;
         R(VR_TAU_M[i]) = x[6 + i];
         R(VR_DER_TAU_M[i]) = e->dtau_m[i];
-        n += (clipped >> i) & 1u;
     }
-    for (i = 0; i < 3; i++) {
-        R(VR_X[i]) = x[i];
-        R(VR_V[i]) = x[3 + i];
-        R(VR_A[i]) = e->A[i];
-        R(VR_DER_X[i]) = x[3 + i];
-        R(VR_DER_V[i]) = e->A[i];
-    }
+    r4_plant_write_outputs(c, x, x + 3, e->A, q, &k->k, tau_app, clipped);
     energies(c, x, k, &Ek, &Ep);
     R(VR_E_kin) = Ek;
     R(VR_E_pot) = Ep;
     R(VR_P_motor) = P_motor;
     R(VR_P_friction) = P_fric;
-    c->s.d.i[VR_n_clipped] = n;
 }
 
 /* ------------------------------------------------------------------ model API for the glue */
 
 fmi2Status model_validate_parameters(ModelInstance *c)
 {
-    static const struct {
-        ValueReference vr;
-        int strict; /* 1: > 0, 0: >= 0 */
-    } positive[] = {
-        {VR_rb, 1}, {VR_rtp, 0}, {VR_l_arm, 1}, {VR_L_forearm, 1}, {VR_M_plate, 1}, {VR_M_forearm, 0},
-        {VR_I_act, 0}, {VR_I_arm, 0}, {VR_tau_peak, 0}, {VR_w_corner, 1}, {VR_w_max, 1}, {VR_h_internal, 1},
+    static const R4ParamMin positive[] = {
         {VR_g, 0}, {VR_M_arm, 0}, {VR_r_arm_com, 0}, {VR_b_visc, 0}, {VR_tau_c, 0}, {VR_w_eps, 1},
         {VR_tau_drive, 1}, {VR_Kt, 1}, {VR_R_winding, 1}, {VR_U_bus, 1}, {VR_counts_per_rev, 1},
     };
     static const ValueReference switches[] = {VR_gravity_on, VR_rod_forearms, VR_friction_on, VR_geometry_errors_on,
                                               VR_drive_on, VR_quantization_on};
-    unsigned k;
     int i;
-    for (k = 0; k < sizeof positive / sizeof positive[0]; k++) {
-        const double p = R(positive[k].vr);
-        if (!isfinite(p) || (positive[k].strict ? !(p > 0.0) : !(p >= 0.0))) {
-            fmu_log_error(c, "parameter %s = %g is invalid: it must be finite and %s", fmu_var_name(positive[k].vr), p,
-                          positive[k].strict ? "> 0" : ">= 0");
-            return fmi2Error;
-        }
-    }
-    for (k = 0; k < sizeof switches / sizeof switches[0]; k++)
-        if (I(switches[k]) != 0 && I(switches[k]) != 1) {
-            fmu_log_error(c, "parameter %s = %d is invalid: a switch is 0 (off) or 1 (on)", fmu_var_name(switches[k]),
-                          I(switches[k]));
-            return fmi2Error;
-        }
-    if (!(R(VR_w_max) > R(VR_w_corner))) {
-        fmu_log_error(c, "parameters w_corner = %g rad/s and w_max = %g rad/s: need w_corner < w_max",
-                      R(VR_w_corner), R(VR_w_max));
+    if (r4_plant_check_parameters(c, positive, sizeof positive / sizeof positive[0], switches,
+                                  sizeof switches / sizeof switches[0]) != fmi2OK)
         return fmi2Error;
-    }
-    if (!(R(VR_I_act) + R(VR_I_arm) > 0.0)) {
-        fmu_log_error(c, "parameters I_act + I_arm = 0: the total arm inertia must be > 0");
-        return fmi2Error;
-    }
     if (!(fabs(R(VR_drb)) < 0.1 * R(VR_rb))) {
         fmu_log_error(c, "parameter drb = %g m is invalid: it must be finite and smaller than rb / 10", R(VR_drb));
         return fmi2Error;
@@ -355,9 +271,7 @@ fmi2Status model_validate_parameters(ModelInstance *c)
             return fmi2Error;
         }
     }
-    c->s.d.kin_valid = 0; /* the geometry may have changed */
-    R(VR_Mtot) = R(VR_M_plate) + 2.0 * R(VR_M_forearm);
-    R(VR_Itot) = R(VR_I_act) + R(VR_I_arm);
+    r4_plant_update_parameters(c);
     R(VR_w_noload) = R(VR_U_bus) / R(VR_Kt);
     R(VR_tau_stall_voltage) = R(VR_Kt) * R(VR_U_bus) / R(VR_R_winding);
     R(VR_w_corner_drive) = R(VR_tau_stall_voltage) > R(VR_tau_peak)
@@ -368,26 +282,13 @@ fmi2Status model_validate_parameters(ModelInstance *c)
 
 fmi2Status model_check_inputs(ModelInstance *c)
 {
-    int i;
-    for (i = 0; i < 4; i++)
-        if (!isfinite(R(VR_TAU[i]))) {
-            fmu_log_error(c, "input tau[%d] = %g N.m is not a finite number", i + 1, R(VR_TAU[i]));
-            return fmi2Error;
-        }
-    if (!isfinite(R(VR_m_payload)) || R(VR_m_payload) < 0.0) {
-        fmu_log_error(c, "input m_payload = %g kg is invalid: it must be finite and >= 0", R(VR_m_payload));
-        return fmi2Error;
-    }
-    return fmi2OK;
+    return r4_plant_check_inputs(c);
 }
 
 void model_start_states(const ModelInstance *c, double x[NX])
 {
     int i;
-    for (i = 0; i < 3; i++) {
-        x[i] = R(VR_X_START[i]);
-        x[3 + i] = 0.0;
-    }
+    r4_plant_start_states(c, x);
     for (i = 0; i < 4; i++)
         x[6 + i] = 0.0;
 }
@@ -395,10 +296,7 @@ void model_start_states(const ModelInstance *c, double x[NX])
 void model_get_states(const ModelInstance *c, double x[NX])
 {
     int i;
-    for (i = 0; i < 3; i++) {
-        x[i] = R(VR_X[i]);
-        x[3 + i] = R(VR_V[i]);
-    }
+    r4_plant_get_states(c, x);
     for (i = 0; i < 4; i++)
         x[6 + i] = R(VR_TAU_M[i]);
 }
@@ -406,10 +304,7 @@ void model_get_states(const ModelInstance *c, double x[NX])
 void model_set_states(ModelInstance *c, const double x[NX])
 {
     int i;
-    for (i = 0; i < 3; i++) {
-        R(VR_X[i]) = x[i];
-        R(VR_V[i]) = x[3 + i];
-    }
+    r4_plant_set_states(c, x);
     for (i = 0; i < 4; i++)
         R(VR_TAU_M[i]) = x[6 + i];
 }

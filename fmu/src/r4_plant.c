@@ -1,0 +1,166 @@
+/* r4_plant.c: the code the R4 plant models share around their common contract variables
+ * (r4_plant.h). Compiled with the model's config.h, like the glue. */
+#include "r4_plant.h"
+
+#define R(vr) (c->s.d.r[(vr)])
+#define I(vr) (c->s.d.i[(vr)])
+
+static const ValueReference VR_Q[4] = {VR_q_1, VR_q_2, VR_q_3, VR_q_4};
+static const ValueReference VR_W[4] = {VR_w_1, VR_w_2, VR_w_3, VR_w_4};
+static const ValueReference VR_TAU_APPLIED[4] = {VR_tau_applied_1, VR_tau_applied_2, VR_tau_applied_3,
+                                                 VR_tau_applied_4};
+static const ValueReference VR_X[3] = {VR_x_1, VR_x_2, VR_x_3};
+static const ValueReference VR_V[3] = {VR_v_1, VR_v_2, VR_v_3};
+static const ValueReference VR_A[3] = {VR_a_1, VR_a_2, VR_a_3};
+static const ValueReference VR_DER_X[3] = {VR_der_x_1, VR_der_x_2, VR_der_x_3};
+static const ValueReference VR_DER_V[3] = {VR_der_v_1, VR_der_v_2, VR_der_v_3};
+static const ValueReference VR_X_START[3] = {VR_x_start_1, VR_x_start_2, VR_x_start_3};
+
+/* the parameters both plants have */
+static const R4ParamMin COMMON_PARAMS[] = {
+    {VR_rb, 1}, {VR_rtp, 0}, {VR_l_arm, 1}, {VR_L_forearm, 1}, {VR_M_plate, 1}, {VR_M_forearm, 0},
+    {VR_I_act, 0}, {VR_I_arm, 0}, {VR_tau_peak, 0}, {VR_w_corner, 1}, {VR_w_max, 1}, {VR_h_internal, 1},
+};
+
+fmi2Status r4_plant_check_inputs(const ModelInstance *c)
+{
+    int i;
+    for (i = 0; i < 4; i++)
+        if (!isfinite(R(R4_VR_TAU[i]))) {
+            fmu_log_error(c, "input tau[%d] = %g N.m is not a finite number", i + 1, R(R4_VR_TAU[i]));
+            return fmi2Error;
+        }
+    if (!isfinite(R(VR_m_payload)) || R(VR_m_payload) < 0.0) {
+        fmu_log_error(c, "input m_payload = %g kg is invalid: it must be finite and >= 0", R(VR_m_payload));
+        return fmi2Error;
+    }
+    return fmi2OK;
+}
+
+static fmi2Status check_min(const ModelInstance *c, const R4ParamMin *p, size_t n)
+{
+    size_t k;
+    for (k = 0; k < n; k++) {
+        const double v = R(p[k].vr);
+        if (!isfinite(v) || (p[k].strict ? !(v > 0.0) : !(v >= 0.0))) {
+            fmu_log_error(c, "parameter %s = %g is invalid: it must be finite and %s", fmu_var_name(p[k].vr), v,
+                          p[k].strict ? "> 0" : ">= 0");
+            return fmi2Error;
+        }
+    }
+    return fmi2OK;
+}
+
+fmi2Status r4_plant_check_parameters(const ModelInstance *c, const R4ParamMin *extra, size_t n_extra,
+                                     const ValueReference *switches, size_t n_switches)
+{
+    size_t k;
+    if (check_min(c, COMMON_PARAMS, sizeof COMMON_PARAMS / sizeof COMMON_PARAMS[0]) != fmi2OK ||
+        check_min(c, extra, n_extra) != fmi2OK)
+        return fmi2Error;
+    for (k = 0; k < n_switches; k++)
+        if (I(switches[k]) != 0 && I(switches[k]) != 1) {
+            fmu_log_error(c, "parameter %s = %d is invalid: a switch is 0 (off) or 1 (on)", fmu_var_name(switches[k]),
+                          I(switches[k]));
+            return fmi2Error;
+        }
+    if (!(R(VR_w_max) > R(VR_w_corner))) {
+        fmu_log_error(c, "parameters w_corner = %g rad/s and w_max = %g rad/s: need w_corner < w_max",
+                      R(VR_w_corner), R(VR_w_max));
+        return fmi2Error;
+    }
+    if (!(R(VR_I_act) + R(VR_I_arm) > 0.0)) {
+        fmu_log_error(c, "parameters I_act + I_arm = 0: the total arm inertia must be > 0");
+        return fmi2Error;
+    }
+    return fmi2OK;
+}
+
+void r4_plant_update_parameters(ModelInstance *c)
+{
+    c->s.d.kin_valid = 0; /* the geometry may have changed */
+    R(VR_Mtot) = R(VR_M_plate) + 2.0 * R(VR_M_forearm);
+    R(VR_Itot) = R(VR_I_act) + R(VR_I_arm);
+}
+
+void r4_plant_start_states(const ModelInstance *c, double x[6])
+{
+    int i;
+    for (i = 0; i < 3; i++) {
+        x[i] = R(VR_X_START[i]);
+        x[3 + i] = 0.0;
+    }
+}
+
+void r4_plant_get_states(const ModelInstance *c, double x[6])
+{
+    int i;
+    for (i = 0; i < 3; i++) {
+        x[i] = R(VR_X[i]);
+        x[3 + i] = R(VR_V[i]);
+    }
+}
+
+void r4_plant_set_states(ModelInstance *c, const double x[6])
+{
+    int i;
+    for (i = 0; i < 3; i++) {
+        R(VR_X[i]) = x[i];
+        R(VR_V[i]) = x[3 + i];
+    }
+}
+
+void r4_plant_kin_store(ModelInstance *c, const double X[3], const double V[3])
+{
+    int i;
+    for (i = 0; i < 3; i++) {
+        c->s.d.kin_x[i] = X[i];
+        c->s.d.kin_x[3 + i] = V[i];
+    }
+    c->s.d.kin_valid = 1;
+}
+
+int r4_plant_kin_error(const ModelInstance *c, const R4Geometry *g, int n_geometry, const double X[3], int st,
+                       int bad_leg)
+{
+    if (st == R4_KIN_UNREACHABLE) {
+        char legs[32] = "";
+        int n = 0, i;
+        for (i = 0; i < 4; i++) {
+            double cq, sq;
+            if (r4_leg_ik(&g[n_geometry > 1 ? i : 0], i, X, &cq, &sq) != R4_KIN_OK) {
+                legs[2 * n] = (char)('1' + i);
+                legs[2 * n + 1] = ' ';
+                n++;
+            }
+        }
+        if (n > 0)
+            legs[2 * n - 1] = '\0';
+        fmu_log_error(c, "plate position x = (%.6g, %.6g, %.6g) m: %s %s cannot reach it (outside the reachable "
+                         "workspace, or not finite)", X[0], X[1], X[2], n > 1 ? "legs" : "leg", legs);
+        return -1;
+    }
+    fmu_log_error(c, "plate position x = (%.6g, %.6g, %.6g) m: leg %d is singular there (forearm tangent to the "
+                     "arm's circle)", X[0], X[1], X[2], bad_leg);
+    return -1;
+}
+
+void r4_plant_write_outputs(ModelInstance *c, const double X[3], const double V[3], const double A[3],
+                            const double q[4], const R4Kinematics *k, const double tau_app[4], unsigned clipped)
+{
+    int i, n = 0;
+    for (i = 0; i < 4; i++) {
+        R(VR_Q[i]) = q[i];
+        R(VR_W[i]) = k->w[i];
+        R(VR_TAU_APPLIED[i]) = tau_app[i];
+        n += (clipped >> i) & 1u;
+    }
+    for (i = 0; i < 3; i++) {
+        R(VR_X[i]) = X[i];
+        R(VR_V[i]) = V[i];
+        R(VR_A[i]) = A[i];
+        R(VR_DER_X[i]) = V[i];
+        R(VR_DER_V[i]) = A[i];
+    }
+    c->s.d.i[VR_n_clipped] = n;
+}

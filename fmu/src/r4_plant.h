@@ -1,0 +1,99 @@
+/* r4_plant.h: what the R4 plant models (models/R4Simplified, models/R4HighFidelity) share beyond the
+ * kinematics and the motor envelope: the contract variables they both have under the same names
+ * (tau[1..4], m_payload, q, w, x, v, a, tau_applied, n_clipped, x_start, the geometry, mass and
+ * motor parameters), and the code around them.
+ *
+ * - input checks of tau and m_payload, the common parameter checks and calculated parameters
+ * - the (x, v) part of the states: start at rest at x_start, get, set
+ * - the cache of the kinematics at the last output state (ModelData.kin, kin_x, kin_valid)
+ * - the error messages of a failed kinematics evaluation
+ * - the symmetric 3x3 solve of the plate's equation of motion, M Xdd = b
+ * - writing the contract outputs q, w, tau_applied, n_clipped, x, v, a, der(x), der(v)
+ *
+ * The states of both plants start with X = x[0..2], V = x[3..5]. ModelData (config.h) must have,
+ * besides r[] and i[], the fields kin (the kinematics of the model's own type), double kin_x[6]
+ * and int kin_valid. Each model file keeps only its own physics and its own extra variables.
+ */
+#ifndef R4_PLANT_H
+#define R4_PLANT_H
+
+#include <math.h>
+#include <stddef.h>
+
+#include "fmu_glue.h"
+#include "r4_kinematics.h"
+
+/* the torque inputs tau[1..4] */
+static const ValueReference R4_VR_TAU[4] = {VR_tau_1, VR_tau_2, VR_tau_3, VR_tau_4};
+
+/* a parameter that must be finite and > 0 (strict) or >= 0 */
+typedef struct {
+    ValueReference vr;
+    int strict; /* 1: > 0, 0: >= 0 */
+} R4ParamMin;
+
+/* tau[1..4] finite, m_payload finite and >= 0; else log the variable and value, fmi2Error */
+fmi2Status r4_plant_check_inputs(const ModelInstance *c);
+
+/* The common parameter checks, in this order: the common geometry / mass / motor / h_internal
+ * parameters finite and > 0 or >= 0, then the model's extra ones (extra[0 .. n_extra-1]), then
+ * the model's switches (Integer, 0 or 1), then w_corner < w_max and I_act + I_arm > 0.
+ * Logs the first bad one and returns fmi2Error. */
+fmi2Status r4_plant_check_parameters(const ModelInstance *c, const R4ParamMin *extra, size_t n_extra,
+                                     const ValueReference *switches, size_t n_switches);
+
+/* after the checks: invalidate the kinematics cache (the geometry may have changed), Mtot, Itot */
+void r4_plant_update_parameters(ModelInstance *c);
+
+/* the (x, v) part of the states: x[0..2] = X, x[3..5] = V */
+void r4_plant_start_states(const ModelInstance *c, double x[6]); /* X = x_start, V = 0 */
+void r4_plant_get_states(const ModelInstance *c, double x[6]);
+void r4_plant_set_states(ModelInstance *c, const double x[6]);
+
+/* the kinematics in c->s.d.kin hold for (X, V) exactly (kept by r4_plant_kin_store) */
+static inline int r4_plant_kin_hit(const ModelInstance *c, const double X[3], const double V[3])
+{
+    const double *kx = c->s.d.kin_x;
+    return c->s.d.kin_valid && X[0] == kx[0] && X[1] == kx[1] && X[2] == kx[2] && V[0] == kx[3] &&
+           V[1] == kx[4] && V[2] == kx[5];
+}
+
+/* the model has just stored the kinematics of (X, V) in c->s.d.kin: mark them valid for (X, V) */
+void r4_plant_kin_store(ModelInstance *c, const double X[3], const double V[3]);
+
+/* log why the kinematics failed at X (st: R4_KIN_UNREACHABLE, naming the legs that cannot reach
+ * X, or R4_KIN_SINGULAR at the 1-based leg bad_leg) and return -1. g: one geometry for all legs
+ * (n_geometry 1) or one per leg (n_geometry 4). */
+int r4_plant_kin_error(const ModelInstance *c, const R4Geometry *g, int n_geometry, const double X[3], int st,
+                       int bad_leg);
+
+/* Xdd = M^-1 b for the symmetric positive definite M (upper triangle used, not modified; not
+ * const: ISO C has no implicit conversion to a pointer to const arrays) by the adjugate, into A;
+ * logs and returns -1 if A is not finite (at state X, V), else 0 */
+static inline int r4_plant_solve(const ModelInstance *c, double M[3][3], const double b[3],
+                                 const double X[3], const double V[3], double A[3])
+{
+    const double c00 = M[1][1] * M[2][2] - M[1][2] * M[1][2];
+    const double c01 = M[0][2] * M[1][2] - M[0][1] * M[2][2];
+    const double c02 = M[0][1] * M[1][2] - M[0][2] * M[1][1];
+    const double c11 = M[0][0] * M[2][2] - M[0][2] * M[0][2];
+    const double c12 = M[0][1] * M[0][2] - M[0][0] * M[1][2];
+    const double c22 = M[0][0] * M[1][1] - M[0][1] * M[0][1];
+    const double det = 1.0 / (M[0][0] * c00 + M[0][1] * c01 + M[0][2] * c02); /* its inverse */
+    A[0] = (c00 * b[0] + c01 * b[1] + c02 * b[2]) * det;
+    A[1] = (c01 * b[0] + c11 * b[1] + c12 * b[2]) * det;
+    A[2] = (c02 * b[0] + c12 * b[1] + c22 * b[2]) * det;
+    if (!(isfinite(A[0]) && isfinite(A[1]) && isfinite(A[2]))) {
+        fmu_log_error(c, "plate acceleration is not finite at x = (%.6g, %.6g, %.6g) m, v = (%.6g, %.6g, %.6g) m/s",
+                      X[0], X[1], X[2], V[0], V[1], V[2]);
+        return -1;
+    }
+    return 0;
+}
+
+/* the contract outputs: q[1..4] = q, w[1..4] = k->w, tau_applied = tau_app, n_clipped = the
+ * number of bits set in clipped (motors 0..3), x = der(x) = X, v = V, a = der(v) = A */
+void r4_plant_write_outputs(ModelInstance *c, const double X[3], const double V[3], const double A[3],
+                            const double q[4], const R4Kinematics *k, const double tau_app[4], unsigned clipped);
+
+#endif /* R4_PLANT_H */
