@@ -53,6 +53,7 @@ STATUS_MESSAGES = {
     1: "forward kinematics of the measured arm angles did not converge",
     2: "the desired position is outside the workspace",
     3: "the measured configuration is singular (Jm^T Jm cannot be inverted)",
+    4: "the recorded torque sequence has ended",
     9: "the Python controller raised an exception",
 }
 

@@ -2,8 +2,9 @@
 
 Rows (microseconds per 0.1 ms step and real-time factor = simulated time / wall time):
 
-(a) floor      the host's loop with a zero-torque compiled controller: FMU stepping through
-               the host's own binding and recording, nothing else
+(a) floor      the host's loop playing back the PID's recorded torques (a compiled controller
+               that only reads a table): FMU stepping through the host's own binding and
+               recording along the same motion as (c), nothing else
 (b) naive      what a user writes first: fmpy's FMU2Slave list API (setReal/doStep/getReal)
                and the numpy Cartesian PID (pinv every step) in a Python for-loop
 (c) host       the host with the compiled Cartesian PID
@@ -20,6 +21,7 @@ import time
 import numpy as np
 
 from r4cosim.controllers import make_controller
+from r4cosim.controllers.open_loop import TorqueReplay
 from r4cosim.host import trajectories as trj
 from r4cosim.host.plant import resolve_plant
 from r4cosim.host.run import run
@@ -86,7 +88,19 @@ def run_bench(t_end=2.0, plant="simplified", repeats=3, naive_steps=4000, trajec
         return min(naive_fmpy_loop(path, make_controller(name), traj, naive_steps) for _ in range(max(1, repeats - 1))), naive_steps
 
     out = []
-    spec = {"a": ("host loop + zero torque (floor)", lambda: host("zero")),
+    def floor():
+        # the PID's own torques played back: the same plant motion, no control cost (zero torque
+        # would let the plate fall on a plant with gravity)
+        r = run(traj, "pid", plant=path, guards={"tracking_error_m": 0.0})
+        best = None
+        for _ in range(repeats):
+            rr = run(traj, TorqueReplay(r.tau_cmd), plant=path, guards={"tracking_error_m": 0.0})
+            if not rr.completed:
+                raise RuntimeError(f"bench floor run stopped: {rr.status}")
+            best = rr.wall_time_s if best is None else min(best, rr.wall_time_s)
+        return best, rr.steps
+
+    spec = {"a": ("host loop + replayed torques (floor)", floor),
             "b": ("naive: fmpy list API + numpy PID", lambda: naive("pid-numpy")),
             "c": ("host + compiled Cartesian PID", lambda: host("pid")),
             "d": ("host + plain Python PID controller", lambda: _python_row(traj, path)),
