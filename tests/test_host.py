@@ -228,3 +228,14 @@ def test_fmu_arm_speeds_match_python_jacobian(plant_fmu):
         assert_allclose(w, jacobian(X) @ V, rtol=1e-10, atol=1e-12)
     finally:
         p.close()
+
+
+def test_replayed_torques_reproduce_the_closed_loop(plant_fmu):
+    """The plant is deterministic and the loop applies exactly what it records: playing back the
+    PID's commanded torques open loop retraces the closed-loop motion bit for bit."""
+    from r4cosim.controllers.open_loop import TorqueReplay
+    tr = trj.pick_and_place(t_move=0.1, t_end=0.5)
+    a = run(tr, "pid", plant=plant_fmu)
+    b = run(tr, TorqueReplay(a.tau_cmd), plant=plant_fmu)
+    assert b.completed
+    assert np.array_equal(a.X, b.X) and np.array_equal(a.tau_applied, b.tau_applied)
