@@ -165,7 +165,7 @@ def step_chunk(k0, k1, h, comp, set_real, get_real, do_step, get_int,
             rec_clip[k] = yi[0]
         for j in range(n_out):
             if not np.isfinite(y[j]):
-                return (8 if stopping else 6), k + 1
+                return (8 if stopping else 6), k     # the step of the NaN is not kept: no NaN rows
         for j in range(4):
             rec_ta[k, j] = y[i_ta + j] if i_ta >= 0 else u[j]     # mean over [t_k, t_k+1]
         if paced:

@@ -277,9 +277,12 @@ class Plant:
 
     def last_message(self, prefix=""):
         """The FMU's last error or warning message, for error reports."""
-        for status, cat, msg in reversed(self.log):
-            if status >= 1:
-                return prefix + msg
+        errs = [msg for status, cat, msg in self.log if status >= 1]
+        if errs:
+            # "... (see the previous message)": that message holds the cause; report both
+            if "see the previous message" in errs[-1] and len(errs) > 1:
+                return prefix + errs[-2].rstrip(". ") + "; " + errs[-1]
+            return prefix + errs[-1]
         return prefix + self.log[-1][2] if self.log else ""
 
     # ------------------------------------------------------------------ parameters

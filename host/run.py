@@ -229,7 +229,8 @@ def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.
     if isinstance(trajectory, trj.Trajectory):
         traj = trajectory
     else:
-        traj = trj.build(trajectory, h, t_move=t_move, t_end=t_end, payload_schedule_kg=payload_schedule_kg)
+        traj = trj.build(trajectory, h, t_move=t_move, t_end=t_end, payload_schedule_kg=payload_schedule_kg,
+                         check_steps=lambda n: _check_memory(n, out is not None))
     if payload_schedule_kg is not None and traj.payload_kg is None:
         raise ConfigError("a payload schedule applies to pick_and_place only")
     _check_memory(traj.t.size, out is not None)
@@ -288,9 +289,10 @@ def _finite_nonneg(what, v):
 #: the largest payload accepted (kg): 16x the plate's own 0.625 kg, far above the paper's 0.5 kg
 MAX_PAYLOAD_KG = 10.0
 #: memory a run takes per 0.1 ms step (trajectory, reference, recording, result; more when the
-#: files are written), measured on the adaptive controller: 412 and 684 bytes
-BYTES_PER_STEP = 450
-BYTES_PER_STEP_SAVED = 720
+#: files are written), peak RSS measured over 500 s runs: 410-490 bytes for the built-in
+#: trajectories, 575 for a CSV one (its smoothing); 680-760 with --out
+BYTES_PER_STEP = 600
+BYTES_PER_STEP_SAVED = 800
 
 
 def _available_memory():

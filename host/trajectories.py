@@ -201,7 +201,7 @@ def _savgol(X, w, deriv, h):
     return Y
 
 
-def from_csv(path, h=1e-4, window_s=51):
+def from_csv(path, h=1e-4, window_s=51, check_steps=None):
     """User trajectory from a CSV file with columns t, x, y, z (s, m); header optional.
 
     Samples are interpolated linearly onto the host grid; velocity and acceleration come from a
@@ -231,9 +231,6 @@ def from_csv(path, h=1e-4, window_s=51):
         i = int(np.argmax(bad))
         raise TrajectoryError(f"trajectory file {path}: row {i + 1 + skip} has a non-finite value: {data[i].tolist()}")
     tt = data[:, 0]
-    if np.median(np.diff(tt)) > CSV_MAX_SPACING_S:
-        raise TrajectoryError(f"trajectory file {path}: its samples are {np.median(np.diff(tt)):g} s apart "
-                              f"(median); give samples at most {CSV_MAX_SPACING_S:g} s apart")
     if np.any(np.diff(tt) <= 0):
         i = int(np.argmax(np.diff(tt) <= 0))
         raise TrajectoryError(f"trajectory file {path}: time is not strictly increasing at row {i + 2 + skip} "
@@ -243,6 +240,11 @@ def from_csv(path, h=1e-4, window_s=51):
     if not 10 * h <= tt[-1] <= CSV_MAX_S:
         raise TrajectoryError(f"trajectory file {path} lasts {tt[-1]:g} s: it must last from {10 * h:g} s "
                               f"(10 steps) to {CSV_MAX_S:g} s (24 h)")
+    if np.median(np.diff(tt)) > CSV_MAX_SPACING_S:
+        raise TrajectoryError(f"trajectory file {path}: its samples are {np.median(np.diff(tt)):g} s apart "
+                              f"(median); give samples at most {CSV_MAX_SPACING_S:g} s apart")
+    if check_steps is not None:
+        check_steps(int(round(tt[-1] / h)))     # e.g. the run's memory check, before the grid exists
     t = _grid(tt[-1], h)
     X = np.column_stack([np.interp(t, tt, data[:, j]) for j in (1, 2, 3)])
     # the window spans at least five input intervals, so the kinks of the linear resampling
@@ -267,7 +269,7 @@ def _is_number_row(line):
         return False
 
 
-def build(name, h=1e-4, t_move=None, t_end=None, payload_schedule_kg=None):
+def build(name, h=1e-4, t_move=None, t_end=None, payload_schedule_kg=None, check_steps=None):
     """Trajectory by command-line name (one of :data:`NAMES`) or a path to a CSV file."""
     if name == "spiral":
         return spiral(h, t_end=20.0 if t_end is None else t_end)
@@ -277,7 +279,7 @@ def build(name, h=1e-4, t_move=None, t_end=None, payload_schedule_kg=None):
         return pick_and_place(h, t_move=0.08 if t_move is None else t_move, t_end=t_end,
                               payload_schedule_kg=payload_schedule_kg)
     if name.lower().endswith(".csv"):
-        tr = from_csv(name, h)
+        tr = from_csv(name, h, check_steps=check_steps)
         if t_end is not None:
             raise TrajectoryError("--t-end does not apply to a CSV trajectory: its last time sets the end")
         return tr

@@ -118,6 +118,8 @@ def _cmd_fmu(args):
     if args.fmu_cmd != "build":
         raise _UsageError("r4 fmu needs a subcommand: build")
     models = MODELS if args.model == "all" else (args.model,)
+    if args.out:
+        _check_out(args.out)
     for m in models:
         if m not in MODELS:
             raise _UsageError(f"unknown FMU model '{m}': choose one of {', '.join(MODELS)} or all")
@@ -175,8 +177,17 @@ def format_summary(s):
     return "\n".join(lines)
 
 
+def _check_out(out):
+    from r4cosim.host.run import _check_writable
+    _check_writable(out)
+
+
 def _cmd_reproduce(args):
     from r4cosim.reproduce import reproduce
+    from r4cosim.host.plant import Plant, resolve_plant
+    # refuse a bad --out or plant in one line before any experiment runs
+    _check_out(args.out)
+    Plant.open(resolve_plant(args.plant)).close()
     res = reproduce(plant=args.plant, out=args.out, params=args.param, progress=not args.quiet,
                     figures=not args.no_figures, compare_with=None if args.compare == "none" else args.compare)
     print(f"wrote {os.path.join(args.out, 'results.json')}, {os.path.join(args.out, 'report.md')} and "
@@ -190,6 +201,8 @@ def _cmd_reproduce(args):
 
 def _cmd_bench(args):
     from r4cosim.bench import run_bench, format_bench
+    if not 0 < args.t_end <= 600:
+        raise _UsageError(f"--t-end must be above 0 and at most 600 s, got {args.t_end}")
     rows = run_bench(t_end=args.t_end, plant=args.plant)
     if args.json:
         print(json.dumps(rows))

@@ -22,6 +22,9 @@
 #include "fmu_core.h"
 
 #define FMUSTATE_MAGIC 0x52344653u /* "R4FS" */
+/* the most internal RK4 steps one communication step may take (1000 s at h_internal = 0.1 ms, a
+ * few seconds of computation): a larger step is refused instead of hanging the caller */
+#define FMU_MAX_SUBSTEPS 1e7
 
 typedef struct {
     unsigned magic;
@@ -570,6 +573,12 @@ int fmu_do_step(ModelInstance *c, const char *fn, double current_point, double s
     h = step_size;
     if (!(h > 0.0) || !isfinite(h)) {
         fmu_log_error(c, "%s: communicationStepSize = %g s must be positive and finite", fn, h);
+        return FMU_ERROR;
+    }
+    if (!(h / hi <= FMU_MAX_SUBSTEPS)) {
+        /* a huge step would run the RK4 for hours (a hang seen by the fuzz driver: 6e11 substeps) */
+        fmu_log_error(c, "%s: communicationStepSize = %g s needs more than %.0f internal steps of %g s: "
+                         "use steps of at most %g s", fn, h, (double)FMU_MAX_SUBSTEPS, hi, FMU_MAX_SUBSTEPS * hi);
         return FMU_ERROR;
     }
     n_sub = llround(h / hi);

@@ -4,6 +4,8 @@
  *   FAULT_MODE 1: fmi2GetReal returns NaN in its first value (fmi2OK)  -> "NaN in the outputs"
  *   FAULT_MODE 2: fmi2DoStep returns fmi2Discard
  *   FAULT_MODE 3: fmi2DoStep returns fmi2Error
+ *   FAULT_MODE 4: fmi2GetReal writes one value past the caller's array (a memory bug on purpose,
+ *                 to show that the sanitized fuzz driver reports what it should)
  * Build: cc -shared -fPIC -DFAULT_MODE=1 -DFAULT_AFTER=500 fault_shim.c -L<dir> -l:real.so
  *        -Wl,-rpath,'$ORIGIN' -ldl   (see tests/fuzz/tools.py) */
 #define _GNU_SOURCE
@@ -42,5 +44,6 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
     if (!real) return fmi2Fatal;
     s = real(c, vr, nvr, value);
     if (FAULT_MODE == 1 && n_steps >= FAULT_AFTER && s <= fmi2Warning && nvr > 0 && value) value[0] = NAN;
+    if (FAULT_MODE == 4 && n_steps >= FAULT_AFTER && s == fmi2OK && nvr > 0 && value) value[nvr] = 0.0;
     return s;
 }

@@ -147,6 +147,7 @@ static size_t rsize(void)
 typedef struct {
     fmi2Component c;
     int type;
+    int inited;   /* 1 after a successful fmi2ExitInitializationMode, until reset/terminate */
     double t;
     fmi2FMUstate st[NS];
 } Inst;
@@ -201,16 +202,16 @@ static void one_call(void)
     vr = malloc((n ? n : 1) * sizeof *vr);
     rv = malloc((n ? n : 1) * sizeof *rv);
     for (k = 0; k < n; k++) { vr[k] = rvr(); rv[k] = rval(); }
-    op = ri(40);
+    op = ri(80);   /* about half of the calls take the happy path (default), to get deep into runs */
     switch (op) {
     case 0: free_inst(in); break;
     case 1: instantiate(in); break;
     case 2: count(fSetupExperiment(c, (fmi2Boolean)ri(2), rval(), ri(4) ? 0.0 : rval(), (fmi2Boolean)ri(2),
                                    ri(2) ? 1e9 : rval())); break;
     case 3: case 4: count(fEnterInitializationMode(c)); break;
-    case 5: case 6: count(fExitInitializationMode(c)); in->t = 0.0; break;
-    case 7: count(fTerminate(c)); break;
-    case 8: count(fReset(c)); in->t = 0.0; break;
+    case 5: case 6: { fmi2Status s = fExitInitializationMode(c); count(s); in->t = 0.0; if (s == fmi2OK) in->inited = 1; break; }
+    case 7: count(fTerminate(c)); in->inited = 0; break;
+    case 8: count(fReset(c)); in->t = 0.0; in->inited = 0; break;
     case 9: case 10: count(fSetReal(c, ri(50) ? vr : NULL, n, ri(50) ? rv : NULL)); break;
     case 11: case 12: count(fGetReal(c, ri(50) ? vr : NULL, n, ri(50) ? rv : NULL)); break;
     case 13: {
@@ -340,11 +341,26 @@ static void one_call(void)
         break;
     }
     default: { /* the happy path of a co-simulation, so that long runs of steps happen */
-        if (in->type == fmi2CoSimulation || in->type == fmi2ModelExchange) {
+        if (in->inited && in->type == fmi2CoSimulation) {
+            fmi2ValueReference in_vr[5] = {1, 2, 3, 4, 5}, out_vr[12] = {10, 11, 12, 13, 20, 21, 22, 26, 27, 28, 30, 33};
+            fmi2Real u[5], y[12];
+            fmi2Status s;
+            for (k = 0; k < 4; k++) u[k] = (ru() - 0.5) * 4.0;
+            u[4] = ru() * 0.5;
+            count(fSetReal(in->c, in_vr, 5, u));
+            s = fDoStep(in->c, in->t, 1e-4, fmi2True);
+            count(s);
+            if (s == fmi2OK) { in->t += 1e-4; steps_ok++; }
+            else if (ri(2)) { count(fReset(in->c)); in->inited = 0; in->t = 0.0; }
+            count(fGetReal(in->c, out_vr, 12, y));
+        } else if (in->type == fmi2CoSimulation || in->type == fmi2ModelExchange) {
+            fmi2Status s;
             count(fSetupExperiment(in->c, fmi2False, 0.0, 0.0, fmi2False, 0.0));
             count(fEnterInitializationMode(in->c));
-            count(fExitInitializationMode(in->c));
+            s = fExitInitializationMode(in->c);
+            count(s);
             in->t = 0.0;
+            if (s == fmi2OK) in->inited = 1;
         }
         break;
     }

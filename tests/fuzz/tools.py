@@ -16,7 +16,7 @@ import zipfile
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-FAULT_MODES = {"nan": 1, "discard": 2, "error": 3}
+FAULT_MODES = {"nan": 1, "discard": 2, "error": 3, "overflow": 4}
 SANITIZE = ("-fsanitize=address,undefined", "-fno-omit-frame-pointer", "-g", "-fno-sanitize-recover=undefined")
 
 
@@ -24,9 +24,10 @@ def _cc():
     return os.environ.get("CC", "cc")
 
 
-def fault_fmu(plant_fmu, dst, mode, after=500):
+def fault_fmu(plant_fmu, dst, mode, after=500, sanitize=False):
     """Copy ``plant_fmu`` to ``dst`` with a binary that fails as ``mode`` (nan, discard, error)
-    after ``after`` steps; the real binary rides along as ``<id>_real.so``."""
+    after ``after`` steps (``overflow``: writes past the caller's array); the real binary rides
+    along as ``<id>_real.so``. ``sanitize``: compile the shim with ASan + UBSan."""
     from r4cosim.fmu.build import fmi_include_dir
     dst = Path(dst)
     with zipfile.ZipFile(plant_fmu) as zi:
@@ -36,7 +37,8 @@ def fault_fmu(plant_fmu, dst, mode, after=500):
             real = Path(tmp) / real_name
             real.write_bytes(zi.read(so))
             shim = Path(tmp) / "shim.so"
-            cmd = [_cc(), "-std=c99", "-O1", "-Wall", "-shared", "-fPIC", f"-DFAULT_MODE={FAULT_MODES[mode]}",
+            cmd = [_cc(), "-std=c99", "-O1", "-Wall", "-shared", "-fPIC", *(SANITIZE if sanitize else ()),
+                   f"-DFAULT_MODE={FAULT_MODES[mode]}",
                    f"-DFAULT_AFTER={int(after)}", "-I", str(fmi_include_dir()), str(HERE / "fault_shim.c"),
                    "-L", tmp, "-Wl,--no-as-needed", f"-l:{real_name}", "-Wl,-rpath,$ORIGIN", "-ldl", "-o", str(shim)]
             subprocess.run(cmd, check=True, capture_output=True, text=True)
@@ -79,8 +81,9 @@ def extract_binary(fmu, out_dir):
     with zipfile.ZipFile(fmu) as z:
         z.extractall(out_dir)
         xml = z.read("modelDescription.xml").decode("utf-8")
-    so = next(Path(out_dir, "binaries", "linux64").glob("*.so"))
     guid = re.search(r'guid="([^"]+)"', xml).group(1)
+    mid = re.search(r'<CoSimulation\b[^>]*?modelIdentifier="([^"]+)"', xml, re.S).group(1)
+    so = Path(out_dir, "binaries", "linux64", mid + ".so")
     return str(so), Path(out_dir, "resources").resolve().as_uri(), guid
 
 
