@@ -10,7 +10,7 @@ from fmpy.fmi2 import (FMU2Model, FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 from fmpy import calloc, free
 
-__all__ = ["Instance", "open_instance"]
+__all__ = ["Instance", "open_instance", "open_loop"]
 
 
 @dataclass
@@ -69,3 +69,41 @@ def open_instance(fmu_path, kind="cs", name="test", start=None, initialize=True)
         if initialize:
             fmu.exitInitializationMode()
     return inst
+
+
+def open_loop(fmu_path, taus, h, outputs, reals=None, integers=None, every=1, stop_time=None,
+              name="open-loop"):
+    """Step an FMU open loop: torque row k of ``taus`` (N, 4) held over [k h, (k+1) h].
+
+    ``reals`` / ``integers`` (name -> value) are set before initialization. Returns an
+    (N // every + 1, len(outputs)) array of the outputs at t = 0, every h, 2 every h, ...
+    """
+    import numpy as np
+    md = read_model_description(str(fmu_path))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu_path)),
+                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+    vr_tau = [vr[f"tau[{i}]"] for i in range(1, 5)]
+    vr_out = [vr[n] for n in outputs]
+    n_steps = len(taus)
+    out = np.empty((n_steps // every + 1, len(outputs)))
+    fmu.instantiate()
+    try:
+        fmu.setupExperiment(startTime=0.0, stopTime=stop_time)
+        if reals:
+            fmu.setReal([vr[n] for n in reals], [float(v) for v in reals.values()])
+        if integers:
+            fmu.setInteger([vr[n] for n in integers], [int(v) for v in integers.values()])
+        fmu.setReal(vr_tau, list(taus[0]))
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        out[0] = fmu.getReal(vr_out)
+        for k in range(n_steps):
+            fmu.setReal(vr_tau, list(taus[k]))
+            fmu.doStep(currentCommunicationPoint=k * h, communicationStepSize=h)
+            if (k + 1) % every == 0:
+                out[(k + 1) // every] = fmu.getReal(vr_out)
+        fmu.terminate()
+    finally:
+        fmu.freeInstance()
+    return out

@@ -272,7 +272,7 @@ class Plant:
         self._load_slave(FMU2Slave, instance_name)
         try:
             self.slave.instantiate(callbacks=cb, loggingOn=False)
-        except Exception as e:
+        except Exception:  # fmpy's exception says only the status; the FMU's log says why
             raise PlantError(f"plant FMU '{self.path}': fmi2Instantiate failed{self.last_message(': ')}") from None
 
     def last_message(self, prefix=""):
@@ -313,7 +313,7 @@ class Plant:
                 raise ConfigError(f"plant parameter '{name}' needs a finite number, got '{value}'") from None
             except PlantError:
                 raise
-            except Exception as e:
+            except Exception:  # the FMU's log says why
                 raise ConfigError(f"plant refused parameter {name} = {value}{self.last_message(': ')}") from None
 
     def _check(self, status, what):

@@ -18,7 +18,7 @@ import numpy as np
 
 from r4cosim.controllers import make_controller, Controller, GainError
 from r4cosim.controllers.base import STATUS_MESSAGES
-from r4cosim.controllers.kinematics import GEOMETRY_NOMINAL, WorkspaceError, forward_kinematics
+from r4cosim.controllers.kinematics import WorkspaceError, forward_kinematics
 from r4cosim.host import trajectories as trj
 from r4cosim.host.errors import ConfigError, RunError
 from r4cosim.host.loop import STATUS, GUARD_NAMES, monotonic_clock, step_chunk

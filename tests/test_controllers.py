@@ -1,12 +1,11 @@
 """The control laws on arrays: the projection of eq. 14, gain checks, config files."""
 
 import json
-import math
 
 import numpy as np
 import pytest
 
-from r4cosim.controllers import CONTROLLERS, GainError, make_controller
+from r4cosim.controllers import GainError, make_controller
 from r4cosim.controllers.adaptive import projection_rate
 from r4cosim.host.config import load_gains
 from r4cosim.host.errors import ConfigError

@@ -173,43 +173,14 @@ def fmu_path(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def fmu_x(scenario, fmu_path):
-    from fmpy import extract, read_model_description
-    from fmpy.fmi2 import FMU2Slave
-
-    md = read_model_description(str(fmu_path))
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    unzip = extract(str(fmu_path))
-    fmu = FMU2Slave(
-        guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,
-        instanceName="crosscheck",
-    )
-    vr_tau = [vr[f"tau[{i}]"] for i in range(1, 5)]
-    vr_x = [vr[f"x[{k}]"] for k in range(1, 4)]
+    from r4cosim.fmu.testing import open_loop
     n_steps = int(round(scenario["stop"] / FMU_H))
-    every = int(round(GRID_DT / FMU_H))
-    out = np.empty((n_steps // every + 1, 3))
     # all commands at once: tau at the middle of each communication step (see FMU_H)
     taus = torque(scenario, (np.arange(n_steps) + 0.5) * FMU_H)
-    fmu.instantiate()
-    try:
-        fmu.setupExperiment(startTime=0.0)
-        fmu.setReal(
-            [vr[f"x_start[{k}]"] for k in range(1, 4)] + [vr["h_internal"], vr["m_payload"]],
-            list(scenario["x_start"]) + [FMU_H, scenario["m_payload"]],
-        )
-        fmu.setReal(vr_tau, list(taus[0]))
-        fmu.enterInitializationMode()
-        fmu.exitInitializationMode()
-        out[0] = fmu.getReal(vr_x)
-        for k in range(n_steps):
-            fmu.setReal(vr_tau, list(taus[k]))
-            fmu.doStep(currentCommunicationPoint=k * FMU_H, communicationStepSize=FMU_H)
-            if (k + 1) % every == 0:
-                out[(k + 1) // every] = fmu.getReal(vr_x)
-        fmu.terminate()
-    finally:
-        fmu.freeInstance()
-    return out
+    reals = {**{f"x_start[{k}]": scenario["x_start"][k - 1] for k in range(1, 4)},
+             "h_internal": FMU_H, "m_payload": scenario["m_payload"]}
+    return open_loop(fmu_path, taus, FMU_H, [f"x[{k}]" for k in range(1, 4)], reals=reals,
+                     every=int(round(GRID_DT / FMU_H)), name="crosscheck")
 
 
 def _maxdiff(a, b):
@@ -399,43 +370,19 @@ def test_om_fmu_cosimulation_vs_scipy(om_fmu):
     """Co-simulation side (CVODE inside, selected by export_fmu.mos), sine case, 1e-4 s steps
     with mid-step torque samples (ZOH error ~3e-8 m, see FMU_H); the bound 1e-5 m leaves room
     for CVODE's own tolerance, which the OpenModelica FMU chooses."""
-    from fmpy import extract, read_model_description
-    from fmpy.fmi2 import FMU2Slave
-
     sc = dict(SCENARIOS["sine"])
     grid = np.linspace(0.0, sc["stop"], int(round(sc["stop"] / GRID_DT)) + 1)
     from scipy.integrate import solve_ivp
 
     ref = solve_ivp(_rhs, (0.0, sc["stop"]), np.concatenate([sc["x_start"], np.zeros(3)]),
                     method="DOP853", t_eval=grid, rtol=1e-12, atol=1e-14, args=(sc,)).y[:3].T
-    md = read_model_description(str(om_fmu))
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(om_fmu)),
-                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName="om_cs")
+    from r4cosim.fmu.testing import open_loop
     h = 1e-4
     n_steps = int(round(sc["stop"] / h))
-    every = int(round(GRID_DT / h))
     taus = torque(sc, (np.arange(n_steps) + 0.5) * h)
-    vr_tau = [vr[f"tau[{i}]"] for i in range(1, 5)]
-    vr_x = [vr[f"x[{k}]"] for k in (1, 2, 3)]
-    out = np.empty((n_steps // every + 1, 3))
-    fmu.instantiate()
-    try:
-        fmu.setupExperiment(startTime=0.0, stopTime=sc["stop"])
-        fmu.setReal([vr[f"x_start[{k}]"] for k in (1, 2, 3)] + [vr["m_payload"]],
-                    list(sc["x_start"]) + [sc["m_payload"]])
-        fmu.setReal(vr_tau, list(taus[0]))
-        fmu.enterInitializationMode()
-        fmu.exitInitializationMode()
-        out[0] = fmu.getReal(vr_x)
-        for k in range(n_steps):
-            fmu.setReal(vr_tau, list(taus[k]))
-            fmu.doStep(currentCommunicationPoint=k * h, communicationStepSize=h)
-            if (k + 1) % every == 0:
-                out[(k + 1) // every] = fmu.getReal(vr_x)
-        fmu.terminate()
-    finally:
-        fmu.freeInstance()
+    reals = {**{f"x_start[{k}]": sc["x_start"][k - 1] for k in (1, 2, 3)}, "m_payload": sc["m_payload"]}
+    out = open_loop(om_fmu, taus, h, [f"x[{k}]" for k in (1, 2, 3)], reals=reals,
+                    every=int(round(GRID_DT / h)), stop_time=sc["stop"], name="om_cs")
     diff = _maxdiff(out, ref)
     print(f"max |x_om_fmu - x_scipy| = {diff:.3e} m")
     assert diff < 1e-5

@@ -91,39 +91,16 @@ def fmu_path(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def fmu_run(scenario, fmu_path):
-    from fmpy import extract, read_model_description
-    from fmpy.fmi2 import FMU2Slave
-
-    md = read_model_description(str(fmu_path))
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu_path)),
-                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName="hf-crosscheck")
-    vr_tau = [vr[f"tau[{i}]"] for i in range(1, 5)]
+    from r4cosim.fmu.testing import open_loop
     names = [f"x[{k}]" for k in (1, 2, 3)] + [f"q[{i}]" for i in range(1, 5)] + \
             [f"q_true[{i}]" for i in range(1, 5)] + [f"tau_applied[{i}]" for i in range(1, 5)]
-    vr_out = [vr[n] for n in names]
     n_steps = int(round(scenario["stop"] / FMU_H))
-    every = int(round(GRID_DT / FMU_H))
-    out = np.empty((n_steps // every + 1, len(names)))
     taus = torque(scenario, (np.arange(n_steps) + 0.5) * FMU_H)
-    fmu.instantiate()
-    try:
-        fmu.setupExperiment(startTime=0.0)
-        fmu.setReal([vr[f"x_start[{k}]"] for k in (1, 2, 3)] + [vr["h_internal"], vr["m_payload"]],
-                    list(scenario["x_start"]) + [FMU_H, scenario["m_payload"]])
-        fmu.setInteger([vr[s] for s in SWITCHES], [int(scenario["switches"])] * len(SWITCHES))
-        fmu.setReal(vr_tau, list(taus[0]))
-        fmu.enterInitializationMode()
-        fmu.exitInitializationMode()
-        out[0] = fmu.getReal(vr_out)
-        for k in range(n_steps):
-            fmu.setReal(vr_tau, list(taus[k]))
-            fmu.doStep(currentCommunicationPoint=k * FMU_H, communicationStepSize=FMU_H)
-            if (k + 1) % every == 0:
-                out[(k + 1) // every] = fmu.getReal(vr_out)
-        fmu.terminate()
-    finally:
-        fmu.freeInstance()
+    reals = {**{f"x_start[{k}]": scenario["x_start"][k - 1] for k in (1, 2, 3)},
+             "h_internal": FMU_H, "m_payload": scenario["m_payload"]}
+    out = open_loop(fmu_path, taus, FMU_H, names, reals=reals,
+                    integers={s: int(scenario["switches"]) for s in SWITCHES},
+                    every=int(round(GRID_DT / FMU_H)), name="hf-crosscheck")
     return {"x": out[:, 0:3], "q": out[:, 3:7], "q_true": out[:, 7:11], "tau_applied": out[:, 11:15]}
 
 
