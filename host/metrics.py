@@ -27,7 +27,10 @@ def compute_metrics(t, Xd, X, tau_cmd, tau_applied, w, clipped, window, crest=No
     """Metrics over ``window`` (t0, t1) in s. Returns a JSON-ready dict (mm, N.m, rpm)."""
     sel = _window(t, window)
     if not sel.any():
-        return {"window_s": list(window), "samples": 0}
+        end = float(t[-1]) if t.size else 0.0
+        return {"window_s": [float(window[0]), float(window[1])], "samples": 0,
+                "note": f"no sample in the metric window [{window[0]:g}, {window[1]:g}] s: the run covers "
+                        f"[{float(t[0]) if t.size else 0.0:g}, {end:g}] s (lengthen --t-end)"}
     e = Xd[sel] - X[sel]
     e_mm = 1e3 * e
     per_axis = 1e3 * np.sqrt(np.mean(e ** 2, axis=0))

@@ -370,7 +370,7 @@ class Plant:
         md = self.md
         return {"path": self.path, "modelName": md.modelName, "guid": md.guid, "fmiVersion": md.fmiVersion,
                 "generationTool": md.generationTool, "generationDateAndTime": md.generationDateAndTime,
-                "optional_outputs": sorted(self.optional)}
+                "optional_variables": sorted(self.optional)}
 
     def close(self):
         if self.slave is not None:

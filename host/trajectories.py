@@ -174,7 +174,7 @@ def pick_and_place(h=1e-4, t_move=0.08, cycles=2, height_m=0.025, z_m=-0.55, t_e
         payload = np.where((k % 2 == 0) & ~hold, float(payload_schedule_kg), 0.0)
     label = PNP_MOVE_TIMES_S.get(round(t_move, 6))
     t0 = n_hold * h
-    return Trajectory("pick_and_place", t_all, X, V, A, (t0, min(t0 + t_moves, float(t_all[-1]))),
+    return Trajectory("pick_and_place", t_all, X, V, A, (t0, round(min(t0 + t_moves, float(t_all[-1])), 9)),
                       paper_label_G=label, payload_kg=payload,
                       info={"t_move_s": t_move, "cycles": cycles, "height_m": height_m, "t_hold_s": t0,
                             "payload_schedule_kg": payload_schedule_kg})

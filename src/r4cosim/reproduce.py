@@ -126,6 +126,7 @@ def reproduce(plant="simplified", out="r4_results", params=None, progress=True, 
     ``plant`` is another plant than ``compare_with`` (default: the simplified plant), the cells
     also run on ``compare_with`` (no figures) and the report puts both plants beside the paper.
     """
+    t_wall = time.perf_counter()
     os.makedirs(out, exist_ok=True)
     if not os.access(out, os.W_OK):
         raise ConfigError(f"output folder '{out}' cannot be written: choose another --out")
@@ -180,6 +181,7 @@ def reproduce(plant="simplified", out="r4_results", params=None, progress=True, 
     with open(os.path.join(out, "report.md"), "w", encoding="utf-8") as f:
         f.write(render_report(results, paper, figs))
     results["figures"] = figs
+    results["wall_time_s"] = time.perf_counter() - t_wall
     return results
 
 

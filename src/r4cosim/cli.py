@@ -164,6 +164,9 @@ def format_summary(s):
         f"speed       {s['steps']} steps, {s['sim_time_s']:.3f} s simulated in {s['wall_time_s']:.3f} s "
         f"(real-time factor {s['realtime_factor']:.1f})",
     ]
+    if not m.get("samples"):
+        # nothing to measure: say why instead of printing nan and empty lists
+        lines[5:8] = [f"metrics     {m.get('note', 'no sample in the metric window')}"]
     if "crest_rmse_mm" in m:
         lines.insert(6, f"crest       RMSE {m['crest_rmse_mm']:.4f} mm over {m['crest_window_s']} s")
     if "realtime_latency" in s:
@@ -191,7 +194,8 @@ def _cmd_reproduce(args):
     res = reproduce(plant=args.plant, out=args.out, params=args.param, progress=not args.quiet,
                     figures=not args.no_figures, compare_with=None if args.compare == "none" else args.compare)
     print(f"wrote {os.path.join(args.out, 'results.json')}, {os.path.join(args.out, 'report.md')} and "
-          f"{len(res.get('figures', []))} figures in {res['elapsed_s']:.1f} s")
+          f"{len(res.get('figures', []))} figures in {res['wall_time_s']:.1f} s "
+          f"({len(res['cells'])} runs on {args.plant} in {res['elapsed_s']:.1f} s)")
     for c in res["claims"]:
         verdict = "reproduced" if c["reproduced"] else ("not evaluated" if not c["evaluated"] else "NOT reproduced")
         check = "" if c["check"] is None else f"  (check {c['check']['rule']}: {'pass' if c['check']['passed'] else 'FAIL'})"
