@@ -177,7 +177,9 @@ def _plot_workspace(res, zs, path):
     for k, z in enumerate(zs):
         sel = [i for i, p in enumerate(pts) if abs(p["X"][2] - z) < 1e-9]
         x = np.array([pts[i]["X"][0] for i in sel]); y = np.array([pts[i]["X"][1] for i in sel])
-        for row, (vals, label, cmap) in enumerate(((1 - rho, "1 - spectral radius", "viridis"),
+        # the slowest pole (the integral's) sits 7.5e-6 inside the unit circle everywhere: show the
+        # distance in units of 1e-6 so that the colour bar reads without an offset
+        for row, (vals, label, cmap) in enumerate((((1 - rho) * 1e6, "(1 - spectral radius) x 1e6", "viridis"),
                                                   (dm, "disk margin (plant input)", "plasma"))):
             ax = axs[row, k]
             v = vals[sel] if sel else np.array([])
@@ -188,7 +190,9 @@ def _plot_workspace(res, zs, path):
             ax.set_aspect("equal"); ax.set_xlim(-0.33, 0.33); ax.set_ylim(-0.33, 0.33)
             ax.set_title(f"{label}\nz = {z:.3f} m", fontsize=9)
             ax.set_xlabel("x (m)"); ax.set_ylabel("y (m)")
-            fig.colorbar(sc, ax=ax, shrink=0.8)
+            cb = fig.colorbar(sc, ax=ax, shrink=0.8)
+            cb.formatter.set_useOffset(False)
+            cb.update_ticks()
     w = res["worst"]["X"]
     for ax in axs[1]:
         ax.plot(w[0], w[1], "rx", ms=12) if any(abs(w[2] - z) < 1e-9 for z in [zs[list(axs[1]).index(ax)]]) else None
@@ -206,12 +210,17 @@ def _plot_gains(res, path):
     fig, ax = plt.subplots(figsize=(6.4, 5.2), constrained_layout=True)
     if "Kp" in g:
         Kp, Kd, rho = np.array(g["Kp"]), np.array(g["Kd"]), np.array(g["spectral_radius"])
-        pc = ax.pcolormesh(Kp, Kd, np.clip(rho, 0.99, 1.01), cmap="RdYlGn_r", shading="nearest")
+        # at 0.1 ms every spectral radius is within 1e-3 of 1 (the slow poles), so a colour scale of
+        # rho shows nothing: draw the two classes, and the boundary rho = 1
+        from matplotlib.colors import ListedColormap
+        pc = ax.pcolormesh(Kp, Kd, (rho < 1.0).astype(float), cmap=ListedColormap(["#d73027", "#1a9850"]),
+                           vmin=0, vmax=1, shading="nearest")
         ax.contour(Kp, Kd, rho, levels=[1.0], colors="k", linewidths=1.5)
         ax.plot(g["paper_gains"]["Kp"], g["paper_gains"]["Kd"], "b*", ms=14, label="paper gains")
         ax.set_xscale("log"); ax.set_yscale("log")
         ax.set_xlabel("Kp"); ax.set_ylabel("Kd")
-        fig.colorbar(pc, ax=ax, label="spectral radius (clipped to [0.99, 1.01]); black: = 1")
+        cb = fig.colorbar(pc, ax=ax, ticks=[0.25, 0.75], label="closed loop (black line: spectral radius = 1)")
+        cb.ax.set_yticklabels(["unstable", "stable"])
         ax.legend(loc="upper right")
         ax.set_title(f"{res['controller']}: stable (Kp, Kd) at the worst point {np.round(g['at'], 3).tolist()} m",
                      fontsize=9)
