@@ -21,8 +21,10 @@ from r4cosim.host.errors import ContractError, ConfigError, PlantError
 
 __all__ = ["Plant", "check_contract", "resolve_plant", "REQUIRED", "OPTIONAL", "PLANTS"]
 
-#: Built-in plant names accepted by ``--plant`` and the FMU model they build.
+#: Built-in plant names accepted by ``--plant`` and the FMU model they build (FMI 2.0).
 PLANTS = {"simplified": "R4Simplified", "highfidelity": "R4HighFidelity"}
+#: the same plants as FMI 3.0 co-simulation FMUs, from the same C sources
+PLANTS_FMI3 = {f"{name}-fmi3": model for name, model in PLANTS.items()}
 
 REQUIRED = {**{f"tau[{i}]": "input" for i in range(1, 5)},
             **{f"q[{i}]": "output" for i in range(1, 5)}}
@@ -52,12 +54,14 @@ def resolve_plant(plant):
     """Path of the FMU for ``--plant``: a built-in name (built on first use) or a file path."""
     if plant is None:
         plant = "simplified"
-    if plant in PLANTS:
+    if plant in PLANTS or plant in PLANTS_FMI3:
         from r4cosim.fmu.build import ensure_fmu
-        return str(ensure_fmu(PLANTS[plant]))
+        if plant in PLANTS:
+            return str(ensure_fmu(PLANTS[plant]))
+        return str(ensure_fmu(PLANTS_FMI3[plant], fmi_version="3.0"))
     if not os.path.exists(plant):
         raise PlantError(f"plant FMU '{plant}' not found: give an existing .fmu file or one of "
-                         f"{', '.join(PLANTS)}")
+                         f"{', '.join([*PLANTS, *PLANTS_FMI3])}")
     if os.path.isdir(plant):
         raise PlantError(f"plant '{plant}' is a folder: give the .fmu file")
     return os.path.abspath(plant)

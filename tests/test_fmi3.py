@@ -296,3 +296,29 @@ def test_fmpy_rebuilds_fmi3_from_sources(built, tmp_path):
     r = simulate_fmu(str(d), stop_time=0.002, step_size=1e-4, output_interval=1e-4)
     ref = simulate_fmu(p3, stop_time=0.002, step_size=1e-4, output_interval=1e-4)
     assert np.array_equal(r["q[1]"], ref["q[1]"])
+
+
+def test_builtin_fmi3_plant_names():
+    """--plant simplified-fmi3 / highfidelity-fmi3 build and run the FMI 3.0 FMUs by name, and a
+    failing step names the FMI 3 call."""
+    from fmpy import read_model_description
+    from r4cosim.host.plant import resolve_plant
+    from r4cosim.host.run import run
+    from r4cosim.host import trajectories as trj
+    path = resolve_plant("simplified-fmi3")
+    assert read_model_description(path).fmiVersion.startswith("3.")
+    r = run(trj.pick_and_place(t_move=0.1, t_end=0.3), "ff", plant="simplified-fmi3")
+    assert r.completed and r.metadata["plant"]["fmiVersion"].startswith("3.")
+
+    from r4cosim.controllers import Controller
+
+    class Push(Controller):
+        name = "push"
+
+        def step(self, k, t, q, ref, tau, sig):
+            tau[:] = [120.0] * 4
+            return 0
+    off = {"workspace_radius_m": 0, "z_min_m": -math.inf, "z_max_m": math.inf, "tracking_error_m": 0,
+           "min_singular_value": 0}
+    bad = run(trj.spiral(t_end=1.0), Push(), plant="simplified-fmi3", guards=off)
+    assert not bad.completed and "fmi3DoStep" in bad.status and "fmi2" not in bad.status.split(":")[0]
