@@ -36,7 +36,7 @@ def _finite(s):
 
 def _add_plant(p):
     p.add_argument("--plant", default="simplified",
-                   help="simplified (default), highfidelity, or the path of any FMU that meets the plant contract")
+                   help="simplified (default), highfidelity, simplified-fmi3, highfidelity-fmi3, or the path of any FMU that meets the plant contract")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="plant parameter by its FMU name (repeatable), e.g. --param l_arm=0.2005")
 
