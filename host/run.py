@@ -126,15 +126,19 @@ class RunResult:
 
 
 def _jsonable(o):
+    """Plain JSON types: numpy scalars and arrays converted, NaN as null, infinities as "inf" /
+    "-inf" (strict JSON has neither; a gain margin can be infinite)."""
     if isinstance(o, dict):
         return {str(k): _jsonable(v) for k, v in o.items()}
     if isinstance(o, (list, tuple)):
         return [_jsonable(v) for v in o]
     if isinstance(o, np.ndarray):
         return _jsonable(o.tolist())
+    if isinstance(o, (bool, np.bool_)):
+        return bool(o)
     if isinstance(o, (np.floating, float)):
         v = float(o)
-        return v if math.isfinite(v) else None
+        return v if math.isfinite(v) else (None if math.isnan(v) else ("inf" if v > 0 else "-inf"))
     if isinstance(o, np.integer):
         return int(o)
     return o

@@ -1254,21 +1254,7 @@ def register(subparsers):
     s.set_defaults(handler=_cmd_stability)
 
 
-def _jsonable(o):
-    if isinstance(o, dict):
-        return {str(k): _jsonable(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_jsonable(v) for v in o]
-    if isinstance(o, np.ndarray):
-        return _jsonable(o.tolist())
-    if isinstance(o, (bool, np.bool_)):
-        return bool(o)
-    if isinstance(o, (np.floating, float)):
-        v = float(o)
-        return v if math.isfinite(v) else (None if math.isnan(v) else ("inf" if v > 0 else "-inf"))
-    if isinstance(o, np.integer):
-        return int(o)
-    return o
+from r4cosim.host.run import _jsonable  # noqa: E402 - one JSON conversion for the product
 
 
 def _cmd_stability(args):
