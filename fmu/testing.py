@@ -10,7 +10,16 @@ from fmpy.fmi2 import (FMU2Model, FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 from fmpy import calloc, free
 
-__all__ = ["Instance", "open_instance", "open_loop"]
+__all__ = ["Instance", "open_instance", "open_loop", "TAU", "Q", "W", "X", "V", "A", "TA", "XS"]
+
+
+def _names(base, n):
+    return [f"{base}[{i}]" for i in range(1, n + 1)]
+
+
+#: the contract's array variables by element (PLANT_CONTRACT.md), for tests that address them
+TAU, Q, W, TA = _names("tau", 4), _names("q", 4), _names("w", 4), _names("tau_applied", 4)
+X, V, A, XS = _names("x", 3), _names("v", 3), _names("a", 3), _names("x_start", 3)
 
 
 @dataclass

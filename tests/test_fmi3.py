@@ -9,11 +9,10 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
+from r4cosim.fmu.testing import TAU, Q  # the contract's variable names
 from r4cosim.fmu.build import MODELS, MODELS_DIR, build_all, build_fmu, fmu_file_name, parse_fmi_option
 
 ERROR = 3
-TAU = [f"tau[{i}]" for i in range(1, 5)]
-Q = [f"q[{i}]" for i in range(1, 5)]
 PLANTS = [m for m in ("R4Simplified", "R4HighFidelity") if m in MODELS and (MODELS_DIR / m).is_dir()]
 
 

@@ -7,12 +7,11 @@ import math
 import numpy as np
 import pytest
 
+from r4cosim.fmu.testing import TAU, Q  # the contract's variable names
 from r4cosim.fmu.build import build_fmu
 from r4cosim.fmu.testing import open_instance
 
 ERROR = 3
-TAU = [f"tau[{i}]" for i in range(1, 5)]
-Q = [f"q[{i}]" for i in range(1, 5)]
 XV = ["x[1]", "x[2]", "x[3]", "v[1]", "v[2]", "v[3]"]
 
 

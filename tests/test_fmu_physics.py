@@ -11,20 +11,13 @@ from numpy.testing import assert_allclose
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
+from r4cosim.fmu.testing import TAU, Q, W, X, V, A, TA, XS  # the contract's variable names
 from r4cosim.fmu.build import build_fmu
 from r4cosim.fmu.testing import open_instance
 
 RB, RTP, L_ARM, L_FORE = 0.135, 0.05, 0.2, 0.53
 MTOT0, ITOT = 0.495 + 2 * 0.065, 0.003 + 0.009
 TAU_PEAK, W_CORNER, W_MAX = 127.0, 275 * math.pi / 30, 550 * math.pi / 30
-TAU = [f"tau[{i}]" for i in range(1, 5)]
-Q = [f"q[{i}]" for i in range(1, 5)]
-W = [f"w[{i}]" for i in range(1, 5)]
-X = [f"x[{i}]" for i in range(1, 4)]
-V = [f"v[{i}]" for i in range(1, 4)]
-A = [f"a[{i}]" for i in range(1, 4)]
-TA = [f"tau_applied[{i}]" for i in range(1, 5)]
-XS = [f"x_start[{i}]" for i in range(1, 4)]
 
 
 @pytest.fixture(scope="session")

@@ -19,17 +19,11 @@ import numpy as np
 import pytest
 from numpy.testing import assert_allclose
 
+from r4cosim.fmu.testing import TAU, Q, W, X, V, A, TA  # the contract's variable names
 from r4cosim.fmu.build import build_fmu
 from r4cosim.fmu.testing import open_instance
 
-TAU = [f"tau[{i}]" for i in range(1, 5)]
-Q = [f"q[{i}]" for i in range(1, 5)]
 QT = [f"q_true[{i}]" for i in range(1, 5)]
-W = [f"w[{i}]" for i in range(1, 5)]
-X = [f"x[{i}]" for i in range(1, 4)]
-V = [f"v[{i}]" for i in range(1, 4)]
-A = [f"a[{i}]" for i in range(1, 4)]
-TA = [f"tau_applied[{i}]" for i in range(1, 5)]
 SWITCHES = ("gravity_on", "rod_forearms", "friction_on", "geometry_errors_on", "drive_on", "quantization_on")
 RB, RTP, L_ARM, L_FORE = 0.135, 0.05, 0.2, 0.53
 M_PLATE, M_FORE, ITOT = 0.495, 0.065, 0.012
