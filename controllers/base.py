@@ -180,14 +180,16 @@ class Controller:
     # -------------------------------------------------------------- for the host
     def c_function(self, q_buf, ref, tau_buf, sig_buf):
         """The ctypes function the loop calls. For a Python controller, the arrays the loop
-        passes (its own buffers) are bound here once, so no view is made per step."""
+        passes (its own buffers) are bound here once; only the reference row ref[k] is a new
+        view per step."""
         if self.compiled_step is not None:
             return STEP_PROTOTYPE(self.compiled_step.address)
         ctrl = self
+        q = q_buf[:4]      # a view of the loop's output buffer, which holds q(t_k) at every call
 
         def callback(k, t, q_p, ref_p, params_p, state_p, tau_p, sig_p):
             try:
-                return int(ctrl.step(k, t, q_buf[:4], ref[k], tau_buf, sig_buf) or 0)
+                return int(ctrl.step(k, t, q, ref[k], tau_buf, sig_buf) or 0)
             except BaseException as e:  # noqa: BLE001 - also KeyboardInterrupt: stop cleanly
                 ctrl.error = e
                 return 9

@@ -189,7 +189,6 @@ class Plant:
     optional: set = field(default_factory=set)
     parameters: dict = field(default_factory=dict)
     log: list = field(default_factory=list)
-    _own_unzipdir: bool = False
     _callbacks: object = None
 
     # ------------------------------------------------------------------ loading
@@ -387,9 +386,7 @@ class Plant:
             except Exception:
                 pass
             self.slave = None
-        if self._own_unzipdir and self.unzipdir:
-            shutil.rmtree(self.unzipdir, ignore_errors=True)
-            self.unzipdir = None
+        # the unzipped folder belongs to the process-wide cache (_EXTRACTED), not to this instance
 
     def __del__(self):
         try:
