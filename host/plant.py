@@ -230,6 +230,13 @@ class Plant:
             raise PlantError(f"plant FMU '{self.path}': its binary fails to load: {e}") from None
 
     @property
+    def call_names(self):
+        """The FMI function names the loop calls on this FMU, for error messages."""
+        if self.fmi3:
+            return {"set_real": "fmi3SetFloat64", "get_real": "fmi3GetFloat64", "do_step": "fmi3DoStep"}
+        return {"set_real": "fmi2SetReal", "get_real": "fmi2GetReal", "do_step": "fmi2DoStep"}
+
+    @property
     def fmi3(self):
         """True for an FMI 3.0 plant (FMU3Slave, fmi3* entry points), False for FMI 2.0."""
         return _is_fmi3(self.md)

@@ -475,12 +475,7 @@ def _run_on_plant(p, traj, ctrl, payload_kg, pvals, delay, gvals, progress, out,
         why = (f"emergency stop at t = {t_trip:.4f} s: guard {gname} tripped (value {trip[1]:.6g}, "
                f"bound {gvals[gname]:.6g}); zero torque for {(k - int(trip[3])) * h * 1e3:.1f} ms, run ended")
     elif status != 0:
-        msg = STATUS[status]
-        if p.fmi3:   # the status texts name the FMI 2 calls; say the ones this FMU was called with
-            for a, b in (("fmi2SetReal", "fmi3SetFloat64"), ("fmi2GetReal", "fmi3GetFloat64"),
-                         ("fmi2DoStep", "fmi3DoStep")):
-                msg = msg.replace(a, b)
-        why = f"{msg} at t = {k * h:.4f} s{p.last_message(': ')}"
+        why = f"{STATUS[status].format(**p.call_names)} at t = {k * h:.4f} s{p.last_message(': ')}"
     completed = status == 0 and not interrupted and k == n
 
     t = np.arange(k) * h - n_pre * h        # trajectory time: 0 where the experiment starts
