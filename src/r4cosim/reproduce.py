@@ -436,7 +436,7 @@ def _limits_text(cells, plant):
     mid = _rmse(cells, "spiral-20g", "dual_space_ff_midstep")
     a = _rmse(cells, "pnp-30g-noload", "dual_space_ff_Kffc_0.625")
     amid = _rmse(cells, "pnp-30g-noload", "dual_space_ff_Kffc_0.625_midstep")
-    if "Simplified" not in os.path.basename(plant.get("path", "")):
+    if _model_name(plant["path"]) != "R4Simplified":   # the exact-model argument holds for eq. 1 only
         return (f"On this plant the feedforward's model (eq. 1 with Kffc, Kffa) is no longer exact: the errors come from "
                 f"what eq. 1 leaves out (for our high-fidelity plant: gravity, the forearms' rod inertia, joint "
                 f"friction, the built geometry's errors, the drive's lag and back-EMF, encoder quantization; its "
