@@ -1,0 +1,201 @@
+"""``r4 stability``: the command line, its report and its checks of arguments."""
+
+import json
+import math
+import os
+
+import numpy as np
+
+from r4cosim.host.errors import ConfigError
+from r4cosim.stability.common import jsonable
+
+__all__ = ["register", "format_report", "parse_grid", "MAX_GRID_POINTS"]
+
+#: the largest workspace grid --map accepts without --large-grid (a 7x7x3 map takes about 10 s)
+MAX_GRID_POINTS = 2000
+
+
+def _parse_at(s):
+    try:
+        v = [float(x) for x in s.split(",")]
+    except ValueError:
+        raise ConfigError(f"--at needs X,Y,Z in m (three numbers), got '{s}'") from None
+    if len(v) != 3:
+        raise ConfigError(f"--at needs X,Y,Z in m (three numbers), got '{s}'")
+    return v
+
+
+def parse_grid(text, large=False):
+    """(NX, NY, NZ) of --grid, each a whole number >= 1, at most MAX_GRID_POINTS points unless ``large``."""
+    try:
+        grid = tuple(int(v) for v in str(text).split(","))
+        if len(grid) != 3 or min(grid) < 1:
+            raise ValueError
+    except ValueError:
+        raise ConfigError(f"--grid needs three whole numbers NX,NY,NZ, got '{text}'") from None
+    n = grid[0] * grid[1] * grid[2]
+    if n > MAX_GRID_POINTS and not large:
+        raise ConfigError(f"--grid {text} has {n} points (each a linearization, about 0.1 s): more than "
+                          f"{MAX_GRID_POINTS}; use a coarser grid or add --large-grid to run it anyway")
+    return grid
+
+
+def register(subparsers):
+    """Add ``r4 stability`` to the ``r4`` command."""
+    from r4cosim.controllers import CONTROLLERS
+    from r4cosim.host.plant import PLANTS, PLANTS_FMI3
+    s = subparsers.add_parser("stability", help="linearized stability of a controller on the plant FMU: poles, "
+                                                "margins, Theorem 1, maps, a co-simulation check")
+    s.add_argument("--controller", default="pid", help=f"one of {', '.join(CONTROLLERS)}")
+    s.add_argument("--plant", default="simplified",
+                   help=f"{', '.join([*PLANTS, *PLANTS_FMI3])} (default simplified), or the path of any FMU "
+                        "that meets the plant contract")
+    s.add_argument("--at", default="0,0,-0.55", metavar="X,Y,Z", help="rest point in m (default home 0,0,-0.55)")
+    s.add_argument("--param", action="append", default=[], metavar="NAME=VALUE", help="plant parameter (repeatable)")
+    s.add_argument("--gain", action="append", default=[], metavar="NAME=VALUE",
+                   help="controller gain by the paper's name (repeatable), e.g. --gain Kd=60")
+    s.add_argument("--config", metavar="FILE", help="JSON or TOML file of gains")
+    s.add_argument("--delay", type=int, default=0, metavar="N", help="host delay option, samples (default 0)")
+    s.add_argument("--payload", type=float, default=0.0, metavar="KG", help="constant payload (kg)")
+    s.add_argument("--method", default="auto", choices=("auto", "me", "cs"),
+                   help="linearization: Model Exchange directional derivatives (me), finite differences of the "
+                        "co-simulation step through saved FMU states (cs); auto: me when the FMU has it. The "
+                        "other route, when the FMU has both, is run as a cross-check")
+    s.add_argument("--verify", action="store_true",
+                   help="also co-simulate a 0.1 mm perturbation of the rest point through the host and compare "
+                        "with the linear model's prediction (with --map: at a sample of the map's points)")
+    s.add_argument("--map", action="store_true", help="also draw the workspace and (Kp, Kd) maps (PNG + JSON)")
+    s.add_argument("--grid", default="7,7,3", metavar="NX,NY,NZ",
+                   help=f"map grid (default 7,7,3; at most {MAX_GRID_POINTS} points without --large-grid)")
+    s.add_argument("--large-grid", action="store_true", help="accept a map grid above the limit")
+    s.add_argument("--out", default=None, metavar="DIR",
+                   help="folder for stability.json (and the maps; default r4_stability with --map)")
+    s.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    s.set_defaults(handler=_cmd_stability)
+
+
+def _cmd_stability(args):
+    from r4cosim.host.config import load_gains
+    from r4cosim.stability.analysis import analyze
+    gains = load_gains(args.config, args.gain)
+    at = _parse_at(args.at)
+    grid = parse_grid(args.grid, args.large_grid) if args.map else None
+    out = args.out or ("r4_stability" if args.map else None)
+    if out:
+        from r4cosim.host.run import _check_writable
+        _check_writable(out)
+    res = analyze(args.controller, args.plant, at, args.param, gains, args.delay, args.method, args.payload,
+                  verify=args.verify)
+    if args.map:
+        from r4cosim.stability.maps import stability_map
+        m = stability_map(args.controller, args.plant, args.param, gains, args.delay, grid=grid, out=out,
+                          method=args.method, payload_kg=args.payload, progress=True,
+                          verify_sample=3 if args.verify else 0)
+        res["map"] = {k: m[k] for k in ("files", "worst", "n_points", "all_stable", "elapsed_s", "verified")}
+    if out:
+        with open(os.path.join(out, "stability.json"), "w", encoding="utf-8") as f:
+            json.dump(jsonable(res), f, indent=2)
+    if args.json:
+        print(json.dumps(jsonable(res)))
+    else:
+        print(format_report(res))
+    return 0
+
+
+def _f(v, fmt="{:.3f}"):
+    return "n/a" if v is None else (fmt.format(v) if isinstance(v, (int, float)) and math.isfinite(v) else str(v))
+
+
+def _z(p):
+    return f"{p[0]:.6f}{p[1]:+.6f}j" if p[1] else f"{p[0]:.6f}"
+
+
+def format_report(r):
+    from r4cosim.stability.analysis import NOT_DEFINED
+    pl = r["plant"]
+    lines = [
+        f"controller   {r['controller']} ({r['controller_model']})  gains {r['gains']}",
+        f"plant        {pl['argument']} ({pl['linearization']}); rest point {r['at']} m; "
+        f"static torque {np.round(pl['static_torque_Nm'], 6).tolist()} N.m",
+        f"states       {len(pl['states'])}: {', '.join(pl['states'])} ({pl['state_source']})"
+        + (f"; left out: {', '.join(pl['states_left_out'])}" if pl.get("states_left_out") else ""),
+        f"quantizer    {pl['quantizer']}",
+        f"timing       {r['timing']}",
+        f"closed loop  {'STABLE' if r['stable'] else 'UNSTABLE'}: spectral radius {r['spectral_radius']:.6f} "
+        f"({pl['method']} route), {len(r['poles'])} poles, smallest damping ratio {_f(r['min_damping'])}",
+    ]
+    for a in r.get("poles_set_aside", []):
+        why = " and ".join(w for w, k in (("no input reaches it", "no_input_reaches_it"),
+                                          ("no output sees it", "no_output_sees_it")) if a[k])
+        lines.append(f"set aside    pole {_z(a['pole'])}: {why} (states {', '.join(a['states'])}); not in the verdict")
+    cc = r.get("cross_check")
+    if cc:
+        lines.append(f"cross-check  {cc['method']} route: {'STABLE' if cc['stable'] else 'UNSTABLE'}, spectral radius "
+                     f"{cc['spectral_radius']:.6f} (difference {cc['spectral_radius_difference']:.1e}), static torque "
+                     f"within {cc['static_torque_difference_Nm']:.1e} N.m, poles within "
+                     f"{_f(cc['max_pole_difference'], '{:.1e}')}: {'routes agree' if cc['agrees'] else 'ROUTES DISAGREE'}")
+        if cc.get("poles_apart"):
+            lines.append(f"  {len(cc['poles_apart'])} poles apart by more than 1e-6: {cc['why_poles_apart']}")
+    if r.get("margins") == NOT_DEFINED:
+        lines.append(f"margins      {NOT_DEFINED}")
+    elif r.get("axes"):
+        lines.append(f"disk margin  {_f(r['disk_margin'], '{:.4f}')} at the plant input ({r['disk_method']}): "
+                     f"+-{_f(r['disk_gain_margin_db'], '{:.2f}')} dB, +-{_f(r['disk_phase_margin_deg'], '{:.1f}')} deg")
+        lines.append(f"margins      broken at {r['margins_broken_at']}")
+        for ax, a in r["axes"].items():
+            lines.append(f"  {ax:<7} GM +{_f(a['gain_margin_upper_db'], '{:.2f}')} dB / "
+                         f"{_f(a['gain_margin_lower_db'], '{:.2f}')} dB, PM {_f(a['phase_margin_deg'], '{:.2f}')} deg "
+                         f"at {_f(a['crossover_rad_s'], '{:.1f}')} rad/s, disk {_f(a['disk_margin'], '{:.4f}')}")
+        lines.append(f"delay margin {r['delay_margin_samples']} extra samples (closed loop with delay states); "
+                     f"PM / (w_c h) estimate {_f(r['delay_margin_from_pm_samples'], '{:.1f}')}")
+    elif r.get("margins"):
+        lines.append(f"margins      {r['margins']}")
+    lines += _theorem_lines(r.get("theorem1"))
+    v = r.get("verification")
+    if v:
+        lines.append(f"verify       {v['method']}: {'AGREES' if v['agrees'] else 'DISAGREES'} with the linear model; "
+                     f"perturbation {v['perturbation_m'][0]:.3g} m per axis, {v['compared_steps']} steps compared, "
+                     f"largest difference {_f(v['max_deviation_m'], '{:.3g}')} m"
+                     + (f" (tolerance {v['tolerance_m']:.3g} m)" if v.get("tolerance_m") else "")
+                     + f", growth per step {_f(v['growth_per_step'], '{:.6f}')} (linear model "
+                       f"{_f(v['growth_per_step_linear'], '{:.6f}')}); run: {v['co_simulation_status']}")
+    for n in r.get("notes", []):
+        lines.append(f"note         {n}")
+    if "map" in r:
+        lines.append(f"map          {r['map']['n_points']} points, worst {r['map']['worst']}, files {r['map']['files']}")
+        for p in r["map"].get("verified") or []:
+            lines.append(f"  verified at {p['X']} m: {'agrees' if p['verification']['agrees'] else 'DISAGREES'}")
+    return "\n".join(lines)
+
+
+def _theorem_lines(t):
+    if not t:
+        return []
+    if not t.get("applies"):
+        return [f"Theorem 1    does not apply: {t.get('why') or t.get('reason')}"]
+    b = t["condition_b_at"]
+    lines = [f"Theorem 1    (sufficient only) lambda0 {t['lambda0']}, |M| at rest point {t['M_norm_at']:.3f} kg/m, "
+             f"lambda_max(Meq) {t['lambda_max_Meq_at_kg']:.3f} kg",
+             f"  (b) at the rest point: Kpc {t['Kpc']:.0f} > {b['needs_Kpc_above']:.0f}? "
+             f"{'holds' if b['holds'] else 'FAILS'} (margin {b['margin_N_per_m']:.0f} N/m)"]
+    for name, tr in t["trajectories"].items():
+        a, bb = tr["condition_a"], tr["condition_b"]
+        lines.append(f"  {name:<22} rho1 {tr['rho1_m_s']:.2f} m/s, |M| {tr['M_norm']:.3f}: (a) Q "
+                     f"{'PD' if a['holds'] else 'NOT PD'}, lambda_min(Q) {a['lambda_min_Q']:.4f} "
+                     f"(|M| limit {a['M_norm_limit']:.2f}); (b) {'holds' if bb['holds'] else 'FAILS'} "
+                     f"(needs {bb['needs_Kpc_above']:.0f} N/m)")
+        c = tr.get("conclusion")
+        if c and c.get("evaluated"):
+            lines.append(f"    conclusion: d(t) peak {c['d_peak_N']:.3g} N, rms {c['d_rms_N']:.3g} N; residual bound "
+                         f"{_f(c['residual_bound_m'], '{:.3g}')} m vs measured max |ec| "
+                         f"{c['tracking_error_peak_m']:.3g} m: "
+                         + ("no bound (Q not positive definite)" if c["holds"] is None else
+                            f"{'holds' if c['holds'] else 'FAILS'} by a factor {c['factor']:.3g}")
+                         + ("" if c["guaranteed"] else " (conditions fail: not a guarantee)"))
+        elif c:
+            lines.append(f"    conclusion not evaluated: {c['why']}")
+    if "residual_bound" in t:
+        lines.append(f"  residual bound {_f(t['residual_bound'], '{:.3g}')} m ({t.get('residual_bound_on')}), measured "
+                     f"{_f(t['measured_tracking_error_m'], '{:.3g}')} m: "
+                     f"{'holds' if t['bound_holds'] else 'does not hold'}, factor {_f(t['bound_factor'], '{:.3g}')}")
+    return lines
