@@ -45,8 +45,11 @@ __all__ = ["LinearController", "pid_core", "controller_model", "delay_block", "c
 class LinearController:
     """A controller linearized at the rest point.
 
-    e = Rr r - Mq dq (the controller's error, m or rad), F = Kcore(e) (discrete StateSpace),
-    tau = Hout F + Kg dq (N.m). ``kind`` names the law; ``channel`` names F's entries.
+    e = e_rest + Rr r - Mq dq (the controller's error, m or rad), F = Kcore(e) (discrete
+    StateSpace), tau = Hout F + Kg dq (N.m). ``kind`` names the law; ``channel`` names F's entries.
+    ``e_rest``: the error the law computes at the rest point itself, zero unless the plant's
+    encoders read other angles than the model's IK (encoder offsets, built geometry); the loop
+    then settles that far from X*, which the poles do not show.
     """
     kind: str
     Kcore: object
@@ -57,6 +60,7 @@ class LinearController:
     channel: list
     gains: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
+    e_rest: np.ndarray = None
 
 
 def pid_core(Kp, Ki, Kd, m, h=H_S, integral=True):
@@ -142,7 +146,7 @@ def controller_model(controller="pid", gains=None, X=HOME, q0=None, tau0=None, g
                      "z = 1 that the linearized loop neither moves nor drives; it is left out. With a "
                      "geometry mismatch it winds up (Sec. II-C), which no linearization about a rest point shows")
         return LinearController("joint-pid", core, np.eye(4), Jd, np.eye(4), Kg,
-                                [f"tau[{i}]" for i in range(1, 5)], g, notes)
+                                [f"tau[{i}]" for i in range(1, 5)], g, notes, inverse_kinematics(X, geo) - q0)
     if isinstance(ctrl, ZeroTorque):
         core = control.ss([], [], [], np.zeros((3, 3)), h, inputs=[f"e[{i}]" for i in range(1, 4)],
                           outputs=[f"F[{i}]" for i in range(1, 4)], name="zero")
@@ -176,7 +180,8 @@ def controller_model(controller="pid", gains=None, X=HOME, q0=None, tau0=None, g
             Kg[:, j] = (Hp.T - Hm.T) @ Fs / (2 * eps)
         notes.append(f"static force F* = {np.round(Fs, 4).tolist()} N held through H(q)^T: "
                      "its configuration-dependent stiffness is included")
-    return LinearController(kind, core, Mq, Rr, H.T, Kg, ["F_x", "F_y", "F_z"], g, notes)
+    e_rest = X - Xm if kind.startswith("adaptive") else H @ (inverse_kinematics(X, geo) - q0)
+    return LinearController(kind, core, Mq, Rr, H.T, Kg, ["F_x", "F_y", "F_z"], g, notes, e_rest)
 
 
 # ======================================================================== closed loop

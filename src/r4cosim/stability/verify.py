@@ -11,7 +11,7 @@ integral (adaptive) that cannot hold tau* gets the difference as a constant torq
 input. The linear closed loop (:func:`r4cosim.stability.loop.closed_loop`) predicts the plate's
 response over the same samples.
 
-Agreement: the same verdict (a stable loop's co-simulation runs to the end and stays within the
+The tolerance is stated in the result. Agreement: the same verdict (a stable loop's co-simulation runs to the end and stays within the
 tolerance of the prediction; an unstable one's grows at least tenfold or trips a guard), and for
 a stable loop the largest difference of plate position within ``tol = 5 % of the predicted
 response + 3 encoder counts at the plate (when the quantizer is on) + 1 nm``.
@@ -50,13 +50,14 @@ def _controller_rest(lc, tau0):
 
 def _envelope_growth(dev, stop):
     a = np.linalg.norm(dev[:stop], axis=1)
-    n = a.size // ENVELOPE
+    w = max(2, min(ENVELOPE, a.size // 4))     # a short (diverging) run gets short windows
+    n = a.size // w
     if n < 2:
         return None
-    env = a[:n * ENVELOPE].reshape(n, ENVELOPE).max(axis=1)
+    env = a[:n * w].reshape(n, w).max(axis=1)
     if env[0] <= 0 or env[-1] <= 0:
         return None
-    return float((env[-1] / env[0]) ** (1.0 / ((n - 1) * ENVELOPE)))
+    return float((env[-1] / env[0]) ** (1.0 / ((n - 1) * w)))
 
 
 def _prediction(T, Pd, lc, info, delta, n, delay):
@@ -71,7 +72,7 @@ def _prediction(T, Pd, lc, info, delta, n, delay):
     x0[:len(plant)] = off
     xc_rest, d_off = _controller_rest(lc, info["tau0"])
     iq = [list(Pd.output_labels).index(f"q[{i}]") for i in range(1, 5)]
-    e0 = lc.Rr @ delta - lc.Mq @ (np.asarray(Pd.C)[iq] @ off)
+    e0 = lc.Rr @ delta - lc.Mq @ (np.asarray(Pd.C)[iq] @ off) + (0 if lc.e_rest is None else lc.e_rest)
     for k, name in enumerate(lc.Kcore.state_labels):
         host = e0[int(name.split("[")[1][:-1]) - 1] if name.startswith("e_prev") else 0.0
         x0[labels.index(f"ctrl_{name}")] = host - xc_rest[k]
@@ -81,6 +82,8 @@ def _prediction(T, Pd, lc, info, delta, n, delay):
     t = np.arange(n) * H_S
     U = np.zeros((T.ninputs, n))
     U[:3, 0] = delta
+    if lc.e_rest is not None:   # the law's error at the rest point, as a constant reference offset
+        U[:3, :] += np.linalg.lstsq(lc.Rr, lc.e_rest, rcond=None)[0][:, None]
     U[3:7, :] = d_off[:, None]
     r = control.forced_response(T, t, U, X0=x0)
     outs = list(T.output_labels)
@@ -106,6 +109,8 @@ def verify(res, P, Pd, lc, info, path, params, gains, payload_kg, delay, size_m=
         first = np.max(np.abs(tau - tau[0]))
         if first > TAU_START_NM:
             delta = delta * TAU_START_NM / first
+        rho = max(res["spectral_radius"], 1.0 + 1e-6)
+        n = min(n, 100 + int(3 * math.log(1e3) / math.log(rho)))    # a thousandfold, thrice over
         xl, _ = _prediction(T, Pd, lc, info, delta, n, delay)
         a = np.linalg.norm(xl, axis=1)
         big = np.flatnonzero(a > 1e3 * np.linalg.norm(delta))
@@ -136,7 +141,14 @@ def verify(res, P, Pd, lc, info, path, params, gains, payload_kg, delay, size_m=
         agrees = bool(r.completed and diff is not None and diff <= tol)
     else:
         agrees = bool(grew and growth is not None and growth > 1.0)
-    return {"method": "co-simulation", "agrees": agrees,
+    why = None
+    if stable and not agrees and r.completed:
+        why = (f"the responses differ by {diff:.3g} m, more than the tolerance: the co-simulation leaves the linear "
+               f"range of the plant (peak arm speed {float(np.max(np.abs(r.w[:m]))):.3g} rad/s; a smoothed Coulomb "
+               "friction, linearized at w = 0, is linear only far below its w_eps); try --param friction_on=0")
+    elif not agrees:
+        why = "the co-simulation's verdict is not the linear model's"
+    return {"method": "co-simulation", "agrees": agrees, "why": why,
             "max_deviation_m": diff, "tolerance_m": tol if stable else None,
             "growth_per_step": growth, "growth_per_step_linear": growth_lin,
             "perturbation_m": delta.tolist(), "steps": int(m), "compared_steps": int(stop),
