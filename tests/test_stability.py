@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from r4cosim import stability as st
+from r4cosim.stability import margins as stm
 from r4cosim.controllers.kinematics import cartesian_mass_matrix, jacobian
 from r4cosim.host.errors import ConfigError
 
@@ -81,7 +82,7 @@ def test_disk_margin_fallback_matches_control_siso():
     assert ref["method"].startswith("control.disk_margins")
     # force the fallback on the same loop
     import unittest.mock as um
-    with um.patch.object(Lu.__class__, "issiso", return_value=False), um.patch.object(st, "HAVE_SLYCOT", False):
+    with um.patch.object(Lu.__class__, "issiso", return_value=False), um.patch.object(stm, "HAVE_SLYCOT", False):
         fb = st.disk_margin(Lu)
     assert fb["method"].startswith("definition")
     assert fb["alpha"] == pytest.approx(ref["alpha"], rel=1e-6)
@@ -96,7 +97,7 @@ def test_disk_margin_fallback_matches_slycot_mimo(fmu):
     lc = st.controller_model("pid", X=(0.0, -0.3, -0.6), q0=info["q0"])
     _, Lu = st.loop_transfers(st.discretize(P), lc)
     ref = st.disk_margin(Lu)
-    with um.patch.object(st, "HAVE_SLYCOT", False):
+    with um.patch.object(stm, "HAVE_SLYCOT", False):
         fb = st.disk_margin(Lu)
     assert fb["alpha"] == pytest.approx(ref["alpha"], rel=1e-6)
 
@@ -155,13 +156,19 @@ def test_every_controller_answers(fmu):
         assert r["delay_margin_samples"] > 0
     z = st.analyze("zero", fmu, st.HOME, theorem=False)
     assert not z["stable"] and z["spectral_radius"] == pytest.approx(1.0)
+    assert z["disk_margin"] is None and z["delay_margin_samples"] is None
 
 
 def test_delay_option_reduces_delay_margin(fmu):
     r0 = st.analyze("pid", fmu, st.HOME, theorem=False)
     r1 = st.analyze("pid", fmu, st.HOME, theorem=False, delay=1)
     assert r1["delay_margin_samples"] == r0["delay_margin_samples"] - 1
-    assert len(r1["poles"]) == len(r0["poles"]) + 4
+    assert r1["n_states"] == r0["n_states"] + 4
+    # the commanded torque H^T F has no internal-torque part: that direction of the delay line is
+    # never filled, a pole at z = 0 that no input reaches, set aside
+    assert len(r1["poles"]) == len(r0["poles"]) + 3
+    (a,) = r1["poles_set_aside"]
+    assert abs(complex(*a["pole"])) < 1e-9 and a["no_input_reaches_it"] and all(s.startswith("delay_buf") for s in a["states"])
 
 
 def test_interconnect_and_fast_path_agree_off_center(fmu):
@@ -299,7 +306,8 @@ def test_cli_json(tmp_path):
               "delay_margin_samples", "controller", "at", "plant", "min_damping", "theorem1"):
         assert k in s, k
     assert s["stable"] is True and s["spectral_radius"] < 1 and len(s["poles"]) >= 12
-    assert s["theorem1"]["condition_b_at"]["holds"] is False
+    assert s["theorem1"] == {"applies": False, "why": s["theorem1"]["why"]} and "adaptive" in s["theorem1"]["why"]
+    assert s["cross_check"]["method"] == "cs" and s["cross_check"]["agrees"] is True
 
 
 @pytest.mark.parametrize("at,msg", [("0,0,-0.2", "not a usable pose"), ("0,0", "three numbers"),
