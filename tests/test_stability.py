@@ -151,17 +151,17 @@ def test_analyze_pid_home(fmu):
 
 def test_every_controller_answers(fmu):
     for c in ("ff", "adaptive", "joint-pid"):
-        r = st.analyze(c, fmu, st.HOME, theorem=False)
+        r = st.analyze(c, fmu, st.HOME, theorem=False, cross_check=False)
         assert r["stable"], c
         assert r["delay_margin_samples"] > 0
-    z = st.analyze("zero", fmu, st.HOME, theorem=False)
+    z = st.analyze("zero", fmu, st.HOME, theorem=False, cross_check=False)
     assert not z["stable"] and z["spectral_radius"] == pytest.approx(1.0)
     assert z["disk_margin"] is None and z["delay_margin_samples"] is None
 
 
 def test_delay_option_reduces_delay_margin(fmu):
-    r0 = st.analyze("pid", fmu, st.HOME, theorem=False)
-    r1 = st.analyze("pid", fmu, st.HOME, theorem=False, delay=1)
+    r0 = st.analyze("pid", fmu, st.HOME, theorem=False, cross_check=False)
+    r1 = st.analyze("pid", fmu, st.HOME, theorem=False, delay=1, cross_check=False)
     assert r1["delay_margin_samples"] == r0["delay_margin_samples"] - 1
     assert r1["n_states"] == r0["n_states"] + 4
     # the commanded torque H^T F has no internal-torque part: that direction of the delay line is

@@ -15,14 +15,18 @@ The tolerance is stated in the result. Agreement: the same verdict (a stable loo
 tolerance of the prediction; an unstable one's grows at least tenfold or trips a guard), and for
 a stable loop the largest difference of plate position within ``tol = 5 % of the predicted
 response + 3 encoder counts at the plate (when the quantizer is on) + 1 nm``.
-``growth_per_step``: the co-simulation's deviation envelope (maximum over 20-sample windows),
-(last / first) ** (1 / steps), taken before the torque reaches half the guard's limit.
+``growth_per_step``: the co-simulation's deviation envelope (maximum over 20-sample windows,
+shorter for a short run), (last / first) ** (1 / steps), taken before the torque reaches half the
+motors' 127 N.m (None when it gets there at once, as an encoder count times a large Kd / h does).
+The run's emergency-stop guards are off: a diverging probe is short (until the predicted response
+has grown a thousandfold) and the FMU's torque envelope bounds it.
 """
 
 import math
 
 import numpy as np
 import control
+import scipy.linalg
 
 from r4cosim.stability.common import H_S, NONSMOOTH_SWITCH, parse_params
 
@@ -42,9 +46,10 @@ def _controller_rest(lc, tau0):
     if nc == 0:
         return np.zeros(0), -np.asarray(tau0, float)
     Ac, Cc = np.asarray(Kc.A, float).reshape(nc, nc), np.asarray(Kc.C, float).reshape(-1, nc)
-    M = np.vstack([Ac - np.eye(nc), lc.Hout @ Cc])
-    rhs = np.r_[np.zeros(nc), tau0]
-    xc = np.linalg.lstsq(M, rhs, rcond=None)[0]
+    N = scipy.linalg.null_space(Ac - np.eye(nc))      # the states that stay put at zero error (integrals)
+    if N.size == 0:
+        return np.zeros(nc), -np.asarray(tau0, float)
+    xc = N @ np.linalg.lstsq(lc.Hout @ Cc @ N, tau0, rcond=None)[0]
     return xc, lc.Hout @ Cc @ xc - tau0
 
 
@@ -124,7 +129,12 @@ def verify(res, P, Pd, lc, info, path, params, gains, payload_kg, delay, size_m=
     pv = parse_params(params)
     for i in range(3):
         pv[f"x_start[{i + 1}]"] = float(X[i] + delta[i])
-    r = run(traj, res["controller"], plant=path, params=pv, gains=gains, payload_kg=payload_kg, delay=delay)
+    # guards off: a diverging probe is short (a thousandfold growth), the FMU's envelope limits the
+    # torque, and the comparison stops before half the torque limit anyway
+    off = {g: 0.0 for g in ("torque_limit_Nm", "workspace_radius_m", "tracking_error_m", "min_singular_value")}
+    off.update(z_min_m=-math.inf, z_max_m=math.inf)
+    r = run(traj, res["controller"], plant=path, params=pv, gains=gains, payload_kg=payload_kg, delay=delay,
+            guards=off)
     m = min(r.steps, n)
     dev = r.X[:m] - X[None, :]
     lim = DEFAULT_GUARDS["torque_limit_Nm"]
@@ -135,17 +145,18 @@ def verify(res, P, Pd, lc, info, path, params, gains, payload_kg, delay, size_m=
     diff = float(np.max(np.abs(dev[:stop] - x_lin[:stop]))) if stop else None
     quant = 3 * _count_m(path, pv, lc) if _has_quantizer(path, pv) else 0.0
     tol = 0.05 * float(np.max(np.abs(x_lin[:stop]))) + quant + 1e-9 if stop else None
-    a = np.linalg.norm(dev[:stop], axis=1)
+    a = np.linalg.norm(dev, axis=1)
     grew = bool(a.size and (not r.completed or a.max() >= 10 * a[0]))
     if stable:
         agrees = bool(r.completed and diff is not None and diff <= tol)
-    else:
-        agrees = bool(grew and growth is not None and growth > 1.0)
+    else:   # growth is not measurable when the torque saturates at once (a quantizer's counts do that)
+        agrees = bool(grew and (growth is None or growth > 1.0))
     why = None
     if stable and not agrees and r.completed:
         why = (f"the responses differ by {diff:.3g} m, more than the tolerance: the co-simulation leaves the linear "
-               f"range of the plant (peak arm speed {float(np.max(np.abs(r.w[:m]))):.3g} rad/s; a smoothed Coulomb "
-               "friction, linearized at w = 0, is linear only far below its w_eps); try --param friction_on=0")
+               f"range of the plant (peak arm speed {float(np.max(np.abs(r.w[:m]))):.3g} rad/s); the usual cause is a "
+               "smoothed Coulomb friction, linearized at w = 0 and linear only far below its w_eps: try "
+               "--param friction_on=0")
     elif not agrees:
         why = "the co-simulation's verdict is not the linear model's"
     return {"method": "co-simulation", "agrees": agrees, "why": why,
