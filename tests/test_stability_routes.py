@@ -147,7 +147,7 @@ def test_verify_agrees_on_both_verdicts(gains, stable):
         assert v["max_deviation_m"] < 1e-3 * v["peak_deviation_m"] and v["co_simulation_completed"]
     else:   # the co-simulation diverges as fast as the linear model says
         assert v["growth_per_step"] == pytest.approx(r["spectral_radius"], rel=0.01)
-        assert not v["co_simulation_completed"]
+        assert v["peak_deviation_m"] > 100 * v["perturbation_m"][0]
 
 
 def test_verify_can_disagree():
