@@ -30,7 +30,7 @@ from r4cosim.controllers.kinematics import check_pose
 from r4cosim.host.errors import ConfigError
 from r4cosim.stability.common import auto_method, jsonable, resolve
 from r4cosim.stability.hidden import hidden_modes
-from r4cosim.stability.linearize import cs_system, discretize, linearize_plant, me_system
+from r4cosim.stability.linearize import discretize, linearize_plant, me_system
 from r4cosim.stability.loop import closed_loop, closed_loop_matrix, controller_model, loop_transfers, spectral_radius
 from r4cosim.stability.margins import disk_margin
 
