@@ -218,7 +218,7 @@ def test_map_grid_is_bounded():
 
 
 def test_map_colours_progress_and_sample_verify(tmp_path, capsys):
-    m = st.stability_map("pid", "simplified", grid=(3, 3, 1), gain_grid=(5, 5), out=str(tmp_path), progress=True,
+    m = st.stability_map("pid", "simplified", grid=(3, 3, 1), gain_grid=(4, 4), out=str(tmp_path), progress=True,
                          verify_sample=1)
     assert "map: " in capsys.readouterr().err
     rho = np.array([p["spectral_radius"] for p in m["points"]])

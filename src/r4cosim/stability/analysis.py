@@ -44,7 +44,7 @@ def _plant_mass(path, params):
     return thm.MTOT_DEFAULT, thm.ITOT_DEFAULT
 
 
-def _damping(poles, h=H_S):
+def min_damping(poles, h=H_S):
     """Smallest damping ratio of discrete poles (z = exp(s h)), poles at the origin left out."""
     p = np.asarray(poles, complex)
     p = p[np.abs(p) > 1e-9]
@@ -73,7 +73,7 @@ def analyze_linear(Pd, lc, delay=0, margins=True):
     res = {"stable": stable, "spectral_radius": rho, "poles": _pole_list(kept),
            "poles_set_aside": [{"pole": [a["pole"].real, a["pole"].imag], "no_input_reaches_it": a["unreached"],
                                 "no_output_sees_it": a["unseen"], "states": a["states"]} for a in aside],
-           "n_states": int(T.nstates), "min_damping": _damping(kept)}
+           "n_states": int(T.nstates), "min_damping": min_damping(kept)}
     none = {"disk_margin": None, "disk_gain_margin_db": None, "disk_phase_margin_deg": None,
             "disk_margin_omega_rad_s": None, "gain_margin_db": None, "phase_margin_deg": None,
             "delay_margin_samples": None, "delay_margin_from_pm_samples": None, "axes": None}

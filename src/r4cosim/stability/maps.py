@@ -29,10 +29,11 @@ from r4cosim.controllers import make_controller, GainError
 from r4cosim.controllers.kinematics import check_pose
 from r4cosim.host.errors import ConfigError
 from r4cosim.stability.common import auto_method, jsonable, resolve
-from r4cosim.stability.hidden import hidden_modes
+from r4cosim.stability.hidden import hidden_modes, without
 from r4cosim.stability.linearize import discretize, linearize_plant, me_system
 from r4cosim.stability.loop import closed_loop, closed_loop_matrix, controller_model, loop_transfers, spectral_radius
 from r4cosim.stability.margins import disk_margin
+from r4cosim.stability.analysis import analyze, min_damping
 
 __all__ = ["stability_map", "workspace_grid"]
 
@@ -104,6 +105,7 @@ def stability_map(controller="pid", plant="simplified", params=None, gains=None,
         from r4cosim.stability.plant_me import MEPlant
         me = MEPlant(path, params, payload_kg, pts[0])
     show = _Progress(len(pts), progress)
+    aside = None
     try:
         for X in pts:
             if me is not None:
@@ -112,11 +114,15 @@ def stability_map(controller="pid", plant="simplified", params=None, gains=None,
             else:
                 Pd, info = linearize_plant(path, X, params, "cs", payload_kg, return_info=True, geo=geo)
             lc = controller_model(controller, gains, X, q0=info["q0"], tau0=info["tau0"], geo=geo)
-            T = closed_loop(Pd, lc, delay, disturbance=True)
-            kept, aside = hidden_modes(T.A, T.B, T.C, T.state_labels)
+            iq = [list(Pd.output_labels).index(f"q[{i}]") for i in range(1, 5)]
+            if aside is None:
+                # the set-aside poles are the loop's structure (drive internal torque, switched-off
+                # states, delay line), the same at every pose: found once, on the interconnection
+                T = closed_loop(Pd, lc, delay, disturbance=True)
+                aside = [a["pole"] for a in hidden_modes(T.A, T.B, T.C, T.state_labels)[1]]
+            kept = without(np.linalg.eigvals(closed_loop_matrix(Pd.A, Pd.B, Pd.C[iq], lc, delay)), aside)
             rho = float(np.max(np.abs(kept))) if kept.size else 0.0
-            from r4cosim.stability.analysis import _damping
-            zeta = _damping(kept)
+            zeta = min_damping(kept)
             dm = float("nan")
             if lc.kind != "zero" and rho < 1:
                 _, Lu = loop_transfers(Pd, lc, delay)
@@ -124,7 +130,7 @@ def stability_map(controller="pid", plant="simplified", params=None, gains=None,
             rows.append({"X": [float(v) for v in X], "spectral_radius": rho, "stable": bool(rho < 1),
                          "log10_one_minus_rho": math.log10(1 - rho) if rho < 1 else None,
                          "min_damping": zeta, "disk_margin": dm, "poles_set_aside": len(aside),
-                         "_Pd": Pd, "_info": info, "_aside": [a["pole"] for a in aside]})
+                         "_Pd": Pd, "_info": info, "_aside": aside})
             show(len(rows))
     finally:
         if me is not None:
@@ -187,7 +193,7 @@ def _verify_sample(controller, path, params, gains, payload_kg, delay, method, r
     """Co-simulation checks at ``n`` points: the worst, then points spread over the grid."""
     if n <= 0:
         return []
-    from r4cosim.stability.analysis import analyze
+
     order = [worst] + [rows[i] for i in np.linspace(0, len(rows) - 1, n + 1).astype(int) if rows[i] is not worst]
     out = []
     for r in order[:n]:
