@@ -226,3 +226,24 @@ def test_map_colours_progress_and_sample_verify(tmp_path, capsys):
     assert m["gain_region"]["units"] == {"Kp": "N/m", "Kd": "N.s/m"}
     (v,) = m["verified"]
     assert v["X"] == m["worst"]["X"] and v["verification"]["agrees"] is True
+
+
+def test_cs_route_without_declared_states(tmp_path):
+    """A co-simulation-only FMU that declares no continuous states: the CS route falls back on the
+    plate position and velocity of its outputs, says that internal states are then invisible, and
+    (the simplified plant has no others) gives the ME route's poles."""
+    import re
+    from conftest import rewrite_fmu
+    from r4cosim.fmu.build import ensure_fmu
+    fmu = str(ensure_fmu("R4Simplified"))
+
+    def edit(x):
+        x = re.sub(r"<ModelExchange\b[^>]*/>|<ModelExchange\b.*?</ModelExchange>", "", x, flags=re.S)
+        return re.sub(r"<Derivatives>.*?</Derivatives>", "", x, flags=re.S)
+    bare = rewrite_fmu(fmu, tmp_path / "bare.fmu", edit_xml=edit)
+    r = st.analyze("pid", bare, theorem=False, margins=False)
+    me = st.analyze("pid", fmu, theorem=False, margins=False, cross_check=False)
+    assert r["plant"]["method"] == "cs" and r["cross_check"] is None
+    assert "outputs x, v" in r["plant"]["state_source"]
+    assert any("invisible" in n for n in r["notes"])
+    assert _paired(r["poles"], me["poles"]) < 1e-6
