@@ -203,7 +203,7 @@ def test_fmi3_errors_name_the_problem(built):
         refused(s, s.fmu.setFloat64, [s.vr["x_start[1]"]], [0.1], match="before fmi3ExitInitializationMode")
         refused(s, s.fmu.getBoolean, [1], match="no Boolean variables")
         refused(s, s.fmu.doStep, 0.5, 1e-4, match="does not match the FMU's time")
-        refused(s, s.fmu.doStep, 0.0, 1.5e-4, match="not an integer multiple of h_internal")
+        refused(s, s.fmu.doStep, 0.0, -1e-4, match="must be positive")
         refused(s, s.fmu.enterConfigurationMode, match="not supported")
         refused(s, s.fmu.enterStepMode, match="not supported")
         refused(s, s.fmu.serializeFMUState, None, match="not supported")

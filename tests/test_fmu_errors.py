@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from numpy.testing import assert_allclose
 
 from r4cosim.fmu.testing import TAU, Q  # the contract's variable names
 from r4cosim.fmu.build import build_fmu
@@ -137,13 +138,12 @@ def test_leaving_the_workspace_is_an_error_not_garbage(fmu):
 
 # ---------------------------------------------------------------- step size and time
 
-@pytest.mark.parametrize("h,match", [(1.5e-4, "not an integer multiple of h_internal"),
-                                     (5e-5, "not an integer multiple"), (0.0, "must be positive"),
-                                     (-1e-4, "must be positive"), (math.nan, "must be positive")])
+@pytest.mark.parametrize("h,match", [(0.0, "must be positive"), (-1e-4, "must be positive"),
+                                     (math.nan, "must be positive"), (math.inf, "must be positive")])
 def test_bad_communication_step(fmu, h, match):
     s = open_instance(fmu)
     refused(s, s.fmu.doStep, 0.0, h, match=match)
-    s.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=2e-4)  # a multiple is fine
+    s.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=1.5e-4)  # any positive step is fine
 
 
 def test_communication_point_must_follow(fmu):
@@ -269,10 +269,20 @@ def test_bad_tunable_parameter_during_the_run(fmu):
 
 
 def test_h_internal_sets_the_grid(fmu):
-    s = open_instance(fmu, initialize=False, start={"h_internal": 1e-3})
-    s.fmu.exitInitializationMode()
-    refused(s, s.fmu.doStep, 0.0, 1e-4, match="h_internal = 0.001")
-    s.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=2e-3)
+    """A communication step shorter than h_internal is one partial RK4 step of its own length: the
+    state is that of an FMU whose h_internal is that length (bit for bit), and the time follows."""
+    coarse = open_instance(fmu, initialize=False, start={"h_internal": 1e-3}, name="coarse")
+    coarse.fmu.exitInitializationMode()
+    fine = open_instance(fmu, name="fine")
+    for s in (coarse, fine):
+        s.set(TAU, [3.0, -1.0, 2.0, 0.5])
+        for k in range(3):
+            s.fmu.doStep(currentCommunicationPoint=k * 1e-4, communicationStepSize=1e-4)
+    assert coarse.get(*XV) == fine.get(*XV)
+    refused(coarse, coarse.fmu.doStep, 0.0, 1e-4, match="does not match the FMU's time 0.0003")
+    coarse.fmu.doStep(currentCommunicationPoint=3e-4, communicationStepSize=2e-3)   # 2 full steps, one partial
+    fine.fmu.doStep(currentCommunicationPoint=3e-4, communicationStepSize=2e-3)
+    assert_allclose(coarse.get(*XV), fine.get(*XV), rtol=0, atol=1e-9)
 
 
 def test_guid_mismatch_and_serialization(fmu):

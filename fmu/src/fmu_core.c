@@ -8,9 +8,11 @@
  * - A refused call changes nothing. Bad inputs (NaN torque, negative payload) refuse the step
  *   and leave the instance usable; a state that leaves the model's domain during a step puts
  *   the instance in the error state (set an FMU state or reset to recover it).
- * - Co-simulation time is start_time + n * h_internal (never accumulated); a communication step
- *   must be an integer multiple of h_internal. Fixed-step RK4 inside; per-stage quantities of
- *   the model (aux) are averaged with the RK4 weights over the communication step.
+ * - Co-simulation: a communication step of any size is n full RK4 steps of h_internal and, if
+ *   it is not a multiple of h_internal, one partial RK4 step of the rest. The time is
+ *   start_time + n * h_internal (n counted, never accumulated) plus the sum of the partial steps
+ *   (0 while every step is a multiple). Per-stage quantities of the model (aux) are averaged with
+ *   the RK4 weights, each internal step weighted by its length, over the communication step.
  */
 #include <math.h>
 #include <stdarg.h>
@@ -325,6 +327,7 @@ int fmu_exit_initialization(ModelInstance *c, const char *fn)
     c->s.dirty = 0;
     c->s.time = c->s.start_time;
     c->s.n_steps = 0;
+    c->s.t_partial = 0.0;
     c->s.state = c->type == fmi2CoSimulation ? ST_STEP_COMPLETE : ST_EVENT;
     fmu_log_info(c, "%s: initialized at t = %g s", fn, c->s.time);
     return FMU_OK;
@@ -555,13 +558,41 @@ double fmu_time(const ModelInstance *c)
     return c->s.time;
 }
 
+/* one RK4 step of dt from x (in place); the stage aux, RK4-weighted, times weight, added to
+ * aux_acc. Nonzero after logging if the model cannot be evaluated or the state is not finite. */
+static int rk4_step(const ModelInstance *c, const char *fn, double x[NX], double dt, double weight,
+                    double aux_acc[NAUX], unsigned *flags)
+{
+    double xs[NX], k1[NX], k2[NX], k3[NX], k4[NX];
+    double a1[NAUX], a2[NAUX], a3[NAUX], a4[NAUX];
+    int j;
+    if (model_rhs(c, x, k1, a1, flags)) return -1;
+    for (j = 0; j < NX; j++) xs[j] = x[j] + 0.5 * dt * k1[j];
+    if (model_rhs(c, xs, k2, a2, flags)) return -1;
+    for (j = 0; j < NX; j++) xs[j] = x[j] + 0.5 * dt * k2[j];
+    if (model_rhs(c, xs, k3, a3, flags)) return -1;
+    for (j = 0; j < NX; j++) xs[j] = x[j] + dt * k3[j];
+    if (model_rhs(c, xs, k4, a4, flags)) return -1;
+    for (j = 0; j < NX; j++) {
+        x[j] += dt / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]);
+        if (!isfinite(x[j])) {
+            fmu_log_error(c, "%s: the state became non-finite (state %d = %g)", fn, j + 1, x[j]);
+            return -1;
+        }
+    }
+    /* a full step adds the stage mean itself (weight 1: the same bits as without a weight) */
+    for (j = 0; j < NAUX; j++)
+        aux_acc[j] += weight == 1.0 ? (a1[j] + 2.0 * a2[j] + 2.0 * a3[j] + a4[j]) / 6.0
+                                    : weight * ((a1[j] + 2.0 * a2[j] + 2.0 * a3[j] + a4[j]) / 6.0);
+    return 0;
+}
+
 int fmu_do_step(ModelInstance *c, const char *fn, double current_point, double step_size)
 {
-    double x[NX], xs[NX], k1[NX], k2[NX], k3[NX], k4[NX];
-    double a1[NAUX], a2[NAUX], a3[NAUX], a4[NAUX], aux_sum[NAUX];
-    double hi, h, t_end;
+    double x[NX], aux_sum[NAUX];
+    double hi, h, t_end, partial = 0.0;
     unsigned flags = 0;
-    long long n_sub, n;
+    long long n_full, n;
     int j;
     if (fmu_require_type(c, fn, fmi2CoSimulation))
         return FMU_ERROR;
@@ -581,20 +612,27 @@ int fmu_do_step(ModelInstance *c, const char *fn, double current_point, double s
                          "use steps of at most %g s", fn, h, (double)FMU_MAX_SUBSTEPS, hi, FMU_MAX_SUBSTEPS * hi);
         return FMU_ERROR;
     }
-    n_sub = llround(h / hi);
-    if (n_sub < 1 || fabs((double)n_sub * hi - h) > 1e-9 * h) {
-        fmu_log_error(c, "%s: communicationStepSize = %.17g s is not an integer multiple of h_internal = %.17g s: "
-                         "use a multiple of h_internal (e.g. %.17g s) or set h_internal before initialization",
-                      fn, h, hi, n_sub < 1 ? hi : (double)n_sub * hi);
-        return FMU_ERROR;
+    /* n_full internal steps of h_internal, then one partial step of the rest; a step that is a
+     * multiple of h_internal up to rounding (0.0369 - 0.0368 is not exactly 1e-4) has no rest */
+    n_full = llround(h / hi);
+    if (n_full < 1 || fabs((double)n_full * hi - h) > 1e-9 * h) {
+        n_full = (long long)floor(h / hi);
+        partial = h - (double)n_full * hi;
+        if (!(partial > 0.0)) { /* floor and the product disagree by one rounding: no rest after all */
+            partial = 0.0;
+            if (n_full < 1)
+                n_full = 1;
+        }
     }
-    if (!(fabs(current_point - c->s.time) <= 0.5 * hi)) {
+    /* the importer's own time may differ by its rounding (t += h over many steps), not by a step:
+     * a partial step can be much shorter than h_internal, so the tolerance is far below it */
+    if (!(fabs(current_point - c->s.time) <= 1e-6 * hi + 1e-9 * fabs(c->s.time))) {
         fmu_log_error(c, "%s: currentCommunicationPoint = %.17g s does not match the FMU's time %.17g s: "
                          "steps must follow each other (no gaps, no repeats; use %s to go back)",
                       fn, current_point, c->s.time, api(c, N_SET_STATE));
         return FMU_ERROR;
     }
-    t_end = c->s.start_time + (double)(c->s.n_steps + (uint64_t)n_sub) * hi;
+    t_end = c->s.start_time + (double)(c->s.n_steps + (uint64_t)n_full) * hi + (c->s.t_partial + partial);
     if (c->s.stop_time_defined && t_end > c->s.stop_time + 0.5 * hi) {
         fmu_log_error(c, "%s: the step would end at t = %.17g s, after stopTime = %.17g s of %s", fn, t_end,
                       c->s.stop_time, c->fmi_version == 3 ? "fmi3EnterInitializationMode" : "fmi2SetupExperiment");
@@ -609,31 +647,23 @@ int fmu_do_step(ModelInstance *c, const char *fn, double current_point, double s
     model_get_states(c, x);
     for (j = 0; j < NAUX; j++)
         aux_sum[j] = 0.0;
-    for (n = 0; n < n_sub; n++) {
-        if (model_rhs(c, x, k1, a1, &flags)) goto fail;
-        for (j = 0; j < NX; j++) xs[j] = x[j] + 0.5 * hi * k1[j];
-        if (model_rhs(c, xs, k2, a2, &flags)) goto fail;
-        for (j = 0; j < NX; j++) xs[j] = x[j] + 0.5 * hi * k2[j];
-        if (model_rhs(c, xs, k3, a3, &flags)) goto fail;
-        for (j = 0; j < NX; j++) xs[j] = x[j] + hi * k3[j];
-        if (model_rhs(c, xs, k4, a4, &flags)) goto fail;
-        for (j = 0; j < NX; j++) {
-            x[j] += hi / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]);
-            if (!isfinite(x[j])) {
-                fmu_log_error(c, "%s: the state became non-finite (state %d = %g)", fn, j + 1, x[j]);
-                goto fail;
-            }
-        }
+    for (n = 0; n < n_full; n++)
+        if (rk4_step(c, fn, x, hi, 1.0, aux_sum, &flags))
+            goto fail;
+    if (partial > 0.0 && rk4_step(c, fn, x, partial, partial / hi, aux_sum, &flags))
+        goto fail;
+    /* the step's mean of aux, each internal step weighted by its length */
+    {
+        const double steps = partial > 0.0 ? (double)n_full + partial / hi : (double)n_full;
         for (j = 0; j < NAUX; j++)
-            aux_sum[j] += (a1[j] + 2.0 * a2[j] + 2.0 * a3[j] + a4[j]) / 6.0;
+            aux_sum[j] /= steps;
     }
-    for (j = 0; j < NAUX; j++)
-        aux_sum[j] /= (double)n_sub;
     if (model_step_outputs(c, x, aux_sum, flags))
         goto fail;
     model_set_states(c, x);
-    c->s.n_steps += (uint64_t)n_sub;
-    c->s.time = c->s.start_time + (double)c->s.n_steps * hi;
+    c->s.n_steps += (uint64_t)n_full;
+    c->s.t_partial += partial;
+    c->s.time = c->s.start_time + (double)c->s.n_steps * hi + c->s.t_partial;
     return FMU_OK;
 
 fail:

@@ -56,8 +56,9 @@ typedef struct {
     double start_time;
     double stop_time;
     int stop_time_defined;
-    double time;          /* start_time + n_steps * h_internal in co-simulation; set by fmi2SetTime in ME */
-    uint64_t n_steps;     /* internal steps since start_time (co-simulation) */
+    double time;          /* start_time + n_steps * h_internal + t_partial in co-simulation; set by fmi2SetTime in ME */
+    uint64_t n_steps;     /* full internal steps of h_internal since start_time (co-simulation) */
+    double t_partial;     /* sum of the partial internal steps that ended communication steps (co-simulation), s */
     int dirty;            /* outputs must be recomputed from states and inputs before they are read */
     int params_dirty;     /* a parameter changed: validate before the next use */
     ModelData d;

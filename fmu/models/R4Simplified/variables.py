@@ -88,7 +88,8 @@ _par = [
 for name, vr, val, unit, desc in _par:
     _v(real(name, vr, "parameter", "tunable", initial="exact", start=val, unit=unit, description=desc))
 _v(real("h_internal", 140, "parameter", "fixed", initial="exact", start=1e-4, unit="s",
-        description="internal RK4 step; a communication step must be an integer multiple of it"))
+        description="internal RK4 step; a communication step is full steps of it plus, when it is not a "
+                    "multiple, one partial step of the rest"))
 _v(real("Mtot", 150, "calculatedParameter", "tunable", initial="calculated", unit="kg",
         description="M_plate + 2 M_forearm (without payload; the dynamics add m_payload)"))
 _v(real("Itot", 151, "calculatedParameter", "tunable", initial="calculated", unit="kg.m2",
