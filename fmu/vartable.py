@@ -127,7 +127,7 @@ def model_description_xml(model_name: str, description: str, variables: list[Var
     index = {v.name: i + 1 for i, v in enumerate(variables)}  # ScalarVariable index, 1-based
     derivatives = [v for v in variables if v.derivative_of is not None]
     sources = "\n".join(f'      <File name="{f}"/>' for f in source_files)
-    common = ('canGetAndSetFMUstate="true" canSerializeFMUstate="false" '
+    common = ('canGetAndSetFMUstate="true" canSerializeFMUstate="true" '
               'providesDirectionalDerivative="true"')
     out = [
         '<?xml version="1.0" encoding="UTF-8"?>',
@@ -202,7 +202,7 @@ def model_description_xml3(model_name: str, description: str, variables: list[Va
     _check(variables)
     guid = model_guid(model_name, variables)
     byname = {v.name: v for v in variables}
-    common = ('canGetAndSetFMUState="true" canSerializeFMUState="false" providesDirectionalDerivatives="true" '
+    common = ('canGetAndSetFMUState="true" canSerializeFMUState="true" providesDirectionalDerivatives="true" '
               'providesAdjointDerivatives="false"')
     out = [
         '<?xml version="1.0" encoding="UTF-8"?>',

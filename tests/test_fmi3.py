@@ -206,7 +206,7 @@ def test_fmi3_errors_name_the_problem(built):
         refused(s, s.fmu.doStep, 0.0, -1e-4, match="must be positive")
         refused(s, s.fmu.enterConfigurationMode, match="not supported")
         refused(s, s.fmu.enterStepMode, match="not supported")
-        refused(s, s.fmu.serializeFMUState, None, match="not supported")
+        refused(s, s.fmu.serializeFMUState, None, match="FMUstate is NULL or not a state made by fmi3GetFMUState")
         refused(s, s.fmu.enterInitializationMode, match="'step mode'")
         s.fmu.reset()                                                 # back to instantiated
         refused(s, s.fmu.getFloat64, [s.vr["q[1]"]], match="fmi3GetFloat64 must not be called")

@@ -294,8 +294,14 @@ def test_guid_mismatch_and_serialization(fmu):
         bad.instantiate()
     size = ctypes.c_size_t()
     st = s.fmu.getFMUstate()
-    assert raw(s, "fmi2SerializedFMUstateSize")(s.fmu.component, st, ctypes.byref(size)) == ERROR
-    assert "not supported" in s.messages()
+    assert raw(s, "fmi2SerializedFMUstateSize")(s.fmu.component, st, None) == ERROR
+    assert "argument 'size' is NULL" in s.messages()
+    assert raw(s, "fmi2SerializedFMUstateSize")(s.fmu.component, None, ctypes.byref(size)) == ERROR
+    assert "FMUstate is NULL or not a state made by fmi2GetFMUstate" in s.messages()
+    assert raw(s, "fmi2SerializedFMUstateSize")(s.fmu.component, st, ctypes.byref(size)) == 0
+    buf = ctypes.create_string_buffer(size.value - 1)
+    assert raw(s, "fmi2SerializeFMUstate")(s.fmu.component, st, buf, size.value - 1) == ERROR
+    assert "is smaller than the serialized state" in s.messages()
     s.fmu.freeFMUstate(st)
     refused(s, s.fmu.setDebugLogging, True, ["logNonsense"], match="unknown log category")
     s.fmu.setDebugLogging(True, ["logEvents"])

@@ -58,3 +58,140 @@ def test_any_communication_step(built, model):
     r2 = simulate_fmu(path, output_interval=1.23e-3, **kw)
     r3 = simulate_fmu(built[(model, "3.0")], output_interval=1.23e-3, **kw)
     assert [r3[v][-1] for v in X3] == [r2[v][-1] for v in X3]
+
+
+# ---------------------------------------------------------------- serialized FMU states
+
+class Slave:
+    """A co-simulation (or model-exchange) instance of an FMI 2 or FMI 3 FMU through fmpy's classes,
+    with its log, initialized at t = 0; the same methods for both versions."""
+
+    def __init__(self, path, kind="cs", name="s"):
+        from fmpy import extract
+        from fmpy.fmi2 import FMU2Model, FMU2Slave
+        from fmpy.fmi3 import FMU3Model, FMU3Slave
+        self.md = read_model_description(path)
+        self.v3 = self.md.fmiVersion.startswith("3")
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.log = []
+        iface = self.md.coSimulation if kind == "cs" else self.md.modelExchange
+        cls = {(False, "cs"): FMU2Slave, (False, "me"): FMU2Model, (True, "cs"): FMU3Slave,
+               (True, "me"): FMU3Model}[(self.v3, kind)]
+        self.fmu = cls(guid=self.md.guid, unzipDirectory=_extracted(path), modelIdentifier=iface.modelIdentifier,
+                       instanceName=name)
+        if self.v3:
+            self.fmu.instantiate(logMessage=lambda env, st, cat, msg: self.log.append((st, msg.decode())))
+            self.fmu.enterInitializationMode(startTime=0.0)
+        else:
+            from fmpy.fmi2 import fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2CallbackAllocateMemoryTYPE, \
+                fmi2CallbackFreeMemoryTYPE
+            from fmpy import calloc, free
+            cb = fmi2CallbackFunctions()
+            cb.logger = fmi2CallbackLoggerTYPE(lambda env, n, st, cat, msg: self.log.append((st, msg.decode())))
+            cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+            cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+            self._cb = cb
+            self.fmu.instantiate(callbacks=cb)
+            self.fmu.setupExperiment(startTime=0.0)
+            self.fmu.enterInitializationMode()
+        self.fmu.exitInitializationMode()
+        self.reals = [v.valueReference for v in self.md.modelVariables
+                      if v.type in ("Real", "Float64") and v.causality != "independent"]
+        self.ints = [v.valueReference for v in self.md.modelVariables if v.type in ("Integer", "Int32")]
+
+    def set(self, names, values):
+        refs = [self.vr[n] for n in names]
+        (self.fmu.setFloat64 if self.v3 else self.fmu.setReal)(refs, [float(v) for v in values])
+
+    def everything(self):
+        """Every Real and Integer variable's value (outputs, states, parameters...)."""
+        get_r = self.fmu.getFloat64 if self.v3 else self.fmu.getReal
+        get_i = self.fmu.getInt32 if self.v3 else self.fmu.getInteger
+        return list(get_r(self.reals)) + list(get_i(self.ints))
+
+    def errors_of(self, fn, *args):
+        """fn(*args) fails; the error messages it logged."""
+        n = len(self.log)
+        with pytest.raises(Exception):
+            fn(*args)
+        msgs = "\n".join(m for st, m in self.log[n:] if st == 3)
+        assert msgs, "no error message logged"
+        return msgs
+
+
+_EXTRACTED = {}
+
+
+def _extracted(path):
+    from fmpy import extract
+    if path not in _EXTRACTED:
+        _EXTRACTED[path] = extract(path)
+    return _EXTRACTED[path]
+
+
+TAU = [f"tau[{i}]" for i in range(1, 5)]
+
+
+def _steps(s, t0, sizes, tau=(1.0, -0.5, 0.7, -0.2)):
+    """doStep with each size in turn from t0 (mixed sizes exercise the partial steps); end time."""
+    s.set(TAU, tau)
+    t = t0
+    for h in sizes:
+        s.fmu.doStep(t, h)
+        t += h
+    return t
+
+
+@pytest.mark.parametrize("model,fmi", ALL, ids=[f"{m}-fmi{v[0]}" for m, v in ALL])
+def test_serialized_state_round_trip_is_bit_identical(built, model, fmi):
+    """Step, serialize, step on; deserialize into a new instance, step the same: every variable
+    equal bit for bit (also after partial steps, whose time the state carries)."""
+    path = built[(model, fmi)]
+    a = Slave(path, name="a")
+    t = _steps(a, 0.0, [1e-4] * 200 + [1.5e-4] * 3)
+    blob = a.fmu.serializeFMUState(a.fmu.getFMUState())
+    assert blob[:4] == b"R4FS"
+    _steps(a, t, [1e-4] * 100 + [2.5e-5], tau=(-2.0, 1.0, 3.0, 0.5))
+    b = Slave(path, name="b")
+    b.fmu.setFMUState(b.fmu.deserializeFMUState(blob))
+    _steps(b, t, [1e-4] * 100 + [2.5e-5], tau=(-2.0, 1.0, 3.0, 0.5))
+    assert b.everything() == a.everything()
+    # an FMI 2 state restores into the FMI 3 twin and back: the same model, the same format
+    other = built[(model, "3.0" if fmi == "2.0" else "2.0")]
+    c = Slave(other, name="c")
+    c.fmu.setFMUState(c.fmu.deserializeFMUState(blob))
+    _steps(c, t, [1e-4] * 100 + [2.5e-5], tau=(-2.0, 1.0, 3.0, 0.5))
+    assert c.everything() == a.everything()
+
+
+@pytest.mark.parametrize("fmi", FMI)
+def test_serialized_state_checked_on_the_way_in(built, fmi):
+    """Truncated, padded, another version, another model, corrupted, another interface: refused,
+    each with a message that says which."""
+    simp, hf = built[("R4Simplified", fmi)], built[("R4HighFidelity", fmi)]
+    a = Slave(simp)
+    _steps(a, 0.0, [1e-4] * 10)
+    blob = a.fmu.serializeFMUState(a.fmu.getFMUState())
+    b = Slave(simp, name="b")
+    des = b.fmu.deserializeFMUState
+
+    def patched(offset, value):
+        return blob[:offset] + value + blob[offset + len(value):]
+
+    assert "512 bytes" in b.errors_of(des, blob[:-1]) and "truncated" in b.errors_of(des, blob[:-1])
+    assert "has 513 bytes" in b.errors_of(des, blob + b"\0")
+    assert "format version 2; this FMU reads version 1" in b.errors_of(des, patched(4, b"\2"))
+    assert "no 'R4FS' header" in b.errors_of(des, b"PK\3\4" + blob[4:])
+    assert "corrupted" in b.errors_of(des, patched(200, bytes([blob[200] ^ 1])))
+    h = Slave(hf, name="h")
+    hf_blob = h.fmu.serializeFMUState(h.fmu.getFMUState())
+    msg = b.errors_of(des, hf_blob)
+    assert "880 bytes" in msg and "a state of R4Simplified is 512 bytes" in msg
+    guid = a.md.guid.encode()
+    other = patched(12, b"{" + b"0" * (len(guid) - 2) + b"}")
+    assert "not by this R4Simplified" in b.errors_of(des, other)
+    me = Slave(simp, kind="me", name="m")
+    me_blob = me.fmu.serializeFMUState(me.fmu.getFMUState())
+    assert "saved by a model-exchange instance; this one is co-simulation" in b.errors_of(des, me_blob)
+    # and the instance is still usable, at its own time
+    _steps(b, 0.0, [1e-4])

@@ -175,29 +175,21 @@ fmi2Status fmi2FreeFMUstate(fmi2Component comp, fmi2FMUstate *FMUstate)
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component comp, fmi2FMUstate FMUstate, size_t *size)
 {
     ENTER("fmi2SerializedFMUstateSize", ANY_STATE);
-    (void)FMUstate;
-    (void)size;
-    return (fmi2Status)fmu_not_supported(c, "fmi2SerializedFMUstateSize",
-                                         " (canSerializeFMUstate=false); use fmi2GetFMUstate");
+    return (fmi2Status)fmu_serialized_size(c, "fmi2SerializedFMUstateSize", FMUstate, size);
 }
 
 fmi2Status fmi2SerializeFMUstate(fmi2Component comp, fmi2FMUstate FMUstate, fmi2Byte serializedState[], size_t size)
 {
     ENTER("fmi2SerializeFMUstate", ANY_STATE);
-    (void)FMUstate;
-    (void)serializedState;
-    (void)size;
-    return (fmi2Status)fmu_not_supported(c, "fmi2SerializeFMUstate", " (canSerializeFMUstate=false); use fmi2GetFMUstate");
+    return (fmi2Status)fmu_serialize(c, "fmi2SerializeFMUstate", FMUstate, (unsigned char *)serializedState, size);
 }
 
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component comp, const fmi2Byte serializedState[], size_t size,
                                    fmi2FMUstate *FMUstate)
 {
     ENTER("fmi2DeSerializeFMUstate", ANY_STATE);
-    (void)serializedState;
-    (void)size;
-    (void)FMUstate;
-    return (fmi2Status)fmu_not_supported(c, "fmi2DeSerializeFMUstate", " (canSerializeFMUstate=false)");
+    return (fmi2Status)fmu_deserialize(c, "fmi2DeSerializeFMUstate", (const unsigned char *)serializedState, size,
+                                       FMUstate);
 }
 
 /* ------------------------------------------------------------------ directional derivatives */

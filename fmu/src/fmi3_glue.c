@@ -7,7 +7,7 @@
  * FMI 3 specifics: no SetupExperiment (start and stop time come with EnterInitializationMode);
  * fmi3DoStep reports eventHandlingNeeded, terminateSimulation and earlyReturn as false and
  * lastSuccessfulTime as the FMU's time; no event mode in co-simulation (hasEventMode=false), no
- * clocks, no scheduled execution, no configuration mode, no serialization: those functions exist
+ * clocks, no scheduled execution, no configuration mode: those functions exist
  * (importers look them up) and return fmi3Error saying "not supported".
  */
 #include <stdlib.h>
@@ -339,28 +339,20 @@ fmi3Status fmi3FreeFMUState(fmi3Instance comp, fmi3FMUState *FMUState)
 fmi3Status fmi3SerializedFMUStateSize(fmi3Instance comp, fmi3FMUState FMUState, size_t *size)
 {
     ENTER("fmi3SerializedFMUStateSize", ANY_STATE);
-    (void)FMUState;
-    (void)size;
-    RET(fmu_not_supported(c, "fmi3SerializedFMUStateSize", " (canSerializeFMUState=false); use fmi3GetFMUState"));
+    RET(fmu_serialized_size(c, "fmi3SerializedFMUStateSize", FMUState, size));
 }
 
 fmi3Status fmi3SerializeFMUState(fmi3Instance comp, fmi3FMUState FMUState, fmi3Byte serializedState[], size_t size)
 {
     ENTER("fmi3SerializeFMUState", ANY_STATE);
-    (void)FMUState;
-    (void)serializedState;
-    (void)size;
-    RET(fmu_not_supported(c, "fmi3SerializeFMUState", " (canSerializeFMUState=false); use fmi3GetFMUState"));
+    RET(fmu_serialize(c, "fmi3SerializeFMUState", FMUState, (unsigned char *)serializedState, size));
 }
 
 fmi3Status fmi3DeserializeFMUState(fmi3Instance comp, const fmi3Byte serializedState[], size_t size,
                                    fmi3FMUState *FMUState)
 {
     ENTER("fmi3DeserializeFMUState", ANY_STATE);
-    (void)serializedState;
-    (void)size;
-    (void)FMUState;
-    RET(fmu_not_supported(c, "fmi3DeserializeFMUState", " (canSerializeFMUState=false)"));
+    RET(fmu_deserialize(c, "fmi3DeserializeFMUState", (const unsigned char *)serializedState, size, FMUState));
 }
 
 /* ------------------------------------------------------------------ partial derivatives */

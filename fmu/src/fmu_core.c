@@ -30,6 +30,7 @@
 
 typedef struct {
     unsigned magic;
+    fmi2Type type; /* the interface of the instance that made it: restored only into the same one */
     SimData s;
 } FMUStateCopy;
 
@@ -435,6 +436,22 @@ int fmu_not_supported(ModelInstance *c, const char *fn, const char *why)
 
 /* ------------------------------------------------------------------ FMU states */
 
+static const char *interface_name(fmi2Type t)
+{
+    return t == fmi2CoSimulation ? "co-simulation" : "model-exchange";
+}
+
+/* the copy behind an FMUstate argument, or NULL after logging */
+static const FMUStateCopy *state_arg(ModelInstance *c, const char *fn, const void *state)
+{
+    const FMUStateCopy *st = (const FMUStateCopy *)state;
+    if (!st || st->magic != FMUSTATE_MAGIC) {
+        fmu_log_error(c, "%s: FMUstate is NULL or not a state made by %s of this FMU", fn, api(c, N_GET_STATE));
+        return NULL;
+    }
+    return st;
+}
+
 int fmu_get_fmu_state(ModelInstance *c, const char *fn, void **state)
 {
     FMUStateCopy *st;
@@ -455,6 +472,7 @@ int fmu_get_fmu_state(ModelInstance *c, const char *fn, void **state)
         }
         st->magic = FMUSTATE_MAGIC;
     }
+    st->type = c->type;
     st->s = c->s;
     *state = st;
     return FMU_OK;
@@ -462,9 +480,12 @@ int fmu_get_fmu_state(ModelInstance *c, const char *fn, void **state)
 
 int fmu_set_fmu_state(ModelInstance *c, const char *fn, const void *state)
 {
-    const FMUStateCopy *st = (const FMUStateCopy *)state;
-    if (!st || st->magic != FMUSTATE_MAGIC) {
-        fmu_log_error(c, "%s: FMUstate is NULL or not a state made by %s of this FMU", fn, api(c, N_GET_STATE));
+    const FMUStateCopy *st = state_arg(c, fn, state);
+    if (!st)
+        return FMU_ERROR;
+    if (st->type != c->type) {
+        fmu_log_error(c, "%s: FMUstate was made by a %s instance; this one is %s", fn, interface_name(st->type),
+                      interface_name(c->type));
         return FMU_ERROR;
     }
     c->s = st->s;
@@ -484,6 +505,275 @@ int fmu_free_fmu_state(ModelInstance *c, const char *fn, void **state)
     st->magic = 0;
     if (c->free_memory) c->free_memory(st); else free(st);
     *state = NULL;
+    return FMU_OK;
+}
+
+/* ------------------------------------------------------------------ serialized FMU states
+ *
+ * Format 1 (fmu/README.md): every integer little-endian, every double an IEEE 754 binary64 stored
+ * little-endian, so a state saved on one machine restores on another.
+ *
+ *   offset  size  field
+ *        0     4  magic "R4FS"
+ *        4     4  format version (1)
+ *        8     4  total size in bytes, checksum included
+ *       12    40  model GUID (the instantiation token), ASCII, NUL-padded
+ *       52     4  interface: 0 model exchange, 1 co-simulation
+ *       56     4  nR: number of Real (Float64) variables
+ *       60     4  nI: number of Integer (Int32) variables
+ *       64     4  mode (state machine state, one bit of ModelState)
+ *       68     4  flags: 1 stop time defined, 2 outputs stale, 4 parameters not yet validated
+ *       72     8  start time, s
+ *       80     8  stop time, s
+ *       88     8  time, s
+ *       96     8  n: full internal steps since the start time (unsigned)
+ *      104     8  sum of the partial internal steps, s
+ *      112  8 nR  the Real variables' values in increasing value-reference order
+ *        .  4 nI  the Integer variables' values (two's complement) in increasing value-reference order
+ *        .     4  FNV-1a 32-bit hash of every byte before it
+ *
+ * Caches (the kinematics at the last output state) are not saved: they are recomputed, with the
+ * same bits, from the saved state. */
+
+enum { SER_VERSION = 1, SER_GUID_LEN = 40, SER_HEADER = 112 };
+
+static void put_u32(unsigned char *p, uint32_t v)
+{
+    int k;
+    for (k = 0; k < 4; k++)
+        p[k] = (unsigned char)(v >> (8 * k));
+}
+
+static void put_u64(unsigned char *p, uint64_t v)
+{
+    int k;
+    for (k = 0; k < 8; k++)
+        p[k] = (unsigned char)(v >> (8 * k));
+}
+
+static void put_f64(unsigned char *p, double d)
+{
+    uint64_t u;
+    memcpy(&u, &d, sizeof u);
+    put_u64(p, u);
+}
+
+static uint32_t get_u32(const unsigned char *p)
+{
+    return (uint32_t)p[0] | (uint32_t)p[1] << 8 | (uint32_t)p[2] << 16 | (uint32_t)p[3] << 24;
+}
+
+static uint64_t get_u64(const unsigned char *p)
+{
+    return (uint64_t)get_u32(p) | (uint64_t)get_u32(p + 4) << 32;
+}
+
+static double get_f64(const unsigned char *p)
+{
+    const uint64_t u = get_u64(p);
+    double d;
+    memcpy(&d, &u, sizeof d);
+    return d;
+}
+
+static uint32_t fnv1a(const unsigned char *p, size_t n)
+{
+    uint32_t h = 2166136261u;
+    size_t k;
+    for (k = 0; k < n; k++) {
+        h ^= p[k];
+        h *= 16777619u;
+    }
+    return h;
+}
+
+static void count_vars(uint32_t *n_real, uint32_t *n_int)
+{
+    unsigned vr;
+    *n_real = *n_int = 0;
+    for (vr = 0; vr < N_VR; vr++) {
+        if (VAR_INFO[vr].type == VT_REAL)
+            ++*n_real;
+        else if (VAR_INFO[vr].type == VT_INTEGER)
+            ++*n_int;
+    }
+}
+
+static size_t serialized_size(void)
+{
+    uint32_t nr, ni;
+    count_vars(&nr, &ni);
+    return SER_HEADER + 8 * (size_t)nr + 4 * (size_t)ni + 4;
+}
+
+int fmu_serialized_size(ModelInstance *c, const char *fn, const void *state, size_t *size)
+{
+    if (!state_arg(c, fn, state))
+        return FMU_ERROR;
+    if (!size) {
+        fmu_log_error(c, "%s: argument 'size' is NULL", fn);
+        return FMU_ERROR;
+    }
+    *size = serialized_size();
+    return FMU_OK;
+}
+
+int fmu_serialize(ModelInstance *c, const char *fn, const void *state, unsigned char *out, size_t size)
+{
+    const FMUStateCopy *st = state_arg(c, fn, state);
+    const size_t n = serialized_size();
+    uint32_t nr, ni;
+    unsigned char *p;
+    unsigned vr;
+    if (!st)
+        return FMU_ERROR;
+    if (!out || size < n) {
+        fmu_log_error(c, "%s: the buffer (%lu bytes%s) is smaller than the serialized state, %lu bytes: ask its size "
+                         "with %s", fn, (unsigned long)size, out ? "" : ", NULL", (unsigned long)n,
+                      c->fmi_version == 3 ? "fmi3SerializedFMUStateSize" : "fmi2SerializedFMUstateSize");
+        return FMU_ERROR;
+    }
+    count_vars(&nr, &ni);
+    memset(out, 0, SER_HEADER);
+    memcpy(out, "R4FS", 4);
+    put_u32(out + 4, SER_VERSION);
+    put_u32(out + 8, (uint32_t)n);
+    memcpy(out + 12, MODEL_GUID, strlen(MODEL_GUID) < SER_GUID_LEN ? strlen(MODEL_GUID) : SER_GUID_LEN);
+    put_u32(out + 52, st->type == fmi2CoSimulation ? 1u : 0u);
+    put_u32(out + 56, nr);
+    put_u32(out + 60, ni);
+    put_u32(out + 64, (uint32_t)st->s.state);
+    put_u32(out + 68, (st->s.stop_time_defined ? 1u : 0u) | (st->s.dirty ? 2u : 0u) | (st->s.params_dirty ? 4u : 0u));
+    put_f64(out + 72, st->s.start_time);
+    put_f64(out + 80, st->s.stop_time);
+    put_f64(out + 88, st->s.time);
+    put_u64(out + 96, st->s.n_steps);
+    put_f64(out + 104, st->s.t_partial);
+    p = out + SER_HEADER;
+    for (vr = 0; vr < N_VR; vr++)
+        if (VAR_INFO[vr].type == VT_REAL) {
+            put_f64(p, st->s.d.r[vr]);
+            p += 8;
+        }
+    for (vr = 0; vr < N_VR; vr++)
+        if (VAR_INFO[vr].type == VT_INTEGER) {
+            put_u32(p, (uint32_t)st->s.d.i[vr]);
+            p += 4;
+        }
+    put_u32(p, fnv1a(out, (size_t)(p - out)));
+    return FMU_OK;
+}
+
+/* the modes an instance of type t can be saved in */
+static int valid_mode(fmi2Type t, uint32_t mode)
+{
+    const uint32_t common = ST_INSTANTIATED | ST_INITIALIZATION | ST_TERMINATED;
+    const uint32_t allowed = common | (t == fmi2CoSimulation ? ST_STEP_COMPLETE : (ST_EVENT | ST_CONTINUOUS));
+    return mode != 0 && (mode & (mode - 1)) == 0 && (mode & allowed) == mode;
+}
+
+int fmu_deserialize(ModelInstance *c, const char *fn, const unsigned char *in, size_t size, void **state)
+{
+    const size_t n = serialized_size();
+    char guid[SER_GUID_LEN + 1];
+    uint32_t nr, ni, version, mode, flags;
+    fmi2Type type;
+    FMUStateCopy *st;
+    SimData s;
+    const unsigned char *p;
+    unsigned vr;
+    if (!state) {
+        fmu_log_error(c, "%s: argument 'FMUstate' is NULL", fn);
+        return FMU_ERROR;
+    }
+    if (!in || size < 12 || memcmp(in, "R4FS", 4) != 0) {
+        fmu_log_error(c, "%s: not a serialized state of an r4cosim plant FMU (%lu bytes, no 'R4FS' header)", fn,
+                      (unsigned long)(in ? size : 0));
+        return FMU_ERROR;
+    }
+    version = get_u32(in + 4);
+    if (version != SER_VERSION) {
+        fmu_log_error(c, "%s: the serialized state has format version %lu; this FMU reads version %d only: "
+                         "save it again with this FMU", fn, (unsigned long)version, SER_VERSION);
+        return FMU_ERROR;
+    }
+    if (size != n || get_u32(in + 8) != n) {
+        fmu_log_error(c, "%s: the serialized state has %lu bytes (its header says %lu); a state of %s is %lu bytes: "
+                         "truncated, padded or made by another model", fn, (unsigned long)size,
+                      (unsigned long)get_u32(in + 8), MODEL_NAME, (unsigned long)n);
+        return FMU_ERROR;
+    }
+    memcpy(guid, in + 12, SER_GUID_LEN);
+    guid[SER_GUID_LEN] = '\0';
+    if (strcmp(guid, MODEL_GUID) != 0) {
+        fmu_log_error(c, "%s: the serialized state was made by model GUID '%.40s', not by this %s (%s): "
+                         "restore it into the FMU that saved it", fn, guid, MODEL_NAME, MODEL_GUID);
+        return FMU_ERROR;
+    }
+    if (get_u32(in + n - 4) != fnv1a(in, n - 4)) {
+        fmu_log_error(c, "%s: the serialized state is corrupted (its checksum does not match its contents)", fn);
+        return FMU_ERROR;
+    }
+    count_vars(&nr, &ni);
+    type = get_u32(in + 52) == 1 ? fmi2CoSimulation : fmi2ModelExchange;
+    mode = get_u32(in + 64);
+    flags = get_u32(in + 68);
+    if (get_u32(in + 52) > 1 || get_u32(in + 56) != nr || get_u32(in + 60) != ni || !valid_mode(type, mode) ||
+        flags > 7) {
+        fmu_log_error(c, "%s: the serialized state's header is inconsistent (interface %lu, %lu Real and %lu Integer "
+                         "variables, mode %lu, flags %lu)", fn, (unsigned long)get_u32(in + 52),
+                      (unsigned long)get_u32(in + 56), (unsigned long)get_u32(in + 60), (unsigned long)mode,
+                      (unsigned long)flags);
+        return FMU_ERROR;
+    }
+    if (type != c->type) {
+        fmu_log_error(c, "%s: the serialized state was saved by a %s instance; this one is %s", fn,
+                      interface_name(type), interface_name(c->type));
+        return FMU_ERROR;
+    }
+    memset(&s, 0, sizeof s);
+    s.state = (ModelState)mode;
+    s.stop_time_defined = (flags & 1u) != 0;
+    s.dirty = (flags & 2u) != 0;
+    s.params_dirty = 1; /* re-validated (and the calculated parameters recomputed) before use */
+    s.start_time = get_f64(in + 72);
+    s.stop_time = get_f64(in + 80);
+    s.time = get_f64(in + 88);
+    s.n_steps = get_u64(in + 96);
+    s.t_partial = get_f64(in + 104);
+    if (!isfinite(s.start_time) || !isfinite(s.time) || !isfinite(s.t_partial) || !(s.t_partial >= 0.0) ||
+        (s.stop_time_defined && !isfinite(s.stop_time))) {
+        fmu_log_error(c, "%s: the serialized state's times are not finite (start %g, time %g, stop %g s)", fn,
+                      s.start_time, s.time, s.stop_time);
+        return FMU_ERROR;
+    }
+    p = in + SER_HEADER;
+    for (vr = 0; vr < N_VR; vr++)
+        if (VAR_INFO[vr].type == VT_REAL) {
+            s.d.r[vr] = get_f64(p);
+            p += 8;
+        }
+    for (vr = 0; vr < N_VR; vr++)
+        if (VAR_INFO[vr].type == VT_INTEGER) {
+            s.d.i[vr] = (int)(int32_t)get_u32(p);
+            p += 4;
+        }
+    st = (FMUStateCopy *)*state;
+    if (st && st->magic != FMUSTATE_MAGIC) {
+        fmu_log_error(c, "%s: *FMUstate is neither NULL nor a state made by this FMU", fn);
+        return FMU_ERROR;
+    }
+    if (!st) {
+        st = c->allocate ? (FMUStateCopy *)c->allocate(1, sizeof *st) : (FMUStateCopy *)calloc(1, sizeof *st);
+        if (!st) {
+            fmu_log_error(c, "%s: out of memory", fn);
+            return FMU_ERROR;
+        }
+        st->magic = FMUSTATE_MAGIC;
+    }
+    st->type = type;
+    st->s = s;
+    *state = st;
     return FMU_OK;
 }
 

@@ -65,10 +65,15 @@ int fmu_no_values(ModelInstance *c, const char *fn, const unsigned vr[], size_t 
 /* a function the FMU does not support: error "<fn>: not supported<why>" (why starts with " (" or ": ") */
 int fmu_not_supported(ModelInstance *c, const char *fn, const char *why);
 
-/* FMU states: a copy of the instance's SimData */
+/* FMU states: a copy of the instance's SimData (and its interface: restored only into the same one) */
 int fmu_get_fmu_state(ModelInstance *c, const char *fn, void **state);
 int fmu_set_fmu_state(ModelInstance *c, const char *fn, const void *state);
 int fmu_free_fmu_state(ModelInstance *c, const char *fn, void **state);
+/* serialized FMU states: a versioned, byte-order independent format (fmu_core.c, fmu/README.md),
+ * checked on the way in (size, version, model GUID, checksum, interface, header values) */
+int fmu_serialized_size(ModelInstance *c, const char *fn, const void *state, size_t *size);
+int fmu_serialize(ModelInstance *c, const char *fn, const void *state, unsigned char *out, size_t size);
+int fmu_deserialize(ModelInstance *c, const char *fn, const unsigned char *in, size_t size, void **state);
 
 int fmu_directional_derivative(ModelInstance *c, const char *fn, const unsigned unknowns[], size_t n_unknown,
                                const unsigned knowns[], size_t n_known, const double dv_known[], double dv_unknown[]);

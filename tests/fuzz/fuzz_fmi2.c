@@ -266,14 +266,20 @@ static void one_call(void)
         }
         break;
     }
-    case 23: {
-        size_t sz = 0;
-        fmi2Byte buf[64];
+    case 23: { /* serialized states: round trips, wrong sizes, one corrupted byte, restores */
+        size_t sz = 0, cap;
+        fmi2Byte *buf;
         fmi2FMUstate st = NULL;
         count(fSerializedFMUstateSize(c, in->st[0], ri(5) ? &sz : NULL));
-        count(fSerializeFMUstate(c, in->st[0], buf, sizeof buf));
-        count(fDeSerializeFMUstate(c, buf, (size_t)ri(64), &st));
+        cap = sz + 16;
+        buf = calloc(cap, 1);
+        if (!buf) break;
+        count(fSerializeFMUstate(c, in->st[0], ri(8) ? buf : NULL, ri(5) ? sz : (size_t)ri((int)cap)));
+        if (sz && ri(3) == 0) buf[ri((int)sz)] ^= (fmi2Byte)(1 + ri(255));
+        count(fDeSerializeFMUstate(c, buf, ri(5) ? sz : (size_t)ri((int)cap), ri(20) ? &st : NULL));
+        if (st && ri(2)) count(fSetFMUstate(c, st));
         if (st) count(fFreeFMUstate(in->c, &st));
+        free(buf);
         break;
     }
     case 24: case 25: {
