@@ -289,10 +289,13 @@ class Plant:
         """The FMU's last error or warning message, for error reports."""
         errs = [msg for status, cat, msg in self.log if status >= 1]
         if errs:
-            # "... (see the previous message)": that message holds the cause; report both
-            if "see the previous message" in errs[-1] and len(errs) > 1:
-                return prefix + errs[-2].rstrip(". ") + "; " + errs[-1]
-            return prefix + errs[-1]
+            # "... (see the previous message)", "... named above": the earlier message holds the
+            # cause (e.g. the parameter's name); follow such references back, at most 3 messages
+            chain = [errs[-1]]
+            while (len(chain) < 3 and len(errs) > len(chain)
+                   and any(ref in chain[0] for ref in ("previous message", "named above"))):
+                chain.insert(0, errs[-1 - len(chain)])
+            return prefix + "; ".join(m.rstrip(". ") for m in chain[:-1]) + ("; " if len(chain) > 1 else "") + chain[-1]
         return prefix + self.log[-1][2] if self.log else ""
 
     # ------------------------------------------------------------------ parameters

@@ -195,3 +195,37 @@ def test_serialized_state_checked_on_the_way_in(built, fmi):
     assert "saved by a model-exchange instance; this one is co-simulation" in b.errors_of(des, me_blob)
     # and the instance is still usable, at its own time
     _steps(b, 0.0, [1e-4])
+
+
+# ---------------------------------------------------------------- the FMU's messages reach the user
+
+@pytest.mark.parametrize("fmi", FMI)
+def test_host_errors_carry_the_fmus_cause(built, fmi):
+    """Every FMU failure the host reports carries the FMU's own logged cause: a refused parameter
+    at initialization names the parameter, a refused step names the input, a refused set names the
+    variable."""
+    from r4cosim.host.errors import R4Error
+    from r4cosim.host.plant import Plant
+    path = built[("R4Simplified", fmi)]
+    p = Plant.open(path)
+    try:
+        p.set_parameters({"l_arm": -1})
+        with pytest.raises(R4Error, match=r"parameter l_arm = -1 is invalid.*initialization failed"):
+            p.initialize()
+    finally:
+        p.close()
+    p = Plant.open(path)
+    try:
+        p.initialize()
+        s = p.slave
+        set_real = s.setFloat64 if p.fmi3 else s.setReal
+        set_real([p.vr["tau[2]"]], [float("nan")])
+        with pytest.raises(Exception):
+            s.doStep(0.0, 1e-4)
+        assert "input tau[2] = nan N.m is not a finite number; " in p.last_message()
+        assert "DoStep: step from t = 0 s refused" in p.last_message()
+        with pytest.raises(Exception):
+            set_real([p.vr["q[1]"]], [0.3])
+        assert p.last_message().endswith("q[1] is an output and cannot be set")
+    finally:
+        p.close()

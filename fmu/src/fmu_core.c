@@ -311,11 +311,11 @@ int fmu_exit_initialization(ModelInstance *c, const char *fn)
     double x[NX];
     c->s.params_dirty = 1;
     if (ensure_parameters(c) != FMU_OK) {
-        fmu_log_error(c, "%s: initialization failed: fix the parameter named above", fn);
+        fmu_log_error(c, "%s: initialization failed (see the previous message): fix that parameter", fn);
         return FMU_ERROR;
     }
     if (model_check_inputs(c) != fmi2OK) {
-        fmu_log_error(c, "%s: initialization failed: fix the input named above", fn);
+        fmu_log_error(c, "%s: initialization failed (see the previous message): fix that input", fn);
         return FMU_ERROR;
     }
     model_start_states(c, x);
@@ -887,7 +887,7 @@ int fmu_do_step(ModelInstance *c, const char *fn, double current_point, double s
     if (fmu_require_type(c, fn, fmi2CoSimulation))
         return FMU_ERROR;
     if (ensure_parameters(c) != FMU_OK) {
-        fmu_log_error(c, "%s: step refused: fix the parameter named above", fn);
+        fmu_log_error(c, "%s: step refused (see the previous message): fix that parameter", fn);
         return FMU_ERROR;
     }
     hi = model_internal_step(c);
@@ -929,8 +929,8 @@ int fmu_do_step(ModelInstance *c, const char *fn, double current_point, double s
         return FMU_ERROR;
     }
     if (model_check_inputs(c) != fmi2OK) {
-        fmu_log_error(c, "%s: step from t = %.17g s refused; the FMU state is unchanged: set a valid input and "
-                         "call %s again", fn, c->s.time, api(c, N_DO_STEP));
+        fmu_log_error(c, "%s: step from t = %.17g s refused (see the previous message); the FMU state is unchanged: "
+                         "set a valid input and call %s again", fn, c->s.time, api(c, N_DO_STEP));
         return FMU_ERROR;
     }
 
