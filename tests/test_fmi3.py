@@ -319,5 +319,6 @@ def test_builtin_fmi3_plant_names():
             return 0
     off = {"workspace_radius_m": 0, "z_min_m": -math.inf, "z_max_m": math.inf, "tracking_error_m": 0,
            "min_singular_value": 0}
-    bad = run(trj.spiral(t_end=1.0), Push(), plant="simplified-fmi3", guards=off)
+    # without its mechanical stops the plate is pushed out of the workspace
+    bad = run(trj.spiral(t_end=1.0), Push(), plant="simplified-fmi3", guards=off, params={"stops_on": 0})
     assert not bad.completed and "fmi3DoStep" in bad.status and "fmi2" not in bad.status.split(":")[0]

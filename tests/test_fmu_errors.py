@@ -117,8 +117,12 @@ def test_unreachable_x_start(fmu, x_start):
 
 
 def test_leaving_the_workspace_is_an_error_not_garbage(fmu):
+    """Without its mechanical stops (stops_on = 0) the plate can be pushed out of reach: the step
+    fails with a message, never with NaN (with the stops it cannot get there: test_fmu_stops.py)."""
     h = 1e-4
-    s = open_instance(fmu, start={"x_start[3]": -0.70})
+    s = open_instance(fmu, initialize=False, start={"x_start[3]": -0.70})
+    s.fmu.setInteger([s.vr["stops_on"]], [0])
+    s.fmu.exitInitializationMode()
     state = s.fmu.getFMUstate()
     vt = s.refs(*TAU)
     k = 0

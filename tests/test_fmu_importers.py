@@ -178,15 +178,16 @@ def test_serialized_state_checked_on_the_way_in(built, fmi):
     def patched(offset, value):
         return blob[:offset] + value + blob[offset + len(value):]
 
-    assert "512 bytes" in b.errors_of(des, blob[:-1]) and "truncated" in b.errors_of(des, blob[:-1])
-    assert "has 513 bytes" in b.errors_of(des, blob + b"\0")
+    n = len(blob)
+    assert f"is {n} bytes" in b.errors_of(des, blob[:-1]) and "truncated" in b.errors_of(des, blob[:-1])
+    assert f"has {n + 1} bytes" in b.errors_of(des, blob + b"\0")
     assert "format version 2; this FMU reads version 1" in b.errors_of(des, patched(4, b"\2"))
     assert "no 'R4FS' header" in b.errors_of(des, b"PK\3\4" + blob[4:])
     assert "corrupted" in b.errors_of(des, patched(200, bytes([blob[200] ^ 1])))
     h = Slave(hf, name="h")
     hf_blob = h.fmu.serializeFMUState(h.fmu.getFMUState())
     msg = b.errors_of(des, hf_blob)
-    assert "880 bytes" in msg and "a state of R4Simplified is 512 bytes" in msg
+    assert f"has {len(hf_blob)} bytes" in msg and f"a state of R4Simplified is {n} bytes" in msg
     guid = a.md.guid.encode()
     other = patched(12, b"{" + b"0" * (len(guid) - 2) + b"}")
     assert "not by this R4Simplified" in b.errors_of(des, other)

@@ -164,6 +164,7 @@ def test_tunable_geometry_takes_effect(fmu):
     """A geometry change between steps is used at once (no stale kinematics): at rest with zero
     torque the state stays put, so only the new geometry can change q."""
     s = open_instance(fmu)
+    s.set(TAU, [0.0] * 4)
     s.fmu.doStep(currentCommunicationPoint=0.0, communicationStepSize=1e-4)
     s.set(["rb", "l_arm"], [0.14, 0.21])
     s.fmu.doStep(currentCommunicationPoint=1e-4, communicationStepSize=1e-4)

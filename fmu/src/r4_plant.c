@@ -15,12 +15,15 @@ static const ValueReference VR_A[3] = {VR_a_1, VR_a_2, VR_a_3};
 static const ValueReference VR_DER_X[3] = {VR_der_x_1, VR_der_x_2, VR_der_x_3};
 static const ValueReference VR_DER_V[3] = {VR_der_v_1, VR_der_v_2, VR_der_v_3};
 static const ValueReference VR_X_START[3] = {VR_x_start_1, VR_x_start_2, VR_x_start_3};
+static const ValueReference VR_TAU_STOP[4] = {VR_tau_stop_1, VR_tau_stop_2, VR_tau_stop_3, VR_tau_stop_4};
 
 /* the parameters both plants have */
 static const R4ParamMin COMMON_PARAMS[] = {
     {VR_rb, 1}, {VR_rtp, 0}, {VR_l_arm, 1}, {VR_L_forearm, 1}, {VR_M_plate, 1}, {VR_M_forearm, 0},
     {VR_I_act, 0}, {VR_I_arm, 0}, {VR_tau_peak, 0}, {VR_w_corner, 1}, {VR_w_max, 1}, {VR_h_internal, 1},
+    {VR_k_stop, 1}, {VR_d_stop, 0}, {VR_dq_stop_ramp, 1},
 };
+#define PI_ 3.14159265358979323846
 
 fmi2Status r4_plant_check_inputs(const ModelInstance *c)
 {
@@ -58,12 +61,21 @@ fmi2Status r4_plant_check_parameters(const ModelInstance *c, const R4ParamMin *e
     if (check_min(c, COMMON_PARAMS, sizeof COMMON_PARAMS / sizeof COMMON_PARAMS[0]) != fmi2OK ||
         check_min(c, extra, n_extra) != fmi2OK)
         return fmi2Error;
-    for (k = 0; k < n_switches; k++)
-        if (I(switches[k]) != 0 && I(switches[k]) != 1) {
-            fmu_log_error(c, "parameter %s = %d is invalid: a switch is 0 (off) or 1 (on)", fmu_var_name(switches[k]),
-                          I(switches[k]));
+    for (k = 0; k <= n_switches; k++) {
+        const ValueReference sw = k < n_switches ? switches[k] : VR_stops_on;
+        if (I(sw) != 0 && I(sw) != 1) {
+            fmu_log_error(c, "parameter %s = %d is invalid: a switch is 0 (off) or 1 (on)", fmu_var_name(sw), I(sw));
             return fmi2Error;
         }
+    }
+    /* the stops' sign tests need a range shorter than a half turn; beyond -90 deg or 135 deg an arm
+     * is folded against the base or under it */
+    if (!(R(VR_q_stop_min) >= -0.5 * PI_ && R(VR_q_stop_min) < R(VR_q_stop_max) && R(VR_q_stop_max) <= 0.75 * PI_ &&
+          R(VR_q_stop_max) - R(VR_q_stop_min) < PI_)) {
+        fmu_log_error(c, "parameters q_stop_min = %g rad and q_stop_max = %g rad: need -pi/2 <= q_stop_min < "
+                         "q_stop_max <= 3 pi/4 and a range below pi", R(VR_q_stop_min), R(VR_q_stop_max));
+        return fmi2Error;
+    }
     if (!(R(VR_w_max) > R(VR_w_corner))) {
         fmu_log_error(c, "parameters w_corner = %g rad/s and w_max = %g rad/s: need w_corner < w_max",
                       R(VR_w_corner), R(VR_w_max));
@@ -81,6 +93,10 @@ void r4_plant_update_parameters(ModelInstance *c)
     c->s.d.kin_valid = 0; /* the geometry may have changed */
     R(VR_Mtot) = R(VR_M_plate) + 2.0 * R(VR_M_forearm);
     R(VR_Itot) = R(VR_I_act) + R(VR_I_arm);
+    c->s.d.stop_cs[0] = cos(R(VR_q_stop_min));
+    c->s.d.stop_cs[1] = sin(R(VR_q_stop_min));
+    c->s.d.stop_cs[2] = cos(R(VR_q_stop_max));
+    c->s.d.stop_cs[3] = sin(R(VR_q_stop_max));
 }
 
 void r4_plant_start_states(const ModelInstance *c, double x[6])
@@ -146,15 +162,20 @@ int r4_plant_kin_error(const ModelInstance *c, const R4Geometry *g, int n_geomet
 }
 
 void r4_plant_write_outputs(ModelInstance *c, const double X[3], const double V[3], const double A[3],
-                            const double q[4], const R4Kinematics *k, const double tau_app[4], unsigned clipped)
+                            const double q[4], const R4Kinematics *k, const double tau_app[4],
+                            const double tau_stop[4], double P_stop, unsigned flags)
 {
-    int i, n = 0;
+    int i, n = 0, n_stop = 0;
     for (i = 0; i < 4; i++) {
         R(VR_Q[i]) = q[i];
         R(VR_W[i]) = k->w[i];
         R(VR_TAU_APPLIED[i]) = tau_app[i];
-        n += (clipped >> i) & 1u;
+        R(VR_TAU_STOP[i]) = tau_stop[i];
+        n += (flags >> i) & 1u;
+        n_stop += (flags >> (4 + i)) & 1u;
     }
+    R(VR_P_stop) = P_stop;
+    c->s.d.i[VR_n_at_stop] = n_stop;
     for (i = 0; i < 3; i++) {
         R(VR_X[i]) = X[i];
         R(VR_V[i]) = V[i];

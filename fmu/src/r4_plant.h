@@ -9,10 +9,14 @@
  * - the error messages of a failed kinematics evaluation
  * - the symmetric 3x3 solve of the plate's equation of motion, M Xdd = b
  * - writing the contract outputs q, w, tau_applied, n_clipped, x, v, a, der(x), der(v)
+ * - the arms' mechanical stops (stops_on) and their outputs tau_stop, P_stop, n_at_stop
  *
  * The states of both plants start with X = x[0..2], V = x[3..5]. ModelData (config.h) must have,
- * besides r[] and i[], the fields kin (the kinematics of the model's own type), double kin_x[6]
- * and int kin_valid. Each model file keeps only its own physics and its own extra variables.
+ * besides r[] and i[], the fields kin (the kinematics of the model's own type), double kin_x[6],
+ * int kin_valid and double stop_cs[4]. Each model file keeps only its own physics and its own
+ * extra variables.
+ *
+ * Bits of the flags that model_rhs OR-s: 1 << i motor i clipped, 16 << i arm i at a stop.
  */
 #ifndef R4_PLANT_H
 #define R4_PLANT_H
@@ -35,14 +39,15 @@ typedef struct {
 /* tau[1..4] finite, m_payload finite and >= 0; else log the variable and value, fmi2Error */
 fmi2Status r4_plant_check_inputs(const ModelInstance *c);
 
-/* The common parameter checks, in this order: the common geometry / mass / motor / h_internal
- * parameters finite and > 0 or >= 0, then the model's extra ones (extra[0 .. n_extra-1]), then
- * the model's switches (Integer, 0 or 1), then w_corner < w_max and I_act + I_arm > 0.
- * Logs the first bad one and returns fmi2Error. */
+/* The common parameter checks, in this order: the common geometry / mass / motor / h_internal /
+ * stop parameters finite and > 0 or >= 0, then the model's extra ones (extra[0 .. n_extra-1]),
+ * then the model's switches and stops_on (Integer, 0 or 1), the stops' range, then
+ * w_corner < w_max and I_act + I_arm > 0. Logs the first bad one and returns fmi2Error. */
 fmi2Status r4_plant_check_parameters(const ModelInstance *c, const R4ParamMin *extra, size_t n_extra,
                                      const ValueReference *switches, size_t n_switches);
 
-/* after the checks: invalidate the kinematics cache (the geometry may have changed), Mtot, Itot */
+/* after the checks: invalidate the kinematics cache (the geometry may have changed), Mtot, Itot,
+ * the stops' cached cos and sin */
 void r4_plant_update_parameters(ModelInstance *c);
 
 /* the (x, v) part of the states: x[0..2] = X, x[3..5] = V */
@@ -91,9 +96,49 @@ static inline int r4_plant_solve(const ModelInstance *c, double M[3][3], const d
     return 0;
 }
 
-/* the contract outputs: q[1..4] = q, w[1..4] = k->w, tau_applied = tau_app, n_clipped = the
- * number of bits set in clipped (motors 0..3), x = der(x) = X, v = V, a = der(v) = A */
+/* ---- mechanical stops (stops_on) ----
+ * Each arm's range is [q_stop_min, q_stop_max] (its true angle q, downward from horizontal). Beyond
+ * it the stop, a stiff spring-damper contact, pushes the arm back with
+ *     f = k_stop p + d_stop min(1, p / dq_stop_ramp) dp/dt >= 0
+ * (p > 0 the penetration, rad): tau_stop = -f at the lower stop (q > q_stop_max), +f at the upper
+ * one (q < q_stop_min). The damping rises over the first dq_stop_ramp of penetration, so the
+ * torque is continuous in the state (a variable-step solver without event indicators sees no
+ * jump), and f is clipped at 0: a separating stop never pulls the arm. The stop torque acts on
+ * the arm like the motor's (generalized force J_i tau_stop_i on the plate); it does work, and
+ * P_stop = -sum tau_stop_i w_i is what the power balance needs. Inside the range (sign tests on
+ * cos q, sin q against cached cos, sin of the limits: no trigonometric function) it is 0. */
+static inline double r4_stop_torque(const ModelInstance *c, int i, double cq, double sq, double w, unsigned *flags)
+{
+    const double *cs = c->s.d.stop_cs; /* cos, sin of q_stop_min, then of q_stop_max */
+    const double two_pi = 6.283185307179586476925;
+    double p, f, ramp;
+    int lower;
+    if (!c->s.d.i[VR_stops_on])
+        return 0.0;
+    if (sq * cs[2] - cq * cs[3] > 0.0) /* sin(q - q_stop_max) > 0 */
+        lower = 1;
+    else if (cs[1] * cq - cs[0] * sq > 0.0) /* sin(q_stop_min - q) > 0 */
+        lower = 0;
+    else
+        return 0.0;
+    p = lower ? atan2(sq, cq) - c->s.d.r[VR_q_stop_max] : c->s.d.r[VR_q_stop_min] - atan2(sq, cq);
+    if (p < -0.5 * two_pi) /* the angle wrapped at +-pi */
+        p += two_pi;
+    if (!(p > 0.0)) /* at the limit up to rounding */
+        return 0.0;
+    ramp = p < c->s.d.r[VR_dq_stop_ramp] ? p / c->s.d.r[VR_dq_stop_ramp] : 1.0;
+    f = c->s.d.r[VR_k_stop] * p + c->s.d.r[VR_d_stop] * ramp * (lower ? w : -w);
+    if (!(f > 0.0))
+        return 0.0;
+    *flags |= 16u << i;
+    return lower ? -f : f;
+}
+
+/* the contract outputs: q[1..4] = q, w[1..4] = k->w, tau_applied = tau_app, n_clipped and n_at_stop
+ * = the number of motors / arms flagged in flags, x = der(x) = X, v = V, a = der(v) = A; and the
+ * stops' tau_stop[1..4], P_stop */
 void r4_plant_write_outputs(ModelInstance *c, const double X[3], const double V[3], const double A[3],
-                            const double q[4], const R4Kinematics *k, const double tau_app[4], unsigned clipped);
+                            const double q[4], const R4Kinematics *k, const double tau_app[4],
+                            const double tau_stop[4], double P_stop, unsigned flags);
 
 #endif /* R4_PLANT_H */

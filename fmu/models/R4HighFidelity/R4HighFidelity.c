@@ -19,7 +19,8 @@
  *   M = Mp I + sum_i [ Itot J_i J_i^T + m/3 ( l_i^2 J_i J_i^T + (J_i r_i^T + r_i J_i^T)/2 + I ) ]
  *   c = sum_i [ Itot J_i jdv_i + m/6 (r_i jdv_i + s_i w_i^2) + m/3 l_i^2 J_i jdv_i ]
  * (the m terms only with rod_forearms), joint torques
- *   Q_i = tau_applied_i - tau_f_i + g (M_arm r_arm_com + m l_i / 2) cos q_i
+ *   Q_i = tau_applied_i - tau_f_i + tau_stop_i + g (M_arm r_arm_com + m l_i / 2) cos q_i
+ * (tau_stop_i: the arm's mechanical stops, r4_plant.h, zero inside [q_stop_min, q_stop_max])
  * and plate force F_g = -(M_plate + m_payload + 2 m) g e_z (gravity terms only with gravity_on;
  * the forearm's weight acts at its centre, half on the plate, half on the elbow).
  * Friction: tau_f_i = b_visc w_i + tau_c tanh(w_i / w_eps) (friction_on).
@@ -54,6 +55,8 @@ typedef struct {
     double dtau_m[4];   /* drive-state derivatives */
     double P_motor;     /* sum tau_app w */
     double P_fric;      /* sum tau_f w */
+    double tau_stop[4]; /* torques of the mechanical stops on the arms */
+    double P_stop;      /* -sum tau_stop w */
 } Eval;
 
 static void built_geometry(const ModelInstance *c, R4Geometry g[4])
@@ -81,8 +84,8 @@ static double clamp(double v, double lo, double hi, int *clipped)
     return v;
 }
 
-/* the model at state x with the held inputs: kinematics k, the Eval e, clipped-motor bits */
-static int evaluate(const ModelInstance *c, const double x[NX], R4KinematicsLegs *k, Eval *e, unsigned *clipped)
+/* the model at state x with the held inputs: kinematics k, the Eval e, clipped-motor and at-stop bits */
+static int evaluate(const ModelInstance *c, const double x[NX], R4KinematicsLegs *k, Eval *e, unsigned *flags)
 {
     R4Geometry g[4];
     const double *X = x, *V = x + 3, *tau_m = x + 6;
@@ -110,6 +113,7 @@ static int evaluate(const ModelInstance *c, const double x[NX], R4KinematicsLegs
     }
     e->P_motor = 0.0;
     e->P_fric = 0.0;
+    e->P_stop = 0.0;
     for (i = 0; i < 4; i++) {
         const double *J = k->k.Jm[i], w = k->k.w[i], jdv = k->k.jdv[i];
         double ta, tf = 0.0, f;
@@ -131,15 +135,17 @@ static int evaluate(const ModelInstance *c, const double x[NX], R4KinematicsLegs
             e->dtau_m[i] = 0.0;
         }
         if (cl)
-            *clipped |= 1u << i;
+            *flags |= 1u << i;
         e->tau_app[i] = ta;
         if (fric) {
             tf = R(VR_b_visc) * w + R(VR_tau_c) * tanh(w / R(VR_w_eps));
             e->P_fric += tf * w;
         }
         e->P_motor += ta * w;
+        e->tau_stop[i] = r4_stop_torque(c, i, k->k.c[i], k->k.s[i], w, flags);
+        e->P_stop -= e->tau_stop[i] * w;
         /* generalized force Q_i and velocity term Itot jdv_i: f = Q_i - Itot jdv_i */
-        f = ta - tf - Itot * jdv;
+        f = ta - tf - Itot * jdv + e->tau_stop[i];
         if (grav)
             f += gacc * (R(VR_M_arm) * R(VR_r_arm_com) + 0.5 * mf * g[i].l) * k->k.c[i];
         if (rod)
@@ -208,8 +214,10 @@ static void energies(const ModelInstance *c, const double x[NX], const R4Kinemat
     *Ep = P;
 }
 
+/* the outputs at state x; aux: the step's means (co-simulation) or the instantaneous values at x
+ * (model exchange), laid out as in model_rhs */
 static void write_outputs(ModelInstance *c, const double x[NX], const R4KinematicsLegs *k, const Eval *e,
-                          const double tau_app[4], double P_motor, double P_fric, unsigned clipped)
+                          const double aux[NAUX], unsigned flags)
 {
     const int geo = I(VR_geometry_errors_on), quant = I(VR_quantization_on);
     const double step = 2.0 * 3.14159265358979323846 / R(VR_counts_per_rev);
@@ -228,12 +236,26 @@ static void write_outputs(ModelInstance *c, const double x[NX], const R4Kinemati
         R(VR_TAU_M[i]) = x[6 + i];
         R(VR_DER_TAU_M[i]) = e->dtau_m[i];
     }
-    r4_plant_write_outputs(c, x, x + 3, e->A, q, &k->k, tau_app, clipped);
+    r4_plant_write_outputs(c, x, x + 3, e->A, q, &k->k, aux, aux + 6, aux[10], flags);
     energies(c, x, k, &Ek, &Ep);
     R(VR_E_kin) = Ek;
     R(VR_E_pot) = Ep;
-    R(VR_P_motor) = P_motor;
-    R(VR_P_friction) = P_fric;
+    R(VR_P_motor) = aux[4];
+    R(VR_P_friction) = aux[5];
+}
+
+/* the per-stage quantities the RK4 loop averages: applied torques [0..3], motor power [4], friction
+ * power [5], stop torques [6..9], stops' power [10] */
+static void eval_aux(const Eval *e, double aux[NAUX])
+{
+    int i;
+    for (i = 0; i < 4; i++) {
+        aux[i] = e->tau_app[i];
+        aux[6 + i] = e->tau_stop[i];
+    }
+    aux[4] = e->P_motor;
+    aux[5] = e->P_fric;
+    aux[10] = e->P_stop;
 }
 
 /* ------------------------------------------------------------------ model API for the glue */
@@ -320,12 +342,9 @@ int model_rhs(const ModelInstance *c, const double x[NX], double dx[NX], double 
         dx[i] = x[3 + i];
         dx[3 + i] = e.A[i];
     }
-    for (i = 0; i < 4; i++) {
+    for (i = 0; i < 4; i++)
         dx[6 + i] = e.dtau_m[i];
-        aux[i] = e.tau_app[i];
-    }
-    aux[4] = e.P_motor;
-    aux[5] = e.P_fric;
+    eval_aux(&e, aux);
     return 0;
 }
 
@@ -333,10 +352,10 @@ int model_step_outputs(ModelInstance *c, const double x[NX], const double aux_me
 {
     R4KinematicsLegs k;
     Eval e;
-    unsigned clip_end = 0; /* clipping at the end state belongs to the next step */
-    if (evaluate(c, x, &k, &e, &clip_end))
+    unsigned flags_end = 0; /* clipping or contact at the end state belongs to the next step */
+    if (evaluate(c, x, &k, &e, &flags_end))
         return -1;
-    write_outputs(c, x, &k, &e, aux_mean, aux_mean[4], aux_mean[5], flags);
+    write_outputs(c, x, &k, &e, aux_mean, flags);
     return 0;
 }
 
@@ -344,12 +363,13 @@ int model_eval(ModelInstance *c)
 {
     R4KinematicsLegs k;
     Eval e;
-    double x[NX];
-    unsigned clipped = 0;
+    double x[NX], aux[NAUX];
+    unsigned flags = 0;
     model_get_states(c, x);
-    if (evaluate(c, x, &k, &e, &clipped))
+    if (evaluate(c, x, &k, &e, &flags))
         return -1;
-    write_outputs(c, x, &k, &e, e.tau_app, e.P_motor, e.P_fric, clipped);
+    eval_aux(&e, aux);
+    write_outputs(c, x, &k, &e, aux, flags);
     return 0;
 }
 

@@ -10,7 +10,8 @@
 #include "r4_kinematics.h"
 
 #define NX 10  /* continuous states: plate position x[1..3], velocity v[1..3], drive torques tau_m[1..4] */
-#define NAUX 6 /* RK4-averaged per stage: applied torques [0..3], motor power [4], friction power [5] */
+#define NAUX 11 /* RK4-averaged per stage: applied torques [0..3], motor power [4], friction power [5],
+                   stop torques [6..9], the stops' power [10] */
 
 typedef struct {
     double r[N_VR]; /* Real variables by value reference */
@@ -20,6 +21,7 @@ typedef struct {
     R4KinematicsLegs kin;
     double kin_x[6];
     int kin_valid;
+    double stop_cs[4]; /* cos, sin of q_stop_min and q_stop_max (r4_plant.h), set with the parameters */
 } ModelData;
 
 #endif /* R4HIGHFIDELITY_CONFIG_H */

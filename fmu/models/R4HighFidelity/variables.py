@@ -68,6 +68,8 @@ def _build():
     for v in _simplified_variables():
         if v.name in _REDESCRIBE:
             v = dataclasses.replace(v, description=_REDESCRIBE[v.name])
+        if v.causality == "input":   # no torque by default: the default experiment is the fall under gravity
+            v = dataclasses.replace(v, start=0.0)
         out.append(v)
     _v = out.append
 

@@ -8,6 +8,9 @@
  * Hypotheses: no joint friction, forearm inertia neglected, gravity neglected.
  * tau_applied is the commanded torque clipped by the torque-speed envelope at the present
  * motor speed w = Jm V (r4_motor.h), evaluated in every RK4 stage.
+ * Beyond eq. 1, the arms' mechanical stops (r4_plant.h, stops_on): outside [q_stop_min,
+ * q_stop_max] a stop torque tau_stop joins tau_applied; zero inside, so eq. 1 is unchanged over
+ * the workspace.
  * The kinematics of the last output state are kept (ModelData.kin) and reused when a stage is
  * evaluated at exactly that state (the first RK4 stage of the next step); a parameter change
  * invalidates them.
@@ -19,10 +22,10 @@
 
 #define R(vr) (c->s.d.r[(vr)])
 
-/* eq. 1 at (X, V) with the held torques; fills the kinematics k, the acceleration A, the applied
- * torques and the clipped-motor bits */
+/* eq. 1 at (X, V) with the held torques; fills the kinematics k, the acceleration A, aux (the applied
+ * torques [0..3], the stop torques [4..7], the stops' power [8]) and the clipped / at-stop bits */
 static int plate_acceleration(const ModelInstance *c, const double X[3], const double V[3], R4Kinematics *k,
-                              double A[3], double tau_app[4], unsigned *clipped)
+                              double A[3], double aux[NAUX], unsigned *flags)
 {
     const R4Geometry g = {R(VR_rb), R(VR_rtp), R(VR_l_arm), R(VR_L_forearm)};
     const double Mtot = R(VR_M_plate) + 2.0 * R(VR_M_forearm) + R(VR_m_payload);
@@ -37,13 +40,16 @@ static int plate_acceleration(const ModelInstance *c, const double X[3], const d
         st = r4_kinematics(&g, X, V, k, &leg);
     if (st != R4_KIN_OK)
         return r4_plant_kin_error(c, &g, 1, X, st, leg);
+    aux[8] = 0.0;
     for (i = 0; i < 4; i++) {
         int cl;
-        tau_app[i] = r4_envelope(R(R4_VR_TAU[i]), k->w[i], R(VR_tau_peak), R(VR_w_corner), R(VR_w_max), &cl);
+        aux[i] = r4_envelope(R(R4_VR_TAU[i]), k->w[i], R(VR_tau_peak), R(VR_w_corner), R(VR_w_max), &cl);
         if (cl)
-            *clipped |= 1u << i;
+            *flags |= 1u << i;
+        aux[4 + i] = r4_stop_torque(c, i, k->c[i], k->s[i], k->w[i], flags);
+        aux[8] -= aux[4 + i] * k->w[i];
     }
-    /* M = Mtot I + Itot Jm^T Jm, b = Jm^T (tau_applied - Itot Jm_dot Xdot) */
+    /* M = Mtot I + Itot Jm^T Jm, b = Jm^T (tau_applied + tau_stop - Itot Jm_dot Xdot) */
     for (i = 0; i < 3; i++) {
         b[i] = 0.0;
         for (j = 0; j < 3; j++)
@@ -51,7 +57,7 @@ static int plate_acceleration(const ModelInstance *c, const double X[3], const d
     }
     for (i = 0; i < 4; i++) {
         const double *J = k->Jm[i];
-        const double f = tau_app[i] - Itot * k->jdv[i];
+        const double f = aux[i] - Itot * k->jdv[i] + aux[4 + i];
         b[0] += J[0] * f;
         b[1] += J[1] * f;
         b[2] += J[2] * f;
@@ -72,7 +78,7 @@ static int plate_acceleration(const ModelInstance *c, const double X[3], const d
 }
 
 static void write_outputs(ModelInstance *c, const double X[3], const double V[3], const R4Kinematics *k,
-                          const double A[3], const double tau_app[4], unsigned clipped)
+                          const double A[3], const double aux[NAUX], unsigned flags)
 {
     double q[4];
     int i;
@@ -80,7 +86,7 @@ static void write_outputs(ModelInstance *c, const double X[3], const double V[3]
     r4_plant_kin_store(c, X, V);
     for (i = 0; i < 4; i++)
         q[i] = r4_angle(k->c[i], k->s[i]);
-    r4_plant_write_outputs(c, X, V, A, q, k, tau_app, clipped);
+    r4_plant_write_outputs(c, X, V, A, q, k, aux, aux + 4, aux[8], flags);
 }
 
 /* ------------------------------------------------------------------ model API for the glue */
@@ -127,9 +133,9 @@ int model_rhs(const ModelInstance *c, const double x[NX], double dx[NX], double 
 int model_step_outputs(ModelInstance *c, const double x[NX], const double aux_mean[NAUX], unsigned flags)
 {
     R4Kinematics k;
-    double A[3], tau_end[4];
-    unsigned clip_end = 0; /* clipping at the end state belongs to the next step */
-    if (plate_acceleration(c, x, x + 3, &k, A, tau_end, &clip_end))
+    double A[3], aux_end[NAUX];
+    unsigned flags_end = 0; /* clipping or contact at the end state belongs to the next step */
+    if (plate_acceleration(c, x, x + 3, &k, A, aux_end, &flags_end))
         return -1;
     write_outputs(c, x, x + 3, &k, A, aux_mean, flags);
     return 0;
@@ -138,12 +144,12 @@ int model_step_outputs(ModelInstance *c, const double x[NX], const double aux_me
 int model_eval(ModelInstance *c)
 {
     R4Kinematics k;
-    double x[NX], A[3], tau_app[4];
-    unsigned clipped = 0;
+    double x[NX], A[3], aux[NAUX];
+    unsigned flags = 0;
     model_get_states(c, x);
-    if (plate_acceleration(c, x, x + 3, &k, A, tau_app, &clipped))
+    if (plate_acceleration(c, x, x + 3, &k, A, aux, &flags))
         return -1;
-    write_outputs(c, x, x + 3, &k, A, tau_app, clipped);
+    write_outputs(c, x, x + 3, &k, A, aux, flags);
     return 0;
 }
 

@@ -10,7 +10,8 @@
 #include "r4_kinematics.h"
 
 #define NX 6   /* continuous states: plate position x[1..3], velocity v[1..3] */
-#define NAUX 4 /* RK4-averaged per stage: torques applied after the envelope */
+#define NAUX 9 /* RK4-averaged per stage: torques applied after the envelope [0..3], stop torques [4..7],
+                  the stops' power [8] */
 
 typedef struct {
     double r[N_VR]; /* Real variables by value reference */
@@ -20,6 +21,7 @@ typedef struct {
     R4Kinematics kin;
     double kin_x[NX];
     int kin_valid;
+    double stop_cs[4]; /* cos, sin of q_stop_min and q_stop_max (r4_plant.h), set with the parameters */
 } ModelData;
 
 #endif /* R4SIMPLIFIED_CONFIG_H */

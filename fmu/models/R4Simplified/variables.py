@@ -23,10 +23,14 @@ RPM = 2.0 * math.pi / 60.0
 VARIABLES = []
 _v = VARIABLES.append
 
-# inputs
+# inputs. An importer that leaves an input unconnected (a default experiment) applies its start
+# value: 1 N.m on motor 1 makes the default experiment show the plant (arm 1 swings down onto its
+# stop after 0.3 s, bounces and comes to rest on it); a host sets all four torques every step.
 for i in range(1, 5):
-    _v(real(f"tau[{i}]", i, "input", "continuous", start=0.0, unit="N.m",
-            description=f"commanded torque of motor {i}, held over the step; clipped by the envelope"))
+    _v(real(f"tau[{i}]", i, "input", "continuous", start=1.0 if i == 1 else 0.0, unit="N.m",
+            description=f"commanded torque of motor {i}, held over the step; clipped by the envelope"
+                        + ("; start 1 N.m: what an unconnected input applies (the default experiment)"
+                           if i == 1 else "")))
 _v(real("m_payload", 5, "input", "continuous", start=0.0, unit="kg",
         description="payload mass carried by the plate (>= 0); may change between steps"))
 
@@ -55,6 +59,17 @@ for i in range(1, 5):
 _v(integer("n_clipped", 40, "output", "discrete", initial="calculated",
            description="number of motors whose torque the envelope clipped in the last step "
                        "(in any RK4 stage)"))
+for i in range(1, 5):
+    _v(real(f"tau_stop[{i}]", 33 + i, "output", "continuous", initial="calculated", unit="N.m",
+            description=f"torque of arm {i}'s mechanical stop on the arm (0 between q_stop_min and "
+                        "q_stop_max): co-simulation, the RK4-weighted mean over the last step; model "
+                        "exchange, at the present state"))
+_v(real("P_stop", 38, "output", "continuous", initial="calculated",
+        description="power the mechanical stops take from the arms, -sum tau_stop[i] w[i] (W; spring and "
+                    "damper, so it is negative while a compressed stop pushes back): co-simulation, the "
+                    "RK4-weighted mean over the last step, so that P_stop * step = the stops' work"))
+_v(integer("n_at_stop", 41, "output", "discrete", initial="calculated",
+           description="number of arms in contact with a mechanical stop in the last step (in any RK4 stage)"))
 
 # state derivatives (model exchange)
 for k in range(1, 4):
@@ -86,6 +101,24 @@ _par = [
                                        "(Sec. V-C)"),
 ]
 for name, vr, val, unit, desc in _par:
+    _v(real(name, vr, "parameter", "tunable", initial="exact", start=val, unit=unit, description=desc))
+# mechanical stops (fmu/README.md: the reasoning behind these defaults)
+_v(integer("stops_on", 160, "parameter", "tunable", initial="exact", start=1,
+           description="switch (0 off, 1 on): each arm's mechanical stops at q_stop_min and q_stop_max, a "
+                       "stiff spring-damper contact"))
+_stops = [
+    ("q_stop_min", 161, math.radians(-10.0), "rad", "upper mechanical stop of every arm: 10 deg above horizontal "
+                                                     "(the arm cannot rise further)"),
+    ("q_stop_max", 162, math.radians(80.0), "rad", "lower mechanical stop of every arm: 80 deg below horizontal, "
+                                                    "10 deg short of hanging straight down"),
+    ("k_stop", 163, 2.0e4, None, "N.m/rad: stiffness of a stop (polyurethane bumper, 2.5e6 N/m at 0.09 m "
+                                 "from the motor axis); 127 N.m compresses it by 6.4 mrad"),
+    ("d_stop", 164, 15.0, None, "N.m.s/rad: damping of a stop (coefficient of restitution about 0.4 against "
+                                "an arm with the plate's inertia)"),
+    ("dq_stop_ramp", 165, 1.0e-4, "rad", "penetration over which the stop's damping rises from 0 to d_stop (9 um "
+                                         "of bumper at 0.09 m), so that the contact torque is continuous"),
+]
+for name, vr, val, unit, desc in _stops:
     _v(real(name, vr, "parameter", "tunable", initial="exact", start=val, unit=unit, description=desc))
 _v(real("h_internal", 140, "parameter", "fixed", initial="exact", start=1e-4, unit="s",
         description="internal RK4 step; a communication step is full steps of it plus, when it is not a "
