@@ -19,7 +19,7 @@ PLANTS = [m for m in ("R4Simplified", "R4HighFidelity") if m in MODELS and (MODE
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
     """{model: (FMI 2 path, FMI 3 path)} built into one folder."""
-    out = tmp_path_factory.mktemp("fmi3")
+    out = tmp_path_factory.getbasetemp() / "fmu"     # shared by the FMU tests: each FMU is built once
     return {m: (str(build_fmu(m, out_dir=out)), str(build_fmu(m, out_dir=out, fmi_version="3.0"))) for m in PLANTS}
 
 

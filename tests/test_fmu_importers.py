@@ -5,11 +5,17 @@
   the result of a fine reference: full internal steps and one partial step;
 - serialized FMU states: a bit-identical round trip into a new instance, and every malformed blob
   (size, version, model, checksum, interface) refused with a message;
+- each FMU's own default experiment completes in co-simulation and model exchange (fmpy's CVODE)
+  and shows the plant: the high-fidelity plate falls onto its stops, the simplified plant's
+  arm 1 swings onto its stop under the 1 N.m start value of tau[1];
+- model exchange with CVODE and inputs held between output points gives the co-simulation result;
+- the host's error lines carry the FMU's logged cause.
 """
 
 import numpy as np
 import pytest
 from fmpy import read_model_description, simulate_fmu
+from numpy.testing import assert_allclose
 
 from r4cosim.fmu.build import MODELS, build_fmu
 
@@ -21,7 +27,7 @@ X3 = ["x[1]", "x[2]", "x[3]"]
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
     """{(model, fmi version): path} of the four FMUs, built into one folder."""
-    out = tmp_path_factory.getbasetemp() / "fmu"     # shared with test_fmu_errors: built once
+    out = tmp_path_factory.getbasetemp() / "fmu"     # shared by the FMU tests: each FMU is built once
     return {(m, v): str(build_fmu(m, out_dir=out, fmi_version=v)) for m, v in ALL}
 
 
@@ -32,6 +38,64 @@ def _torque_table(rows):
 
 def _ident(name):
     return name.replace(".", "_")
+
+
+# ---------------------------------------------------------------- default experiments
+
+@pytest.mark.parametrize("model,fmi", ALL, ids=[f"{m}-fmi{v[0]}" for m, v in ALL])
+def test_default_experiment_completes_and_shows_the_plant(built, model, fmi):
+    """simulate_fmu with nothing but the FMU, as an importer runs it: CS and ME (CVODE) reach the
+    stop time, agree, and end with the plate held by a stop after moving a long way."""
+    path = built[(model, fmi)]
+    md = read_model_description(path)
+    stop = float(md.defaultExperiment.stopTime)
+    assert stop == 1.0
+    out = ["x[1]", "x[2]", "x[3]", "n_at_stop"]
+    ends = {}
+    for kind in ("CoSimulation", "ModelExchange"):
+        r = simulate_fmu(path, fmi_type=kind, output=out)
+        assert r["time"][-1] >= stop - 1e-9, kind
+        xs = np.stack([r[v] for v in X3], axis=1)
+        assert np.all(np.isfinite(xs))
+        assert np.max(np.linalg.norm(xs - xs[0], axis=1)) > 0.1, kind       # it travels 0.1 m or more
+        assert r["n_at_stop"][-1] >= 1, kind                                # and ends on a stop
+        ends[kind] = xs[-1]
+    # the two interfaces agree to the ME solver's default tolerance after a dozen impacts
+    assert np.max(np.abs(ends["CoSimulation"] - ends["ModelExchange"])) < 2e-3
+
+
+# ---------------------------------------------------------------- model exchange with CVODE
+
+def _piecewise_constant(seg_s, n, seed=1, amp=3.0):
+    """fmpy input table holding random torques for seg_s each: a repeated time is a step, which
+    fmpy's model-exchange loop handles as an input event."""
+    vals = np.random.default_rng(seed).uniform(-amp, amp, (n, 4))
+    rows = []
+    for k in range(n):
+        if k > 0:
+            rows.append((k * seg_s, *vals[k - 1]))
+        rows.append((k * seg_s, *vals[k]))
+    rows.append((n * seg_s, *vals[-1]))
+    return _torque_table(rows)
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_model_exchange_cvode_gives_the_cosimulation_result(built, model):
+    """fmpy's model-exchange loop (CVODE, rtol 1e-10) with torques held piecewise constant (changing
+    every 5 ms, as a host that holds its inputs between output points) ends where the co-simulation
+    FMU does. The simplified plant against the FMU's RK4 at 0.1 ms (1e-9 m measured); the
+    high-fidelity plant, whose 0.1 ms drive lag makes RK4 at 0.1 ms err by 2e-8 m, against
+    h_internal = 0.01 ms (3e-10 m measured)."""
+    path = built[(model, "2.0")]
+    inp = _piecewise_constant(5e-3, 20)
+    kw = dict(stop_time=0.1, input=inp, output=X3)
+    sv = {"h_internal": 1e-5} if model == "R4HighFidelity" else {}
+    cs = simulate_fmu(path, fmi_type="CoSimulation", output_interval=1e-4, start_values=sv, **kw)
+    me = simulate_fmu(path, fmi_type="ModelExchange", output_interval=1e-3, relative_tolerance=1e-10, **kw)
+    idx = np.searchsorted(cs["time"], me["time"] - 1e-12)
+    assert_allclose(cs["time"][idx], me["time"], atol=1e-12)
+    d = max(np.max(np.abs(me[v] - cs[v][idx])) for v in X3)
+    assert np.ptp(cs["x[1]"]) > 1e-3 and d < 1e-8, d
 
 
 # ---------------------------------------------------------------- any communication step size

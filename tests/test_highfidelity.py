@@ -33,7 +33,7 @@ EZ = np.array([0.0, 0.0, 1.0])
 
 @pytest.fixture(scope="module")
 def fmus(tmp_path_factory):
-    out = tmp_path_factory.getbasetemp() / "fmu_hf"
+    out = tmp_path_factory.getbasetemp() / "fmu"     # shared by the FMU tests: each FMU is built once
     return build_fmu("R4HighFidelity", out_dir=out), build_fmu("R4Simplified", out_dir=out)
 
 

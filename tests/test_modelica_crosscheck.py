@@ -168,7 +168,7 @@ def fmu_path(tmp_path_factory):
         from r4cosim.fmu.build import build_fmu
     except ImportError as exc:  # the C FMU is built by another part of the project
         pytest.skip(f"r4cosim.fmu.build not available ({exc})")
-    return build_fmu("R4Simplified", out_dir=tmp_path_factory.mktemp("fmu"))
+    return build_fmu("R4Simplified", out_dir=tmp_path_factory.getbasetemp() / "fmu")
 
 
 @pytest.fixture(scope="module")

@@ -86,7 +86,7 @@ def rumoca_run(scenario):
 @pytest.fixture(scope="module")
 def fmu_path(tmp_path_factory):
     from r4cosim.fmu.build import build_fmu
-    return build_fmu("R4HighFidelity", out_dir=tmp_path_factory.mktemp("fmu_hf"))
+    return build_fmu("R4HighFidelity", out_dir=tmp_path_factory.getbasetemp() / "fmu")
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,280 @@
+"""The arms' mechanical stops (stops_on) of both plants.
+
+- valid in every state any torque can reach: zero torque for 1 s (the high-fidelity plate falls
+  onto its stops) and full torque (every sign pattern of +-tau_peak) for 1 s, no error, no NaN,
+  every arm within a few degrees of its range;
+- the stop torque by hand at a state beyond each stop (spring, ramped damper, no pull);
+- exactly zero inside the range: the model-exchange derivatives equal those without stops bit for
+  bit, and the paper's trajectories stay 15 degrees or more inside the range;
+- the power balance closes with the stops' work (P_stop), in both plants, through impacts;
+- R4HighFidelity with every effect off equals R4Simplified against the stops too;
+- the stop parameters are checked.
+"""
+
+import ctypes
+import itertools
+import math
+
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+from scipy.optimize import brentq
+
+from r4cosim.fmu.build import build_fmu
+from r4cosim.fmu.testing import TAU, Q, W, X, V, TA, open_instance
+
+TS = [f"tau_stop[{i}]" for i in range(1, 5)]
+Q_MIN, Q_MAX = math.radians(-10.0), math.radians(80.0)
+K_STOP, D_STOP, RAMP = 2.0e4, 15.0, 1.0e-4
+EFFECTS = ("gravity_on", "rod_forearms", "friction_on", "geometry_errors_on", "drive_on", "quantization_on")
+RB, RTP, L_ARM, L_FORE = 0.135, 0.05, 0.2, 0.53
+
+
+@pytest.fixture(scope="module")
+def fmus(tmp_path_factory):
+    out = tmp_path_factory.getbasetemp() / "fmu"             # shared by the FMU tests: each FMU is built once
+    return {"R4Simplified": build_fmu("R4Simplified", out_dir=out), "R4HighFidelity": build_fmu("R4HighFidelity", out_dir=out)}
+
+
+def open_cs(path, integers=None, reals=None, kind="cs"):
+    s = open_instance(path, kind=kind, initialize=False, start=reals or {})
+    for name, val in (integers or {}).items():
+        s.fmu.setInteger([s.vr[name]], [int(val)])
+    s.fmu.exitInitializationMode()
+    return s
+
+
+def q_home_ik(x):
+    """Arm angle of every leg at a centred plate position (0, 0, z), from the closed-form IK."""
+    p = np.array([RTP - RB, 0.0, x])
+    e, f = p[0], -p[2]
+    g = (p @ p + L_ARM ** 2 - L_FORE ** 2) / (2 * L_ARM)
+    return math.atan2(f, e) - math.acos(g / math.hypot(e, f))
+
+
+# ---------------------------------------------------------------- valid under any torque
+
+@pytest.mark.parametrize("model", ["R4Simplified", "R4HighFidelity"])
+def test_any_torque_for_one_second(fmus, model):
+    """Zero torque and each of the 16 sign patterns of full peak torque, 1 s each: every step
+    succeeds, the outputs stay finite, and no arm goes more than 6 degrees past a stop (the full
+    speed impact of a 127 N.m motor on a 2e4 N.m/rad bumper)."""
+    h = 1e-3                                                   # 10 internal steps per call
+    qname = "q_true" if model == "R4HighFidelity" else "q"
+    names = [f"{qname}[{i}]" for i in range(1, 5)] + X + V
+    patterns = [(0, 0, 0, 0)] + list(itertools.product((-127.0, 127.0), repeat=4))
+    touched = 0
+    for tau in patterns:
+        s = open_cs(fmus[model])
+        s.set(TAU, tau)
+        refs = s.refs(*names)
+        lo, hi, n_stop = 9.0, -9.0, 0
+        for k in range(1000):
+            s.fmu.doStep(k * h, h)
+            y = s.fmu.getReal(refs)
+            assert all(math.isfinite(v) for v in y), (tau, k)
+            lo, hi = min(lo, min(y[:4])), max(hi, max(y[:4]))
+            n_stop = max(n_stop, s.fmu.getInteger([s.vr["n_at_stop"]])[0])
+        assert Q_MIN - math.radians(6) < lo and hi < Q_MAX + math.radians(6), (tau, math.degrees(lo), math.degrees(hi))
+        touched += n_stop > 0
+        s.fmu.terminate()
+        s.fmu.freeInstance()
+    # every pattern but the two that only squeeze the legs against each other (+-, -+ alternating:
+    # torques in the null space of Jm^T on the simplified plant) drives some arm onto a stop
+    assert touched >= 15 if model == "R4HighFidelity" else touched == 14
+
+
+def test_high_fidelity_falls_onto_its_stops(fmus):
+    """Zero torque: the plate falls under gravity (0.33 s), hits the lower stops at about 0.7 m/s and
+    is held there; joint friction then lets it creep slowly about the stop it rests on."""
+    s = open_cs(fmus["R4HighFidelity"])
+    qt = [f"q_true[{i}]" for i in range(1, 5)]
+    n_stop, v_impact = 0, 0.0
+    for k in range(100):
+        s.fmu.doStep(k * 1e-2, 1e-2)
+        n_stop = max(n_stop, s.fmu.getInteger([s.vr["n_at_stop"]])[0])
+        v_impact = max(v_impact, abs(s.get("v[3]")[0]))
+    q = np.array(s.get(*qt))
+    assert n_stop >= 1 and s.fmu.getInteger([s.vr["n_at_stop"]])[0] >= 1
+    assert v_impact > 0.5
+    assert np.all(q > math.radians(70)) and np.all(q < Q_MAX + 2e-3) and q.max() > Q_MAX
+    assert np.linalg.norm(s.get(*V)) < 5e-3                     # nearly at rest
+    assert s.get("x[3]")[0] == pytest.approx(-0.71, abs=5e-3)
+    assert 0.05 < -sum(s.get(*TS)) < 20.0                       # a stop carries part of the weight
+
+
+# ---------------------------------------------------------------- the stop torque by hand
+
+def _me_at(path, X_, V_, integers=None):
+    m = open_cs(path, integers=integers, kind="me")
+    m.fmu.enterContinuousTimeMode()
+    m.fmu.setContinuousStates(_arr(list(X_) + list(V_)), 6)
+    return m
+
+
+def _arr(values):
+    return (ctypes.c_double * len(values))(*values)
+
+
+def _derivatives(inst, nx):
+    buf = (ctypes.c_double * nx)()
+    inst.fmu.getDerivatives(buf, nx)
+    return list(buf)
+
+
+@pytest.mark.parametrize("beyond,vz,pulls_off", [(0.4e-4, -0.05, False), (2e-3, -0.05, False), (2e-3, 0.2, False),
+                                            (2e-3, 1.5, True), (-2e-3, 0.02, False), (-2e-3, -1.5, True)])
+def test_stop_torque_by_hand(fmus, beyond, vz, pulls_off):
+    """At a centred plate position whose arms are `beyond` past a stop (> 0: the lower one, < 0: the
+    upper one), moving vertically: tau_stop_i = -/+ max(0, k p + d min(1, p / ramp) dp/dt) with
+    dp/dt = +-w_i, P_stop = -sum tau_stop w, and the derivatives include J^T tau_stop."""
+    q_target = Q_MAX + beyond if beyond > 0 else Q_MIN + beyond
+    z = brentq(lambda z: q_home_ik(z) - q_target, -0.72, -0.36)
+    m = _me_at(fmus["R4Simplified"], (0.0, 0.0, z), (0.0, 0.0, vz))
+    q, w, ts = np.array(m.get(*Q)), np.array(m.get(*W)), np.array(m.get(*TS))
+    assert_allclose(q, q_target, atol=1e-12)
+    p, pdot, sign = (q - Q_MAX, w, -1.0) if beyond > 0 else (Q_MIN - q, -w, 1.0)
+    f = np.maximum(0.0, K_STOP * p + D_STOP * np.minimum(1.0, p / RAMP) * pdot)
+    assert_allclose(ts, sign * f, rtol=1e-12, atol=1e-12)
+    assert m.get("P_stop")[0] == pytest.approx(-(ts @ w), rel=1e-12, abs=1e-12)
+    assert m.fmu.getInteger([m.vr["n_at_stop"]])[0] == (4 if f[0] > 0 else 0)
+    if pulls_off:                     # separating faster than the spring pushes: the stop does not pull
+        assert np.all(ts == 0.0) and K_STOP * p[0] + D_STOP * pdot[0] < 0
+    else:
+        assert np.all(np.abs(ts) > 0.5)
+    # the same state without stops: eq. 1 with tau_stop added, a_on - a_off = M^-1 Jm^T tau_stop
+    # (Jm from the controllers' own kinematics, M = Mtot I + Itot Jm^T Jm)
+    from r4cosim.controllers.kinematics import jacobian
+    off = _me_at(fmus["R4Simplified"], (0.0, 0.0, z), (0.0, 0.0, vz), integers={"stops_on": 0})
+    a_on, a_off = np.array(m.get("a[1]", "a[2]", "a[3]")), np.array(off.get("a[1]", "a[2]", "a[3]"))
+    jm = jacobian(np.array([0.0, 0.0, z]))
+    expect = np.linalg.solve(0.625 * np.eye(3) + 0.012 * jm.T @ jm, jm.T @ ts)
+    assert_allclose(a_on - a_off, expect, rtol=1e-9, atol=1e-9)
+    assert np.all(np.array(off.get(*TS)) == 0.0)
+
+
+def test_stops_are_exactly_zero_inside_the_range(fmus):
+    """At random states inside the range the derivatives and outputs with the stops on are those
+    with the stops off, bit for bit (so every closed-loop result in the workspace is unchanged)."""
+    rng = np.random.default_rng(13)
+    for model, path in fmus.items():
+        nx = 6 if model == "R4Simplified" else 10
+        on, off = open_cs(path, kind="me"), open_cs(path, kind="me", integers={"stops_on": 0})
+        for inst in (on, off):
+            inst.fmu.enterContinuousTimeMode()
+        for _ in range(50):
+            x = np.r_[rng.uniform(-0.15, 0.15, 2), rng.uniform(-0.62, -0.48), rng.uniform(-2, 2, 3),
+                      rng.uniform(-5, 5, nx - 6)]
+            tau = rng.uniform(-50, 50, 4)
+            for inst in (on, off):
+                inst.fmu.setContinuousStates(_arr(list(x)), nx)
+                inst.set(TAU, tau)
+            assert _derivatives(on, nx) == _derivatives(off, nx)
+            assert on.get(*Q, *W, *TA, "a[1]", "a[2]", "a[3]") == off.get(*Q, *W, *TA, "a[1]", "a[2]", "a[3]")
+            assert on.get(*TS, "P_stop") == [0.0] * 5
+
+
+def test_paper_trajectories_stay_well_inside_the_stops():
+    """The reference of every experiment of the paper keeps every arm 15 degrees or more from a stop
+    (measured in closed loop: 6.9 to 51.9 degrees over all the cells of r4 reproduce)."""
+    from r4cosim.controllers.kinematics import inverse_kinematics
+    from r4cosim.host import trajectories as trj
+    for traj in (trj.spiral(), trj.vertical(), trj.pick_and_place(t_move=0.08, cycles=1)):
+        q = np.array([inverse_kinematics(x) for x in traj.Xd[::50]])
+        assert q.min() > Q_MIN + math.radians(15) and q.max() < Q_MAX - math.radians(25), traj.name
+
+
+# ---------------------------------------------------------------- power balance
+
+def _hf_balance(path, h_internal):
+    """Falling onto the stops, then full torque down and up (drive off: the balance is then that of
+    the states): (motors' work, dKE + dPE, friction dissipation, the stops' work, sum |P| dt)."""
+    s = open_cs(path, integers={**{e: 1 for e in EFFECTS}, "drive_on": 0}, reals={"h_internal": h_internal})
+    h = 1e-4
+    E0 = sum(s.get("E_kin", "E_pot"))
+    work = diss = stop = scale = 0.0
+    for k in range(6000):
+        tau = [0.0] * 4 if k < 2000 else ([100.0] * 4 if k < 4000 else [-100.0, -100.0, 50.0, -100.0])
+        s.set(TAU, tau)
+        s.fmu.doStep(k * h, h)
+        pm, pf, ps = s.get("P_motor", "P_friction", "P_stop")
+        work += pm * h
+        diss += pf * h
+        stop += ps * h
+        scale += (abs(pm) + abs(ps)) * h
+    return work, sum(s.get("E_kin", "E_pot")) - E0, diss, stop, scale
+
+
+def test_power_balance_with_the_stops_high_fidelity(fmus):
+    """The motors' work equals dKE + dPE + the friction's dissipation + the stops' work (spring and
+    damper) through impacts at up to 2.5 m/s. The RK4 weights integrate the power through the
+    contact's kinks (onset, end of the damper's ramp, release) to O(h^2): 3e-5 of the power flow
+    at h_internal = 0.1 ms, 100 times less at 0.01 ms (so the balance itself is exact)."""
+    work, dE, diss, stop, scale = _hf_balance(fmus["R4HighFidelity"], 1e-4)
+    assert stop > 100.0 and scale > 500.0                       # the stops took real energy
+    err = abs(work - dE - diss - stop)
+    assert err < 1e-4 * scale, (work, dE, diss, stop, scale)
+    work, dE, diss, stop, scale = _hf_balance(fmus["R4HighFidelity"], 1e-5)
+    assert abs(work - dE - diss - stop) < err / 50, (work, dE, diss, stop, scale)
+
+
+def test_power_balance_with_the_stops_simplified(fmus):
+    """A torque held over each step (1 N.m on motor 1, no clipping) does the work tau . dq; it equals
+    dKE + the stops' work while arm 1 bounces on its stop and settles."""
+    s = open_cs(fmus["R4Simplified"])
+    s.set(TAU, [1.0, 0.0, 0.0, 0.0])
+    h = 1e-4
+    mtot, itot = 0.625, 0.012
+
+    def ke():
+        v, w = np.array(s.get(*V)), np.array(s.get(*W))
+        return 0.5 * mtot * v @ v + 0.5 * itot * w @ w
+    q0, ke0 = np.array(s.get(*Q)), ke()
+    work = stop = 0.0
+    contact = 0
+    for k in range(8000):
+        s.fmu.doStep(k * h, h)
+        q1 = np.array(s.get(*Q))
+        work += np.array(s.get(*TA)) @ (q1 - q0)
+        stop += s.get("P_stop")[0] * h
+        contact += s.fmu.getInteger([s.vr["n_at_stop"]])[0] > 0
+        q0 = q1
+    assert contact > 100 and stop > 1e-3
+    # the stops' power is integrated by the RK4 weights through the contact's kinks (onset, end of
+    # the damper's ramp, release): about 4e-5 of the work over the 40 impacts of this run
+    assert abs(work - (ke() - ke0) - stop) < 1e-4 * work, (work, ke() - ke0, stop)
+
+
+def test_all_effects_off_equals_simplified_against_the_stops(fmus):
+    hf = open_cs(fmus["R4HighFidelity"], integers={e: 0 for e in EFFECTS})
+    simp = open_cs(fmus["R4Simplified"])
+    for k in range(3000):
+        for inst in (hf, simp):
+            inst.set(TAU, [127.0, 127.0, -60.0, 127.0])
+            inst.fmu.doStep(k * 1e-4, 1e-4)
+    assert simp.fmu.getInteger([simp.vr["n_at_stop"]])[0] > 0
+    assert_allclose(hf.get(*X, *TS), simp.get(*X, *TS), rtol=0, atol=1e-9)
+
+
+# ---------------------------------------------------------------- parameters
+
+@pytest.mark.parametrize("name,value,match", [
+    ("q_stop_min", math.radians(85.0), "need -pi/2 <= q_stop_min < q_stop_max"),
+    ("q_stop_max", 2.5, "need -pi/2 <= q_stop_min < q_stop_max <= 3 pi/4"),
+    ("k_stop", 0.0, "k_stop = 0 is invalid"),
+    ("d_stop", -1.0, "d_stop = -1 is invalid"),
+    ("dq_stop_ramp", math.nan, "dq_stop_ramp = nan is invalid"),
+])
+def test_bad_stop_parameters(fmus, name, value, match):
+    s = open_instance(fmus["R4Simplified"], initialize=False, start={name: value})
+    with pytest.raises(Exception):
+        s.fmu.exitInitializationMode()
+    assert match in s.messages()
+
+
+def test_bad_stop_switch(fmus):
+    s = open_instance(fmus["R4HighFidelity"], initialize=False, start={})
+    s.fmu.setInteger([s.vr["stops_on"]], [2])
+    with pytest.raises(Exception):
+        s.fmu.exitInitializationMode()
+    assert "stops_on = 2 is invalid: a switch is 0 (off) or 1 (on)" in s.messages()
