@@ -5,9 +5,10 @@
 3. an independent scipy ``solve_ivp`` integration of the same equations, written here from
    R4_PAPER.md / PLANT_CONTRACT.md (not from either implementation).
 
-All three are driven by the same torques, tau_i(t) = tau0_i + A_i sin(2 pi f_i t + phi_i), in two
+All three are driven by the same torques, tau_i(t) = tau0_i + A_i sin(2 pi f_i t + phi_i), in three
 scenarios (small sinusoids for 0.2 s; large constant torques that run into the torque-speed
-envelope), and their plate positions must agree within 1e-6 m. Each pair has its own test, so a
+envelope; moderate constant torques that drive two arms onto their lower mechanical stops), and
+their plate positions must agree within 1e-6 m. Each pair has its own test, so a
 failure tells which implementation disagrees. Further tests: the Modelica outputs against the
 spec's formulas, the Modelica interface against the C FMU's, and (only where OpenModelica's omc
 is installed) the FMU exported by ``modelica/export_fmu.mos``.
@@ -43,6 +44,15 @@ SCENARIOS = {
         stop=0.014, amp=[0.0, 0.0, 0.0, 0.0], freq=[1.0, 1.0, 1.0, 1.0], phase=[0.0, 0.0, 0.0, 0.0],
         offset=[100.0, 90.0, 100.0, 80.0], m_payload=0.0, x_start=[0.0, 0.0, -0.55],
     ),
+    # "stops": constant torques for 0.1 s: arm 1 hits its lower stop at 63 ms at 34 rad/s and bounces
+    #         off (the contact: spring, ramped damper, no pull). The damper engages within a few
+    #         microseconds of the onset, which a fixed-step RK4 resolves only with steps of about a
+    #         microsecond: the FMU is stepped at fmu_h = 1e-6 s here (measured against scipy:
+    #         3.3e-4 m at 1e-4 s, 4.5e-5 m at 1e-5 s, 1.4e-6 m at 2e-6 s, 1e-7 m at 1e-6 s).
+    "stops": dict(
+        stop=0.1, amp=[0.0, 0.0, 0.0, 0.0], freq=[1.0, 1.0, 1.0, 1.0], phase=[0.0, 0.0, 0.0, 0.0],
+        offset=[12.0, 8.0, -4.0, 10.0], m_payload=0.0, x_start=[0.0, 0.0, -0.55], fmu_h=1e-6,
+    ),
 }
 GRID_DT = 1e-3  # s, comparison grid
 TOL = 1e-6  # m, required agreement of plate positions
@@ -72,6 +82,8 @@ FMU_H = 1e-5
 RB, RTP, L_ARM, L_FORE = 0.135, 0.05, 0.2, 0.53
 M_PLATE, M_FOREARM, I_ACT, I_ARM = 0.495, 0.065, 0.003, 0.009
 TAU_PEAK, W_CORNER, W_MAX = 127.0, 275 * 2 * np.pi / 60, 550 * 2 * np.pi / 60
+Q_STOP_MIN, Q_STOP_MAX = np.radians(-10.0), np.radians(80.0)       # the arms' stops (fmu/README.md)
+K_STOP, D_STOP, RAMP_STOP = 2.0e4, 15.0, 1.0e-4
 ALPHA = np.arange(4) * np.pi / 2
 U = np.stack([np.cos(ALPHA), np.sin(ALPHA), np.zeros(4)], axis=1)  # (4, 3), rows u_i
 EZ = np.array([0.0, 0.0, 1.0])
@@ -101,6 +113,14 @@ def _envelope(tau, w):
     return np.clip(tau, -avail, avail)
 
 
+def _stop(q, w):
+    """Torque of the arms' stops: beyond a stop by p, f = k p + d min(1, p / ramp) dp/dt >= 0 pushes back."""
+    p_low, p_up = q - Q_STOP_MAX, Q_STOP_MIN - q
+    f_low = np.maximum(0.0, K_STOP * p_low + D_STOP * np.minimum(1.0, p_low / RAMP_STOP) * w)
+    f_up = np.maximum(0.0, K_STOP * p_up - D_STOP * np.minimum(1.0, p_up / RAMP_STOP) * w)
+    return np.where(p_low > 0, -f_low, np.where(p_up > 0, f_up, 0.0))
+
+
 def _plant(x, v, tau, m_payload):
     """The simplified plant's outputs at state (x, v) under commanded torques tau."""
     q = _ik(x)
@@ -116,8 +136,9 @@ def _plant(x, v, tau, m_payload):
     mtot = M_PLATE + 2 * M_FOREARM + m_payload
     itot = I_ACT + I_ARM
     tau_app = _envelope(np.asarray(tau, dtype=float), w)
-    a = np.linalg.solve(mtot * np.eye(3) + itot * jm.T @ jm, jm.T @ (tau_app - itot * jdv))
-    return {"q": q, "w": w, "a": a, "tau_applied": tau_app}
+    tau_stop = _stop(q, w)
+    a = np.linalg.solve(mtot * np.eye(3) + itot * jm.T @ jm, jm.T @ (tau_app + tau_stop - itot * jdv))
+    return {"q": q, "w": w, "a": a, "tau_applied": tau_app, "tau_stop": tau_stop}
 
 
 def _rhs(t, y, sc):
@@ -174,13 +195,14 @@ def fmu_path(tmp_path_factory):
 @pytest.fixture(scope="module")
 def fmu_x(scenario, fmu_path):
     from r4cosim.fmu.testing import open_loop
-    n_steps = int(round(scenario["stop"] / FMU_H))
+    h = scenario.get("fmu_h", FMU_H)
+    n_steps = int(round(scenario["stop"] / h))
     # all commands at once: tau at the middle of each communication step (see FMU_H)
-    taus = torque(scenario, (np.arange(n_steps) + 0.5) * FMU_H)
+    taus = torque(scenario, (np.arange(n_steps) + 0.5) * h)
     reals = {**{f"x_start[{k}]": scenario["x_start"][k - 1] for k in range(1, 4)},
-             "h_internal": FMU_H, "m_payload": scenario["m_payload"]}
-    return open_loop(fmu_path, taus, FMU_H, [f"x[{k}]" for k in range(1, 4)], reals=reals,
-                     every=int(round(GRID_DT / FMU_H)), name="crosscheck")
+             "h_internal": h, "m_payload": scenario["m_payload"]}
+    return open_loop(fmu_path, taus, h, [f"x[{k}]" for k in range(1, 4)], reals=reals,
+                     every=int(round(GRID_DT / h)), name="crosscheck")
 
 
 def _maxdiff(a, b):
@@ -208,6 +230,16 @@ def test_rumoca_envelope_active(rumoca_run, scenario):
         assert w_peak > W_CORNER and cut > 20.0
     else:
         assert cut == 0.0
+
+
+def test_rumoca_stops_active(rumoca_run, scenario):
+    """The stops case must hit a stop (else it checks nothing), the others must not."""
+    res, _ = rumoca_run
+    peak = max(float(np.max(np.abs(res[f"plant.tau_stop[{i}]"]))) for i in range(1, 5))
+    if scenario["name"] == "stops":
+        assert peak > 20.0
+    else:
+        assert peak == 0.0
 
 
 def test_rumoca_vs_scipy(rumoca_x, scipy_x, rumoca_run, scenario):
@@ -272,7 +304,7 @@ def test_rumoca_outputs_match_reference(rumoca_run, scenario):
         x = np.array([res[f"plant.x[{j}]"][k] for j in (1, 2, 3)])
         v = np.array([res[f"plant.v[{j}]"][k] for j in (1, 2, 3)])
         ref = _plant(x, v, torque(scenario, t), scenario["m_payload"])
-        for name, n in (("q", 4), ("w", 4), ("a", 3), ("tau_applied", 4)):
+        for name, n in (("q", 4), ("w", 4), ("a", 3), ("tau_applied", 4), ("tau_stop", 4)):
             got = np.array([res[f"plant.{name}[{j}]"][k] for j in range(1, n + 1)])
             err = np.max(np.abs(got - ref[name]) / (1.0 + np.abs(ref[name])))
             worst = max(worst, float(err))
@@ -355,7 +387,7 @@ def test_om_fmu_derivatives_match_reference(om_fmu):
             ref_der |= {f"v[{k}]": ref["a"][k - 1] for k in (1, 2, 3)}
             errs = [abs(dxs[j] - ref_der[name]) / (1 + abs(ref_der[name]))
                     for j, name in enumerate(states)]
-            for name, n in (("q", 4), ("w", 4), ("a", 3), ("tau_applied", 4)):
+            for name, n in (("q", 4), ("w", 4), ("a", 3), ("tau_applied", 4), ("tau_stop", 4)):
                 got = np.array(fmu.getReal([vr[f"{name}[{j}]"] for j in range(1, n + 1)]))
                 errs.extend(np.abs(got - ref[name]) / (1 + np.abs(ref[name])))
             worst = max(worst, float(max(errs)))

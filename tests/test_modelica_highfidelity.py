@@ -8,7 +8,10 @@ geometry and encoder offsets, drive lag with back-EMF, quantization):
   100 g payload, started off home;
 - "envelope": large constant torques for 14 ms: the arm speeds pass the drive's corner speed
   (where the voltage limit takes over from the current limit), so the back-EMF limit is active.
-- "off": every switch 0: the twin against the C FMU with the switches 0 (= R4Simplified).
+- "off": every switch 0: the twin against the C FMU with the switches 0 (= R4Simplified);
+- "stops": large negative torques for 0.08 s: the plate is thrown up against gravity and the arms
+  hit their upper stops (every effect on); the FMU is stepped at 1e-6 s there (the stop's damper
+  engages within microseconds of the onset: see test_modelica_crosscheck.py).
 The FMU is stepped with H = 1e-5 s (one RK4 step per communication step), torques sampled at the
 middle of each step; see test_modelica_crosscheck.py for why that keeps the sampling error far
 below 1e-6 m. Encoder angles q are compared within one count (a position difference of 1e-9 m
@@ -38,6 +41,8 @@ SCENARIOS = {
                      offset=[100.0, 90.0, 100.0, 80.0], m_payload=0.0, x_start=[0.0, 0.0, -0.55], switches=1),
     "off": dict(stop=0.2, amp=[3.0, -2.0, 2.5, 1.5], freq=[4.0, 5.5, 7.0, 3.0], phase=[0.3, 1.1, 2.0, -0.7],
                 offset=[0.0] * 4, m_payload=0.1, x_start=[0.01, -0.02, -0.54], switches=0),
+    "stops": dict(stop=0.08, amp=[0.0] * 4, freq=[1.0] * 4, phase=[0.0] * 4, offset=[-20.0, -15.0, -20.0, -10.0],
+                  m_payload=0.0, x_start=[0.0, 0.0, -0.55], switches=1, fmu_h=1e-6),
 }
 SWITCHES = ("gravity_on", "rod_forearms", "friction_on", "geometry_errors_on", "drive_on", "quantization_on")
 GRID_DT = 1e-3
@@ -94,14 +99,16 @@ def fmu_run(scenario, fmu_path):
     from r4cosim.fmu.testing import open_loop
     names = [f"x[{k}]" for k in (1, 2, 3)] + [f"q[{i}]" for i in range(1, 5)] + \
             [f"q_true[{i}]" for i in range(1, 5)] + [f"tau_applied[{i}]" for i in range(1, 5)]
-    n_steps = int(round(scenario["stop"] / FMU_H))
-    taus = torque(scenario, (np.arange(n_steps) + 0.5) * FMU_H)
+    h = scenario.get("fmu_h", FMU_H)
+    n_steps = int(round(scenario["stop"] / h))
+    taus = torque(scenario, (np.arange(n_steps) + 0.5) * h)
     reals = {**{f"x_start[{k}]": scenario["x_start"][k - 1] for k in (1, 2, 3)},
-             "h_internal": FMU_H, "m_payload": scenario["m_payload"]}
-    out = open_loop(fmu_path, taus, FMU_H, names, reals=reals,
+             "h_internal": h, "m_payload": scenario["m_payload"]}
+    out = open_loop(fmu_path, taus, h, names + [f"tau_stop[{i}]" for i in range(1, 5)], reals=reals,
                     integers={s: int(scenario["switches"]) for s in SWITCHES},
-                    every=int(round(GRID_DT / FMU_H)), name="hf-crosscheck")
-    return {"x": out[:, 0:3], "q": out[:, 3:7], "q_true": out[:, 7:11], "tau_applied": out[:, 11:15]}
+                    every=int(round(GRID_DT / h)), name="hf-crosscheck")
+    return {"x": out[:, 0:3], "q": out[:, 3:7], "q_true": out[:, 7:11], "tau_applied": out[:, 11:15],
+            "tau_stop": out[:, 15:19]}
 
 
 def _series(res, name, n):
@@ -137,3 +144,14 @@ def test_envelope_active(rumoca_run, scenario):
     if scenario["name"] == "envelope":
         assert np.max(np.abs(w)) > 28.8
         assert np.min(np.asarray(scenario["offset"]) - tau_app[-1]) > 20.0   # cut by the back-EMF
+
+
+def test_stops_active(rumoca_run, fmu_run, scenario):
+    """In the stops case both twins push arms against their stops (else it checks nothing)."""
+    res, _ = rumoca_run
+    peak_mo = float(np.max(np.abs(_series(res, "tau_stop", 4))))
+    peak_fmu = float(np.max(np.abs(fmu_run["tau_stop"])))
+    if scenario["name"] == "stops":
+        assert peak_mo > 20.0 and peak_fmu > 20.0
+    else:
+        assert peak_mo == 0.0 and peak_fmu == 0.0

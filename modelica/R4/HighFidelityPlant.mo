@@ -10,6 +10,7 @@ model HighFidelityPlant "Higher-fidelity R4 dynamics: gravity, rod forearms, joi
   output R4.Acceleration a[3] "Plate acceleration (kinematic)";
   output R4.Torque tau_applied[4] "Torque the motors apply (after drive / envelope, before friction)";
   output R4.Angle q_true[4] "True arm angles";
+  output R4.Torque tau_stop[4] "Torque of each arm's mechanical stops on the arm (0 inside [q_stop_min, q_stop_max])";
 
   // ---- parameters: those of SimplifiedPlant (identified set) ----
   parameter R4.Length x_start[3] = {0, 0, -0.55} "Initial plate position (plate at rest)";
@@ -47,6 +48,12 @@ model HighFidelityPlant "Higher-fidelity R4 dynamics: gravity, rod forearms, joi
   parameter R4.Length dl_arm[4] = {0.3e-3, -0.2e-3, 0.1e-3, -0.25e-3} "Arm length offsets";
   parameter R4.Length dL_forearm[4] = {-0.2e-3, 0.3e-3, 0.15e-3, -0.1e-3} "Forearm length offsets";
   parameter R4.Angle dq0[4] = {0.5e-3, -0.3e-3, 0.2e-3, -0.4e-3} "Encoder zero offsets";
+  parameter Integer stops_on = 1 "Mechanical stops of the arms (0 off, 1 on)";
+  parameter R4.Angle q_stop_min = -0.17453292519943295 "Upper stop of every arm: 10 deg above horizontal";
+  parameter R4.Angle q_stop_max = 1.3962634015954636 "Lower stop of every arm: 80 deg below horizontal";
+  parameter Real k_stop(unit = "N.m/rad") = 20000.0 "Stiffness of a stop";
+  parameter Real d_stop(unit = "N.m.s/rad") = 15.0 "Damping of a stop";
+  parameter R4.Angle dq_stop_ramp = 0.0001 "Penetration over which a stop's damping rises from 0 to d_stop";
 
   R4.Torque tau_m[4](each start = 0, each fixed = true) "Drive torque states";
 protected
@@ -102,7 +109,8 @@ equation
     tau_applied[i] = if drive_on == 1 then min(hi[i], max(lo[i], tau_m[i]))
                      else R4.torqueEnvelope(tau[i], w[i], tau_peak, w_corner, w_max);
     tau_f[i] = fric*(b_visc*w[i] + tau_c*tanh(w[i]/w_eps));
-    Q[i] = tau_applied[i] - tau_f[i] + grav*g*(M_arm*r_arm_com + 0.5*M_forearm*li[i])*cos(q_true[i]);
+    tau_stop[i] = stops_on*R4.stopTorque(q_true[i], w[i], q_stop_min, q_stop_max, k_stop, d_stop, dq_stop_ramp);
+    Q[i] = tau_applied[i] - tau_f[i] + tau_stop[i] + grav*g*(M_arm*r_arm_com + 0.5*M_forearm*li[i])*cos(q_true[i]);
     qm[i] = q_true[i] + geo*dq0[i];
     q[i] = if quantization_on == 1 then qstep*floor(qm[i]/qstep + 0.5) else qm[i];
   end for;
@@ -122,7 +130,7 @@ equation
 M(X) a + c(X, v) = Jm^T Q + F_g with the rod forearms' mass matrix
 M = Mp I + Itot Jm^T Jm + m/3 sum (l_i^2 J_i J_i^T + (J_i r_i^T + r_i J_i^T)/2 + I),
 c = Itot Jm^T jdv + m/6 sum (r_i jdv_i + s_i w_i^2) + m/3 sum l_i^2 J_i jdv_i.
-With every switch 0 it is SimplifiedPlant.</p>
+With every effect switch 0 it is SimplifiedPlant (both have the arms' mechanical stops, stops_on).</p>
 <p>Differences to the C FMU: the drive's guard for speeds above twice the no-load speed (where the
 current and voltage limits cross) is left out; tau_applied is instantaneous (the FMU reports the
 step's mean).</p>

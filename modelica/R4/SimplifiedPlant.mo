@@ -9,6 +9,7 @@ model SimplifiedPlant "Simplified R4 dynamics (paper eq. 1) with the motor torqu
   output R4.Velocity v[3](each start = 0, each fixed = true) "Plate velocity";
   output R4.Acceleration a[3] "Plate acceleration (kinematic; gravity not included)";
   output R4.Torque tau_applied[4] "Torque after the torque-speed envelope";
+  output R4.Torque tau_stop[4] "Torque of each arm's mechanical stops on the arm (0 inside [q_stop_min, q_stop_max])";
 
   // ---- parameters (the `identified` set of R4_PAPER.md) ----
   parameter R4.Length x_start[3] = {0, 0, -0.55} "Initial plate position (plate at rest)";
@@ -23,6 +24,12 @@ model SimplifiedPlant "Simplified R4 dynamics (paper eq. 1) with the motor torqu
   parameter R4.Torque tau_peak = 127 "Motor peak torque";
   parameter R4.AngularVelocity w_corner = 28.797932657906436 "Corner speed of the envelope (275 rpm)";
   parameter R4.AngularVelocity w_max = 57.59586531581287 "Maximum motor speed (550 rpm)";
+  parameter Integer stops_on = 1 "Mechanical stops of the arms (0 off, 1 on)";
+  parameter R4.Angle q_stop_min = -0.17453292519943295 "Upper stop of every arm: 10 deg above horizontal";
+  parameter R4.Angle q_stop_max = 1.3962634015954636 "Lower stop of every arm: 80 deg below horizontal";
+  parameter Real k_stop(unit = "N.m/rad") = 20000.0 "Stiffness of a stop";
+  parameter Real d_stop(unit = "N.m.s/rad") = 15.0 "Damping of a stop";
+  parameter R4.Angle dq_stop_ramp = 0.0001 "Penetration over which a stop's damping rises from 0 to d_stop";
 
   R4.Mass Mtot "Lumped moving mass: M_plate + 4 M_forearm / 2 + m_payload";
   R4.MomentOfInertia Itot "Lumped arm inertia I_act + I_arm";
@@ -37,11 +44,12 @@ equation
   w = Jm*v;
   for i in 1:4 loop
     tau_applied[i] = R4.torqueEnvelope(tau[i], w[i], tau_peak, w_corner, w_max);
+    tau_stop[i] = stops_on*R4.stopTorque(q[i], w[i], q_stop_min, q_stop_max, k_stop, d_stop, dq_stop_ramp);
   end for;
   der(x) = v;
   der(v) = a;
-  // Eq. 1: (Mtot I3 + Itot Jm^T Jm) a = Jm^T (tau_applied - Itot Jm_dot v)
-  (Mtot*identity(3) + Itot*transpose(Jm)*Jm)*a = transpose(Jm)*(tau_applied - Itot*jdv);
+  // Eq. 1 with the stops: (Mtot I3 + Itot Jm^T Jm) a = Jm^T (tau_applied + tau_stop - Itot Jm_dot v)
+  (Mtot*identity(3) + Itot*transpose(Jm)*Jm)*a = transpose(Jm)*(tau_applied + tau_stop - Itot*jdv);
   annotation(
     experiment(StartTime = 0, StopTime = 0.2, Interval = 1e-4, Tolerance = 1e-10),
     Documentation(info = "<html>
@@ -50,5 +58,7 @@ gravity neglected. States: x, v. The arm angles q are the closed-form inverse ki
 so the model has no kinematic constraint to solve.</p>
 <p>The envelope is evaluated on the present arm speed inside the dynamics (a function: no events).
 Here tau_applied is the instantaneous applied torque; the C FMU reports the mean over its step.</p>
+<p>Beyond eq. 1: each arm's mechanical stops (stopTorque), zero between q_stop_min and q_stop_max,
+so the plant stays valid under any torque (the same contact as the C FMU).</p>
 </html>"));
 end SimplifiedPlant;

@@ -64,8 +64,8 @@ for i in range(1, 5):
             description=f"torque of arm {i}'s mechanical stop on the arm (0 between q_stop_min and "
                         "q_stop_max): co-simulation, the RK4-weighted mean over the last step; model "
                         "exchange, at the present state"))
-_v(real("P_stop", 38, "output", "continuous", initial="calculated",
-        description="power the mechanical stops take from the arms, -sum tau_stop[i] w[i] (W; spring and "
+_v(real("P_stop", 38, "output", "continuous", initial="calculated", unit="W",
+        description="power the mechanical stops take from the arms, -sum tau_stop[i] w[i] (spring and "
                     "damper, so it is negative while a compressed stop pushes back): co-simulation, the "
                     "RK4-weighted mean over the last step, so that P_stop * step = the stops' work"))
 _v(integer("n_at_stop", 41, "output", "discrete", initial="calculated",
@@ -111,9 +111,9 @@ _stops = [
                                                      "(the arm cannot rise further)"),
     ("q_stop_max", 162, math.radians(80.0), "rad", "lower mechanical stop of every arm: 80 deg below horizontal, "
                                                     "10 deg short of hanging straight down"),
-    ("k_stop", 163, 2.0e4, None, "N.m/rad: stiffness of a stop (polyurethane bumper, 2.5e6 N/m at 0.09 m "
+    ("k_stop", 163, 2.0e4, "N.m/rad", "stiffness of a stop (polyurethane bumper, 2.5e6 N/m at 0.09 m "
                                  "from the motor axis); 127 N.m compresses it by 6.4 mrad"),
-    ("d_stop", 164, 15.0, None, "N.m.s/rad: damping of a stop (coefficient of restitution about 0.4 against "
+    ("d_stop", 164, 15.0, "N.m.s/rad", "damping of a stop (coefficient of restitution about 0.4 against "
                                 "an arm with the plate's inertia)"),
     ("dq_stop_ramp", 165, 1.0e-4, "rad", "penetration over which the stop's damping rises from 0 to d_stop (9 um "
                                          "of bumper at 0.09 m), so that the contact torque is continuous"),
