@@ -85,8 +85,9 @@ def test_any_torque_for_one_second(fmus, model):
 
 
 def test_high_fidelity_falls_onto_its_stops(fmus):
-    """Zero torque: the plate falls under gravity (0.33 s), hits the lower stops at about 0.7 m/s and
-    is held there; joint friction then lets it creep slowly about the stop it rests on."""
+    """Zero torque: the plate falls under gravity (at up to 0.7 m/s), its arms hit the lower stops
+    at 0.34 s and it is held there; joint friction then lets it creep slowly about the stop it
+    rests on (the built legs differ by tenths of millimetres)."""
     s = open_cs(fmus["R4HighFidelity"])
     qt = [f"q_true[{i}]" for i in range(1, 5)]
     n_stop, v_impact = 0, 0.0

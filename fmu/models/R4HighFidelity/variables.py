@@ -11,8 +11,9 @@ contract, and every host command, work unchanged), plus
 - 4 more continuous states: the drive's torque (current loop) ``tau_m[1..4]``;
 - diagnostic outputs: the true arm angles ``q_true``, energies and powers for power balances.
 
-Value references: those of R4Simplified (1-151), then states 60-67, diagnostics 70-83,
-switches 200-205, effect parameters 210-262.
+Value references: those of R4Simplified (1-165, the mechanical stops included), then states
+60-67, diagnostics 70-83, switches 200-205, effect parameters 210-262. Its inputs start at 0 (the
+default experiment is the fall onto the stops under gravity).
 """
 
 import dataclasses
