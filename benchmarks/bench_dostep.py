@@ -1,6 +1,6 @@
-"""Cost of one 0.1 ms plant step of the R4Simplified FMU (target: doStep < 1 us).
+"""Cost of one 0.1 ms plant step of a plant FMU (R4Simplified by default; target: doStep < 1 us).
 
-    python benchmarks/bench_dostep.py [--fmu PATH] [--steps N]
+    python benchmarks/bench_dostep.py [--fmu PATH] [--steps N] [--baseline PATH] [--repeats R]
 
 1. A small C driver (written to a temporary folder, compiled with cc -O2) dlopens the FMU's
    shared library and times N steps of (a) a closed loop set tau[1..4] + fmi2DoStep +
@@ -8,6 +8,9 @@
    step is trivial), and (b) the same loop without fmi2DoStep; doStep = (a) - (b).
 2. The same closed loop from Python through ctypes with preallocated arrays (fmpy's raw
    functions), for reference.
+3. With ``--baseline PATH`` (the same model built from other sources, e.g. an older commit): the
+   C driver on both FMUs, interleaved, best of ``--repeats``, and the ratio of their doStep costs
+   (a ratio measured in one run: the machine is shared and noisy).
 Prints a table in microseconds per step. Not part of the test suite.
 """
 
@@ -34,6 +37,8 @@ static void logger(fmi2ComponentEnvironment e, fmi2String n, fmi2Status s, fmi2S
 { (void)e; (void)c; fprintf(stderr, "[%s %d] %s\n", n, (int)s, m); }
 
 static double now(void) { struct timespec t; clock_gettime(CLOCK_MONOTONIC, &t); return t.tv_sec + 1e-9 * t.tv_nsec; }
+/* CPU time of this process: on a shared machine the time other processes take is not counted */
+static double cpu(void) { struct timespec t; clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &t); return t.tv_sec + 1e-9 * t.tv_nsec; }
 
 #define LOAD(name) fmi2##name##TYPE *name = (fmi2##name##TYPE *)dlsym(h, "fmi2" #name); \
     if (!name) { fprintf(stderr, "missing fmi2" #name "\n"); return 2; }
@@ -53,7 +58,7 @@ int main(int argc, char **argv)
     fmi2Component c = Instantiate("bench", fmi2CoSimulation, guid, "", &cb, fmi2False, fmi2False);
     if (!c) return 3;
     const double hstep = 1e-4;
-    double tau[4] = {0, 0, 0, 0}, q[4], w[4], q0[4], t0, t1, t2, t_loop0;
+    double tau[4] = {0, 0, 0, 0}, q[4], w[4], q0[4], t0, t1, t2, t_loop0, c0, c1, c2, c3;
     /* (a) closed loop: joint PD around q0_i + 0.05 sin(2 pi 2 t + i pi/2) (the plate circles):
      * set tau(4), doStep, get q(4), w(4) */
     SetupExperiment(c, fmi2False, 0, 0, fmi2False, 0); EnterInitializationMode(c); ExitInitializationMode(c);
@@ -61,6 +66,7 @@ int main(int argc, char **argv)
     GetReal(c, vw, 4, w);
     for (i = 0; i < 4; i++) q[i] = q0[i];
     t0 = now();
+    c0 = cpu();
     for (k = 0; k < n; k++) {
         for (i = 0; i < 4; i++)
             tau[i] = 200.0 * (q0[i] + 0.05 * sin(2 * M_PI * 2.0 * k * hstep + i * M_PI / 2) - q[i]) - 2.0 * w[i];
@@ -70,8 +76,10 @@ int main(int argc, char **argv)
         GetReal(c, vw, 4, w);
     }
     t1 = now();
+    c1 = cpu();
     /* (b) the same loop without fmi2DoStep: the cost of the controller arithmetic, set and get */
     t_loop0 = now();
+    c2 = cpu();
     for (k = 0; k < n; k++) {
         for (i = 0; i < 4; i++)
             tau[i] = 200.0 * (q0[i] + 0.05 * sin(2 * M_PI * 2.0 * k * hstep + i * M_PI / 2) - q[i]) - 2.0 * w[i];
@@ -80,7 +88,9 @@ int main(int argc, char **argv)
         GetReal(c, vw, 4, w);
     }
     t2 = now();
-    printf("%.6f %.6f %.9f\n", (t1 - t0) / n * 1e6, (t2 - t_loop0) / n * 1e6, w[0]);
+    c3 = cpu();
+    printf("%.6f %.6f %.9f %.6f %.6f\n", (t1 - t0) / n * 1e6, (t2 - t_loop0) / n * 1e6, w[0], (c1 - c0) / n * 1e6,
+           (c3 - c2) / n * 1e6);
     (void)Reset;
     FreeInstance(c);
     return 0;
@@ -88,13 +98,15 @@ int main(int argc, char **argv)
 """
 
 
-def c_driver(fmu, steps):
+def c_driver(fmu, steps, cpu_time=False):
+    """(loop, loop without doStep) in us per step: wall clock, or with ``cpu_time`` the process's CPU
+    time (robust to other processes on a shared machine; used for the --baseline ratio)."""
     from fmpy import extract, read_model_description
     from r4cosim.fmu.build import fmi_include_dir
     md = read_model_description(str(fmu))
     v = {x.name: x.valueReference for x in md.modelVariables}
     d = Path(extract(str(fmu)))
-    so = d / "binaries" / "linux64" / "R4Simplified.so"
+    so = d / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
     with tempfile.TemporaryDirectory() as tmp:
         src, exe = Path(tmp) / "drv.c", Path(tmp) / "drv"
         src.write_text(DRIVER)
@@ -106,6 +118,8 @@ def c_driver(fmu, steps):
         out = subprocess.run(args, capture_output=True, text=True, check=True).stdout.split()
     if float(out[2]) == 0.0:
         raise RuntimeError("the benchmark's plate did not move: the timing would be meaningless")
+    if cpu_time:
+        return float(out[3]), float(out[4])
     return float(out[0]), float(out[1])
 
 
@@ -132,14 +146,34 @@ def python_ctypes(fmu, steps):
     return (time.perf_counter() - t0) / steps * 1e6
 
 
+def compare(fmu, baseline, steps, repeats):
+    """doStep of ``fmu`` against ``baseline``, interleaved, best of ``repeats``."""
+    best = {"fmu": math.inf, "baseline": math.inf}
+    for _ in range(repeats):
+        for key, path in (("fmu", fmu), ("baseline", baseline)):
+            loop, no_step = c_driver(path, steps, cpu_time=True)
+            best[key] = min(best[key], loop - no_step)
+    print(f"fmi2DoStep, best of {repeats} interleaved runs of {steps} steps (C driver, joint PD closed loop; "
+          "process CPU time)")
+    print(f"{'FMU':10s} {'us/step':>8s}  path")
+    print(f"{'this':10s} {best['fmu']:8.3f}  {fmu}")
+    print(f"{'baseline':10s} {best['baseline']:8.3f}  {baseline}")
+    print(f"ratio this / baseline: {best['fmu'] / best['baseline']:.3f}")
+    return 0
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--fmu", default=None, help="FMU to time (default: build / reuse with ensure_fmu)")
     p.add_argument("--steps", type=int, default=1_000_000, help="steps of the C driver (default 1e6)")
+    p.add_argument("--baseline", default=None, help="another build of the same model to compare with")
+    p.add_argument("--repeats", type=int, default=5, help="interleaved repeats with --baseline (best of)")
     args = p.parse_args(argv)
     if args.fmu is None:
         from r4cosim.fmu.build import ensure_fmu
         args.fmu = ensure_fmu()
+    if args.baseline is not None:
+        return compare(args.fmu, args.baseline, args.steps, args.repeats)
     loop, no_step = c_driver(args.fmu, args.steps)
     py = python_ctypes(args.fmu, max(20_000, args.steps // 50))
     print(f"R4Simplified, one 0.1 ms step = one RK4 step (h_internal 1e-4 s); {args.steps} steps in C")
