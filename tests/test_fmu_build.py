@@ -77,12 +77,12 @@ def test_layout_and_exports(fmu):
 
 @pytest.mark.parametrize("fmi_type", ["CoSimulation", "ModelExchange"])
 def test_simulate_default_experiment(fmu, fmi_type):
-    """The default experiment (1 s, tau[1] = 1 N.m from its start value) shows the plant: arm 1 swings
+    """The default experiment (1 s, tau[1] = 2 N.m from its start value) shows the plant: arm 1 swings
     down and comes to rest on its lower stop."""
     res = simulate_fmu(str(fmu), fmi_type=fmi_type, output=["q[1]", "x[3]", "n_at_stop"])
     assert res["time"][-1] == pytest.approx(1.0)
-    assert np.all(np.isfinite(res["q[1]"])) and res["n_at_stop"].max() >= 1
-    assert res["q[1]"][-1] == pytest.approx(np.radians(80.0), abs=1e-3)   # on the stop, 1 N.m compresses it
+    assert np.all(np.isfinite(res["q[1]"])) and res["n_at_stop"][-1] == 1
+    assert res["q[1]"][-1] == pytest.approx(np.radians(110.0), abs=1e-3)   # on the stop, 2 N.m compresses it
 
 
 def test_sources_rebuild_the_binary(fmu, tmp_path):

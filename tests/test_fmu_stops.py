@@ -1,11 +1,12 @@
-"""The arms' mechanical stops (stops_on) of both plants.
+"""The mechanical stops (stops_on) of both plants: the arms' and the elbows'.
 
 - valid in every state any torque can reach: zero torque for 1 s (the high-fidelity plate falls
   onto its stops) and full torque (every sign pattern of +-tau_peak) for 1 s, no error, no NaN,
   every arm within a few degrees of its range;
-- the stop torque by hand at a state beyond each stop (spring, ramped damper, no pull);
-- exactly zero inside the range: the model-exchange derivatives equal those without stops bit for
-  bit, and the paper's trajectories stay 15 degrees or more inside the range;
+- the arm stop's torque by hand at a state beyond each stop (spring, ramped damper, no pull); the
+  elbow stop's plate force by hand, its gradient by finite differences;
+- exactly zero inside the paper's workspace (a cylinder of 0.3 m radius and 0.1 m height about
+  home): the model-exchange derivatives equal those without stops bit for bit;
 - the power balance closes with the stops' work (P_stop), in both plants, through impacts;
 - R4HighFidelity with every effect off equals R4Simplified against the stops too;
 - the stop parameters are checked.
@@ -24,8 +25,9 @@ from r4cosim.fmu.build import build_fmu
 from r4cosim.fmu.testing import TAU, Q, W, X, V, TA, open_instance
 
 TS = [f"tau_stop[{i}]" for i in range(1, 5)]
-Q_MIN, Q_MAX = math.radians(-10.0), math.radians(80.0)
+Q_MIN, Q_MAX = math.radians(-20.0), math.radians(110.0)
 K_STOP, D_STOP, RAMP = 2.0e4, 15.0, 1.0e-4
+BETA_STOP = math.radians(15.0)                 # the elbow stops' transmission angle (same k, d, ramp)
 EFFECTS = ("gravity_on", "rod_forearms", "friction_on", "geometry_errors_on", "drive_on", "quantization_on")
 RB, RTP, L_ARM, L_FORE = 0.135, 0.05, 0.2, 0.53
 
@@ -44,12 +46,27 @@ def open_cs(path, integers=None, reals=None, kind="cs"):
     return s
 
 
-def q_home_ik(x):
-    """Arm angle of every leg at a centred plate position (0, 0, z), from the closed-form IK."""
-    p = np.array([RTP - RB, 0.0, x])
-    e, f = p[0], -p[2]
+def _u(i):
+    a = i * math.pi / 2
+    return np.array([round(math.cos(a)), round(math.sin(a)), 0.0])
+
+
+def leg_ik(X, i):
+    """Arm angle q of leg i (0-based) at plate position X, closed-form IK (elbow out), and the
+    leg's transmission mu = |d . r| / (l L) (d = B - A, r = dA/dq)."""
+    u, ez = _u(i), np.array([0.0, 0.0, 1.0])
+    p = np.asarray(X, float) + (RTP - RB) * u
+    e, f = p @ u, -p[2]
     g = (p @ p + L_ARM ** 2 - L_FORE ** 2) / (2 * L_ARM)
-    return math.atan2(f, e) - math.acos(g / math.hypot(e, f))
+    q = math.atan2(f, e) - math.acos(g / math.hypot(e, f))
+    d = np.asarray(X, float) + RTP * u - (RB * u + L_ARM * (math.cos(q) * u - math.sin(q) * ez))
+    r = L_ARM * (-math.sin(q) * u - math.cos(q) * ez)
+    return q, abs(d @ r) / (L_ARM * L_FORE)
+
+
+def q_home_ik(z):
+    """Arm angle of every leg at a centred plate position (0, 0, z)."""
+    return leg_ik([0.0, 0.0, z], 0)[0]
 
 
 # ---------------------------------------------------------------- valid under any torque
@@ -58,7 +75,8 @@ def q_home_ik(x):
 def test_any_torque_for_one_second(fmus, model):
     """Zero torque and each of the 16 sign patterns of full peak torque, 1 s each: every step
     succeeds, the outputs stay finite, and no arm goes more than 6 degrees past a stop (the full
-    speed impact of a 127 N.m motor on a 2e4 N.m/rad bumper)."""
+    speed impact of a 127 N.m motor on a 2e4 N.m/rad bumper); pushed down, the elbow stops hold
+    the plate before the legs stretch."""
     h = 1e-3                                                   # 10 internal steps per call
     qname = "q_true" if model == "R4HighFidelity" else "q"
     names = [f"{qname}[{i}]" for i in range(1, 5)] + X + V
@@ -85,23 +103,23 @@ def test_any_torque_for_one_second(fmus, model):
 
 
 def test_high_fidelity_falls_onto_its_stops(fmus):
-    """Zero torque: the plate falls under gravity (at up to 0.7 m/s), its arms hit the lower stops
-    at 0.34 s and it is held there; joint friction then lets it creep slowly about the stop it
-    rests on (the built legs differ by tenths of millimetres)."""
+    """Zero torque: the plate falls under gravity (at up to 0.7 m/s) until the legs are nearly
+    stretched; at 0.36 s an elbow stop catches it and holds it (joint friction then lets it creep
+    slowly about that stop: the built legs differ by tenths of millimetres)."""
     s = open_cs(fmus["R4HighFidelity"])
-    qt = [f"q_true[{i}]" for i in range(1, 5)]
     n_stop, v_impact = 0, 0.0
     for k in range(100):
         s.fmu.doStep(k * 1e-2, 1e-2)
         n_stop = max(n_stop, s.fmu.getInteger([s.vr["n_at_stop"]])[0])
         v_impact = max(v_impact, abs(s.get("v[3]")[0]))
-    q = np.array(s.get(*qt))
+    X_end = np.array(s.get(*X))
     assert n_stop >= 1 and s.fmu.getInteger([s.vr["n_at_stop"]])[0] >= 1
     assert v_impact > 0.5
-    assert np.all(q > math.radians(70)) and np.all(q < Q_MAX + 2e-3) and q.max() > Q_MAX
     assert np.linalg.norm(s.get(*V)) < 5e-3                     # nearly at rest
-    assert s.get("x[3]")[0] == pytest.approx(-0.71, abs=5e-3)
-    assert 0.05 < -sum(s.get(*TS)) < 20.0                       # a stop carries part of the weight
+    assert X_end[2] == pytest.approx(-0.715, abs=5e-3)
+    assert s.get(*TS) == [0.0] * 4                              # the arms are inside their range:
+    mu = min(leg_ik(X_end, i)[1] for i in range(4))             # an elbow stop holds the plate
+    assert math.sin(BETA_STOP) - 0.02 < mu < math.sin(BETA_STOP)
 
 
 # ---------------------------------------------------------------- the stop torque by hand
@@ -123,49 +141,91 @@ def _derivatives(inst, nx):
     return list(buf)
 
 
-@pytest.mark.parametrize("beyond,vz,pulls_off", [(0.4e-4, -0.05, False), (2e-3, -0.05, False), (2e-3, 0.2, False),
-                                            (2e-3, 1.5, True), (-2e-3, 0.02, False), (-2e-3, -1.5, True)])
-def test_stop_torque_by_hand(fmus, beyond, vz, pulls_off):
-    """At a centred plate position whose arms are `beyond` past a stop (> 0: the lower one, < 0: the
-    upper one), moving vertically: tau_stop_i = -/+ max(0, k p + d min(1, p / ramp) dp/dt) with
-    dp/dt = +-w_i, P_stop = -sum tau_stop w, and the derivatives include J^T tau_stop."""
-    q_target = Q_MAX + beyond if beyond > 0 else Q_MIN + beyond
-    z = brentq(lambda z: q_home_ik(z) - q_target, -0.72, -0.36)
-    m = _me_at(fmus["R4Simplified"], (0.0, 0.0, z), (0.0, 0.0, vz))
-    q, w, ts = np.array(m.get(*Q)), np.array(m.get(*W)), np.array(m.get(*TS))
-    assert_allclose(q, q_target, atol=1e-12)
-    p, pdot, sign = (q - Q_MAX, w, -1.0) if beyond > 0 else (Q_MIN - q, -w, 1.0)
-    f = np.maximum(0.0, K_STOP * p + D_STOP * np.minimum(1.0, p / RAMP) * pdot)
-    assert_allclose(ts, sign * f, rtol=1e-12, atol=1e-12)
-    assert m.get("P_stop")[0] == pytest.approx(-(ts @ w), rel=1e-12, abs=1e-12)
-    assert m.fmu.getInteger([m.vr["n_at_stop"]])[0] == (4 if f[0] > 0 else 0)
-    if pulls_off:                     # separating faster than the spring pushes: the stop does not pull
-        assert np.all(ts == 0.0) and K_STOP * p[0] + D_STOP * pdot[0] < 0
-    else:
-        assert np.all(np.abs(ts) > 0.5)
-    # the same state without stops: eq. 1 with tau_stop added, a_on - a_off = M^-1 Jm^T tau_stop
-    # (Jm from the controllers' own kinematics, M = Mtot I + Itot Jm^T Jm)
+def _on_line(f, lo, hi):
+    return brentq(f, lo, hi, xtol=1e-15)
+
+
+@pytest.mark.parametrize("case,beyond,v,pulls_off", [
+    ("upper", 0.4e-4, (0.0, 0.0, 0.05), False), ("upper", 2e-3, (0.0, 0.0, 0.05), False),
+    ("upper", 2e-3, (0.0, 0.0, -0.2), False), ("upper", 2e-3, (0.0, 0.0, -1.5), True),
+    ("lower", 2e-3, (0.05, 0.0, 0.0), False), ("lower", 2e-3, (-1.5, 0.0, 0.0), True)])
+def test_arm_stop_torque_by_hand(fmus, case, beyond, v, pulls_off):
+    """Past the upper stop (the plate centred and raised: every arm at q_stop_min - beyond) or the
+    lower one (the plate far along +x: arm 3 at q_stop_max + beyond), moving: tau_stop_i =
+    -/+ max(0, k p + d min(1, p / ramp) dp/dt), dp/dt = +-w_i, P_stop = -sum tau_stop w, and the
+    acceleration differs from the plant without stops by M^-1 Jm^T tau_stop."""
     from r4cosim.controllers.kinematics import jacobian
-    off = _me_at(fmus["R4Simplified"], (0.0, 0.0, z), (0.0, 0.0, vz), integers={"stops_on": 0})
+    if case == "upper":
+        X_ = np.array([0.0, 0.0, _on_line(lambda z: q_home_ik(z) - (Q_MIN - beyond), -0.5, -0.34)])
+    else:
+        X_ = np.array([_on_line(lambda x: leg_ik([x, 0.0, -0.45], 2)[0] - (Q_MAX + beyond), 0.2, 0.47), 0.0, -0.45])
+    m = _me_at(fmus["R4Simplified"], X_, v)
+    q, w, ts = np.array(m.get(*Q)), np.array(m.get(*W)), np.array(m.get(*TS))
+    q_ref = np.array([leg_ik(X_, i)[0] for i in range(4)])
+    assert_allclose(q, q_ref, atol=1e-12)
+    low, up = q - Q_MAX, Q_MIN - q
+    p = np.where(low > 0, low, np.where(up > 0, up, 0.0))
+    pdot = np.where(low > 0, w, -w)
+    f = np.where(p > 0, np.maximum(0.0, K_STOP * p + D_STOP * np.minimum(1.0, p / RAMP) * pdot), 0.0)
+    expect = np.where(low > 0, -f, f)
+    assert_allclose(ts, expect, rtol=1e-12, atol=1e-12)
+    assert m.get("P_stop")[0] == pytest.approx(-(ts @ w), rel=1e-12, abs=1e-12)
+    touching = (p > 0).sum()
+    assert touching == (4 if case == "upper" else 1)
+    if pulls_off:                     # separating faster than the spring pushes: the stop does not pull
+        assert np.all(ts == 0.0) and m.fmu.getInteger([m.vr["n_at_stop"]])[0] == 0
+    else:
+        assert np.count_nonzero(np.abs(ts) > 0.5) == touching
+        assert m.fmu.getInteger([m.vr["n_at_stop"]])[0] == touching
+    off = _me_at(fmus["R4Simplified"], X_, v, integers={"stops_on": 0})
     a_on, a_off = np.array(m.get("a[1]", "a[2]", "a[3]")), np.array(off.get("a[1]", "a[2]", "a[3]"))
-    jm = jacobian(np.array([0.0, 0.0, z]))
-    expect = np.linalg.solve(0.625 * np.eye(3) + 0.012 * jm.T @ jm, jm.T @ ts)
-    assert_allclose(a_on - a_off, expect, rtol=1e-9, atol=1e-9)
+    jm = jacobian(X_)
+    assert_allclose(a_on - a_off, np.linalg.solve(0.625 * np.eye(3) + 0.012 * jm.T @ jm, jm.T @ ts),
+                    rtol=1e-9, atol=1e-9)
     assert np.all(np.array(off.get(*TS)) == 0.0)
 
 
-def test_stops_are_exactly_zero_inside_the_range(fmus):
-    """At random states inside the range the derivatives and outputs with the stops on are those
-    with the stops off, bit for bit (so every closed-loop result in the workspace is unchanged)."""
+@pytest.mark.parametrize("beyond,vz", [(0.5e-4, -0.01), (0.02, 0.0), (0.02, -0.05), (0.02, 0.3)])
+def test_elbow_stop_force_by_hand(fmus, beyond, vz):
+    """The plate centred and low, every leg's transmission angle beta = asin(mu) `beyond` below
+    beta_stop, moving vertically: the plate force is f dbeta/dX summed over the legs, f = max(0,
+    k p + d min(1, p / ramp) dp/dt), p = beta_stop - beta, with dbeta/dX by central differences of
+    this test's own IK; the acceleration differs from the plant without stops by M^-1 F."""
+    from r4cosim.controllers.kinematics import jacobian
+    beta = lambda X_, i: math.asin(leg_ik(X_, i)[1])            # noqa: E731
+    z = _on_line(lambda z: beta([0.0, 0.0, z], 0) - (BETA_STOP - beyond), -0.7245, -0.6)
+    X_, V_ = np.array([0.0, 0.0, z]), np.array([0.0, 0.0, vz])
+    F = np.zeros(3)
+    for i in range(4):
+        grad = np.array([(beta(X_ + e, i) - beta(X_ - e, i)) / 2e-8 for e in np.eye(3) * 1e-8])
+        p = BETA_STOP - beta(X_, i)
+        pdot = -(grad @ V_)
+        F += max(0.0, K_STOP * p + D_STOP * min(1.0, p / RAMP) * pdot) * grad
+    m = _me_at(fmus["R4Simplified"], X_, V_)
+    off = _me_at(fmus["R4Simplified"], X_, V_, integers={"stops_on": 0})
+    a_on, a_off = np.array(m.get("a[1]", "a[2]", "a[3]")), np.array(off.get("a[1]", "a[2]", "a[3]"))
+    jm = jacobian(X_)
+    expect = np.linalg.solve(0.625 * np.eye(3) + 0.012 * jm.T @ jm, F)
+    assert_allclose(a_on - a_off, expect, rtol=1e-6, atol=1e-6 * np.abs(expect).max())
+    assert F[2] > 1.0 and m.fmu.getInteger([m.vr["n_at_stop"]])[0] == 4     # it pushes the plate up
+    assert m.get(*TS) == [0.0] * 4                                           # the arms are in range
+    assert m.get("P_stop")[0] == pytest.approx(-(F @ V_), rel=1e-6, abs=1e-9)
+
+
+def test_stops_are_exactly_zero_inside_the_workspace(fmus):
+    """At random states in the paper's workspace (the cylinder r <= 0.3 m, z in [-0.6, -0.5] m) the
+    derivatives and outputs with the stops on are those with the stops off, bit for bit (so every
+    closed-loop result in the workspace is unchanged)."""
     rng = np.random.default_rng(13)
     for model, path in fmus.items():
         nx = 6 if model == "R4Simplified" else 10
         on, off = open_cs(path, kind="me"), open_cs(path, kind="me", integers={"stops_on": 0})
         for inst in (on, off):
             inst.fmu.enterContinuousTimeMode()
-        for _ in range(50):
-            x = np.r_[rng.uniform(-0.15, 0.15, 2), rng.uniform(-0.62, -0.48), rng.uniform(-2, 2, 3),
-                      rng.uniform(-5, 5, nx - 6)]
+        for k in range(60):
+            r, th = 0.3 * math.sqrt(rng.uniform()) if k else 0.3, rng.uniform(0, 2 * math.pi) if k else math.pi
+            z = rng.uniform(-0.6, -0.5) if k else -0.6                  # k = 0: the worst corner
+            x = np.r_[r * math.cos(th), r * math.sin(th), z, rng.uniform(-2, 2, 3), rng.uniform(-5, 5, nx - 6)]
             tau = rng.uniform(-50, 50, 4)
             for inst in (on, off):
                 inst.fmu.setContinuousStates(_arr(list(x)), nx)
@@ -175,14 +235,27 @@ def test_stops_are_exactly_zero_inside_the_range(fmus):
             assert on.get(*TS, "P_stop") == [0.0] * 5
 
 
-def test_paper_trajectories_stay_well_inside_the_stops():
-    """The reference of every experiment of the paper keeps every arm 15 degrees or more from a stop
-    (measured in closed loop: 6.9 to 51.9 degrees over all the cells of r4 reproduce)."""
+def test_workspace_and_paper_trajectories_stay_inside_the_stops():
+    """The paper's workspace cylinder lies inside the stops with margin (arms -8.5 to 102.3 deg
+    against -20 and 110; transmission angle 24.7 deg or more against 15), and the reference of
+    every experiment of the paper far inside (closed loop: 6.9 to 51.9 deg over every cell of
+    r4 reproduce)."""
     from r4cosim.controllers.kinematics import inverse_kinematics
     from r4cosim.host import trajectories as trj
+    qs, betas = [], []
+    for z in np.linspace(-0.6, -0.5, 5):
+        for r in (0.0, 0.15, 0.3):
+            for th in np.linspace(0, 2 * math.pi, 24, endpoint=False):
+                X_ = [r * math.cos(th), r * math.sin(th), z]
+                for i in range(4):
+                    q, mu = leg_ik(X_, i)
+                    qs.append(q)
+                    betas.append(math.asin(mu))
+    assert Q_MIN + math.radians(10) < min(qs) and max(qs) < Q_MAX - math.radians(7)
+    assert min(betas) > BETA_STOP + math.radians(9)
     for traj in (trj.spiral(), trj.vertical(), trj.pick_and_place(t_move=0.08, cycles=1)):
         q = np.array([inverse_kinematics(x) for x in traj.Xd[::50]])
-        assert q.min() > Q_MIN + math.radians(15) and q.max() < Q_MAX - math.radians(25), traj.name
+        assert q.min() > Q_MIN + math.radians(25) and q.max() < Q_MAX - math.radians(55), traj.name
 
 
 # ---------------------------------------------------------------- power balance
@@ -219,10 +292,10 @@ def test_power_balance_with_the_stops_high_fidelity(fmus):
     assert abs(work - dE - diss - stop) < err / 50, (work, dE, diss, stop, scale)
 
 
-def test_power_balance_with_the_stops_simplified(fmus):
-    """A torque held over each step (1 N.m on motor 1, no clipping) does the work tau . dq; it equals
-    dKE + the stops' work while arm 1 bounces on its stop and settles."""
-    s = open_cs(fmus["R4Simplified"])
+def _simplified_balance(path, h_internal):
+    """1 N.m on motor 1 for 0.8 s (arm 1 swings onto its lower stop, bounces, settles), a torque held
+    over each step without clipping, so its work is tau . dq: (work, dKE, the stops' work)."""
+    s = open_cs(path, reals={"h_internal": h_internal})
     s.set(TAU, [1.0, 0.0, 0.0, 0.0])
     h = 1e-4
     mtot, itot = 0.625, 0.012
@@ -240,10 +313,19 @@ def test_power_balance_with_the_stops_simplified(fmus):
         stop += s.get("P_stop")[0] * h
         contact += s.fmu.getInteger([s.vr["n_at_stop"]])[0] > 0
         q0 = q1
-    assert contact > 100 and stop > 1e-3
-    # the stops' power is integrated by the RK4 weights through the contact's kinks (onset, end of
-    # the damper's ramp, release): about 4e-5 of the work over the 40 impacts of this run
-    assert abs(work - (ke() - ke0) - stop) < 1e-4 * work, (work, ke() - ke0, stop)
+    assert contact > 100 and stop > 0.5 * work
+    return work, ke() - ke0, stop
+
+
+def test_power_balance_with_the_stops_simplified(fmus):
+    """The motor's work equals dKE + the stops' work while arm 1 bounces on its stop: 4e-4 of the
+    work at h_internal = 0.1 ms (the contact's kinks, integrated by the RK4 weights), 200 times
+    less at 0.01 ms."""
+    work, dke, stop = _simplified_balance(fmus["R4Simplified"], 1e-4)
+    err = abs(work - dke - stop)
+    assert err < 1e-3 * work, (work, dke, stop)
+    work, dke, stop = _simplified_balance(fmus["R4Simplified"], 1e-5)
+    assert abs(work - dke - stop) < err / 50, (work, dke, stop)
 
 
 def test_all_effects_off_equals_simplified_against_the_stops(fmus):
@@ -260,7 +342,9 @@ def test_all_effects_off_equals_simplified_against_the_stops(fmus):
 # ---------------------------------------------------------------- parameters
 
 @pytest.mark.parametrize("name,value,match", [
-    ("q_stop_min", math.radians(85.0), "need -pi/2 <= q_stop_min < q_stop_max"),
+    ("q_stop_min", math.radians(115.0), "need -pi/2 <= q_stop_min < q_stop_max"),
+    ("beta_stop", 0.0, "beta_stop = 0 rad is invalid"),
+    ("k_stop_elbow", -1.0, "k_stop_elbow = -1 is invalid"),
     ("q_stop_max", 2.5, "need -pi/2 <= q_stop_min < q_stop_max <= 3 pi/4"),
     ("k_stop", 0.0, "k_stop = 0 is invalid"),
     ("d_stop", -1.0, "d_stop = -1 is invalid"),

@@ -157,13 +157,14 @@ def test_non_finite_torque_stops_the_run(plant_fmu):
 
 
 def test_fmu_error_midway_is_reported_with_its_message(plant_fmu):
-    # a torque that throws the plate out of the workspace: the FMU refuses the step
+    # a torque that throws the plate out of the workspace (without the mechanical stops, which
+    # would catch it): the FMU refuses the step
     class Push(Controller):
         name = "push"
         def step(self, k, t, q, ref, tau, sig):
             tau[:] = [120.0, 120.0, 120.0, 120.0]
             return 0
-    r = run(trj.spiral(t_end=1.0), Push(), plant=plant_fmu,
+    r = run(trj.spiral(t_end=1.0), Push(), plant=plant_fmu, params={"stops_on": 0},
             guards={"workspace_radius_m": 0, "z_min_m": -math.inf, "z_max_m": math.inf, "tracking_error_m": 0})
     assert not r.completed and 0 < r.steps < 10000
     assert "fmi2DoStep" in r.status

@@ -44,14 +44,21 @@ SCENARIOS = {
         stop=0.014, amp=[0.0, 0.0, 0.0, 0.0], freq=[1.0, 1.0, 1.0, 1.0], phase=[0.0, 0.0, 0.0, 0.0],
         offset=[100.0, 90.0, 100.0, 80.0], m_payload=0.0, x_start=[0.0, 0.0, -0.55],
     ),
-    # "stops": constant torques for 0.1 s: arm 1 hits its lower stop at 63 ms at 34 rad/s and bounces
-    #         off (the contact: spring, ramped damper, no pull). The damper engages within a few
-    #         microseconds of the onset, which a fixed-step RK4 resolves only with steps of about a
-    #         microsecond: the FMU is stepped at fmu_h = 1e-6 s here (measured against scipy:
-    #         3.3e-4 m at 1e-4 s, 4.5e-5 m at 1e-5 s, 1.4e-6 m at 2e-6 s, 1e-7 m at 1e-6 s).
-    "stops": dict(
-        stop=0.1, amp=[0.0, 0.0, 0.0, 0.0], freq=[1.0, 1.0, 1.0, 1.0], phase=[0.0, 0.0, 0.0, 0.0],
+    # "elbow_stops": constant torques for 0.15 s: the plate runs sideways and down until a leg's
+    #         transmission angle reaches its elbow stop (70 ms), bounces, and an arm its stop;
+    # "arm_stops": negative torques for 0.1 s: the plate is thrown up and every arm hits its upper
+    #         stop (50 ms). The stops are a spring and a ramped damper that never pulls, in all
+    #         three implementations. Their damper engages within microseconds of the onset, which a
+    #         fixed-step RK4 resolves only with steps of about a microsecond: the FMU is stepped at
+    #         fmu_h = 1e-6 s in these two (measured against scipy through the elbow impacts: 1.9e-4 m
+    #         at 1e-4 s, 5.2e-6 m at 1e-5 s, 4.7e-7 m at 1e-6 s).
+    "elbow_stops": dict(
+        stop=0.15, amp=[0.0, 0.0, 0.0, 0.0], freq=[1.0, 1.0, 1.0, 1.0], phase=[0.0, 0.0, 0.0, 0.0],
         offset=[12.0, 8.0, -4.0, 10.0], m_payload=0.0, x_start=[0.0, 0.0, -0.55], fmu_h=1e-6,
+    ),
+    "arm_stops": dict(
+        stop=0.1, amp=[0.0, 0.0, 0.0, 0.0], freq=[1.0, 1.0, 1.0, 1.0], phase=[0.0, 0.0, 0.0, 0.0],
+        offset=[-15.0, -10.0, -15.0, -5.0], m_payload=0.0, x_start=[0.0, 0.0, -0.55], fmu_h=1e-6,
     ),
 }
 GRID_DT = 1e-3  # s, comparison grid
@@ -82,8 +89,9 @@ FMU_H = 1e-5
 RB, RTP, L_ARM, L_FORE = 0.135, 0.05, 0.2, 0.53
 M_PLATE, M_FOREARM, I_ACT, I_ARM = 0.495, 0.065, 0.003, 0.009
 TAU_PEAK, W_CORNER, W_MAX = 127.0, 275 * 2 * np.pi / 60, 550 * 2 * np.pi / 60
-Q_STOP_MIN, Q_STOP_MAX = np.radians(-10.0), np.radians(80.0)       # the arms' stops (fmu/README.md)
+Q_STOP_MIN, Q_STOP_MAX = np.radians(-20.0), np.radians(110.0)      # the arms' stops (fmu/README.md)
 K_STOP, D_STOP, RAMP_STOP = 2.0e4, 15.0, 1.0e-4
+BETA_STOP = np.radians(15.0)                                        # the elbows' stops, same k, d, ramp
 ALPHA = np.arange(4) * np.pi / 2
 U = np.stack([np.cos(ALPHA), np.sin(ALPHA), np.zeros(4)], axis=1)  # (4, 3), rows u_i
 EZ = np.array([0.0, 0.0, 1.0])
@@ -121,6 +129,23 @@ def _stop(q, w):
     return np.where(p_low > 0, -f_low, np.where(p_up > 0, f_up, 0.0))
 
 
+def _elbow(d, r, ss, jm, v):
+    """Plate force of the elbow stops: for each leg with transmission angle beta = asin(|d.r| / (l L))
+    below beta_stop, f = k p + d min(1, p / ramp) dp/dt >= 0 (p = beta_stop - beta) along dbeta/dx,
+    dbeta/dx = sign(d.r) (r + J (s.d - l^2)) / (l L cos beta)."""
+    force = np.zeros(3)
+    for i in range(4):
+        D = d[i] @ r[i]
+        mu = abs(D) / (L_ARM * L_FORE)
+        if mu >= np.sin(BETA_STOP):
+            continue
+        beta = np.arcsin(mu)
+        g = np.sign(D) * (r[i] + jm[i] * (ss[i] @ d[i] - L_ARM ** 2)) / (L_ARM * L_FORE * np.cos(beta))
+        p = BETA_STOP - beta
+        force += max(0.0, K_STOP * p + D_STOP * min(1.0, p / RAMP_STOP) * -(g @ v)) * g
+    return force
+
+
 def _plant(x, v, tau, m_payload):
     """The simplified plant's outputs at state (x, v) under commanded torques tau."""
     q = _ik(x)
@@ -137,7 +162,8 @@ def _plant(x, v, tau, m_payload):
     itot = I_ACT + I_ARM
     tau_app = _envelope(np.asarray(tau, dtype=float), w)
     tau_stop = _stop(q, w)
-    a = np.linalg.solve(mtot * np.eye(3) + itot * jm.T @ jm, jm.T @ (tau_app + tau_stop - itot * jdv))
+    a = np.linalg.solve(mtot * np.eye(3) + itot * jm.T @ jm,
+                        jm.T @ (tau_app + tau_stop - itot * jdv) + _elbow(d, r, ss, jm, v))
     return {"q": q, "w": w, "a": a, "tau_applied": tau_app, "tau_stop": tau_stop}
 
 
@@ -233,13 +259,16 @@ def test_rumoca_envelope_active(rumoca_run, scenario):
 
 
 def test_rumoca_stops_active(rumoca_run, scenario):
-    """The stops case must hit a stop (else it checks nothing), the others must not."""
+    """The stops cases must hit their stops (else they check nothing), the others must not."""
     res, _ = rumoca_run
-    peak = max(float(np.max(np.abs(res[f"plant.tau_stop[{i}]"]))) for i in range(1, 5))
-    if scenario["name"] == "stops":
-        assert peak > 20.0
+    arm = max(float(np.max(np.abs(res[f"plant.tau_stop[{i}]"]))) for i in range(1, 5))
+    elbow = max(float(np.max(np.abs(res[f"plant.F_elbow[{i},{k}]"]))) for i in range(1, 5) for k in (1, 2, 3))
+    if scenario["name"] == "arm_stops":
+        assert arm > 20.0
+    elif scenario["name"] == "elbow_stops":                 # (an arm reaches its stop there too)
+        assert elbow > 20.0
     else:
-        assert peak == 0.0
+        assert arm == 0.0 and elbow == 0.0
 
 
 def test_rumoca_vs_scipy(rumoca_x, scipy_x, rumoca_run, scenario):

@@ -10,7 +10,9 @@ geometry and encoder offsets, drive lag with back-EMF, quantization):
   (where the voltage limit takes over from the current limit), so the back-EMF limit is active.
 - "off": every switch 0: the twin against the C FMU with the switches 0 (= R4Simplified);
 - "stops": large negative torques for 0.08 s: the plate is thrown up against gravity and the arms
-  hit their upper stops (every effect on); the FMU is stepped at 1e-6 s there (the stop's damper
+  hit their upper stops (every effect on);
+- "elbow_stops": positive torques for 0.09 s: the plate is driven down until the legs' elbow stops
+  catch it (every effect on). In these two the FMU is stepped at 1e-6 s (the stops' damper
   engages within microseconds of the onset: see test_modelica_crosscheck.py).
 The FMU is stepped with H = 1e-5 s (one RK4 step per communication step), torques sampled at the
 middle of each step; see test_modelica_crosscheck.py for why that keeps the sampling error far
@@ -43,6 +45,8 @@ SCENARIOS = {
                 offset=[0.0] * 4, m_payload=0.1, x_start=[0.01, -0.02, -0.54], switches=0),
     "stops": dict(stop=0.08, amp=[0.0] * 4, freq=[1.0] * 4, phase=[0.0] * 4, offset=[-20.0, -15.0, -20.0, -10.0],
                   m_payload=0.0, x_start=[0.0, 0.0, -0.55], switches=1, fmu_h=1e-6),
+    "elbow_stops": dict(stop=0.09, amp=[0.0] * 4, freq=[1.0] * 4, phase=[0.0] * 4, offset=[10.0, 8.0, 12.0, 9.0],
+                        m_payload=0.0, x_start=[0.0, 0.0, -0.55], switches=1, fmu_h=1e-6),
 }
 SWITCHES = ("gravity_on", "rod_forearms", "friction_on", "geometry_errors_on", "drive_on", "quantization_on")
 GRID_DT = 1e-3
@@ -147,11 +151,14 @@ def test_envelope_active(rumoca_run, scenario):
 
 
 def test_stops_active(rumoca_run, fmu_run, scenario):
-    """In the stops case both twins push arms against their stops (else it checks nothing)."""
+    """In the stops cases both twins push against their stops (else they check nothing)."""
     res, _ = rumoca_run
     peak_mo = float(np.max(np.abs(_series(res, "tau_stop", 4))))
     peak_fmu = float(np.max(np.abs(fmu_run["tau_stop"])))
+    elbow = max(float(np.max(np.abs(res[f"plant.F_elbow[{i},{k}]"]))) for i in range(1, 5) for k in (1, 2, 3))
     if scenario["name"] == "stops":
         assert peak_mo > 20.0 and peak_fmu > 20.0
+    elif scenario["name"] == "elbow_stops":
+        assert elbow > 20.0
     else:
-        assert peak_mo == 0.0 and peak_fmu == 0.0
+        assert peak_mo == 0.0 and peak_fmu == 0.0 and elbow == 0.0

@@ -86,6 +86,25 @@ double r4_angle(double cq, double sq)
     return atan2(sq, cq);
 }
 
+int r4_leg_transmission(const R4Geometry *g, int i, const double X[3], double cq, double sq, double *mu,
+                        double grad_mu[3])
+{
+    const double ux = UX[i], uy = UY[i], radial = g->rtp - g->rb - g->l * cq;
+    const double d[3] = {X[0] + radial * ux, X[1] + radial * uy, X[2] + g->l * sq};
+    const double r[3] = {-g->l * sq * ux, -g->l * sq * uy, -g->l * cq};
+    const double s[3] = {-g->l * cq * ux, -g->l * cq * uy, g->l * sq};
+    const double D = d[0] * r[0] + d[1] * r[1] + d[2] * r[2];
+    const double sd = s[0] * d[0] + s[1] * d[1] + s[2] * d[2];
+    const double lL = g->l * g->L, sign = D > 0.0 ? 1.0 : -1.0;
+    int k;
+    if (D == 0.0)
+        return 1;
+    *mu = sign * D / lL;
+    for (k = 0; k < 3; k++) /* sign (r + J (s.d - l^2)) / (l L), J = d / D */
+        grad_mu[k] = sign * (r[k] + d[k] / D * (sd - g->l * g->l)) / lL;
+    return 0;
+}
+
 int r4_kinematics_legs(const R4Geometry g[R4_NLEGS], const double X[3], const double V[3], R4KinematicsLegs *kl,
                        int *bad_leg)
 {

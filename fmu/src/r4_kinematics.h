@@ -49,6 +49,14 @@ int r4_kinematics(const R4Geometry *g, const double X[3], const double V[3], R4K
 /* the arm angle q from cos q, sin q */
 double r4_angle(double cq, double sq);
 
+/* Transmission of leg i at X with its arm at (cos q, sin q): mu = |d . r| / (l L), the sine of the
+ * angle between the forearm d and the plane normal to the elbow's path r (1: the arm drives the
+ * plate best; 0: the forearm lies in that plane, the leg is stretched or folded and Jm's row is
+ * infinite), and its gradient d mu / dX (1/m) along the constraint. From d(d.r)/dX =
+ * r + J (s . d - l^2) with J = d / (d . r) the leg's row of Jm. Returns nonzero if d . r = 0. */
+int r4_leg_transmission(const R4Geometry *g, int i, const double X[3], double cq, double sq, double *mu,
+                        double grad_mu[3]);
+
 /* ---- per-leg geometry (a built robot whose legs differ), used by R4HighFidelity ----
  * Leg i uses g[i] (its own rb, rtp, l, L). Besides the quantities of R4Kinematics it returns
  * r_i = dA_i/dq_i and s_i = d2A_i/dq_i^2 (the elbow's velocity is r_i qdot_i, its acceleration

@@ -21,7 +21,7 @@ static const ValueReference VR_TAU_STOP[4] = {VR_tau_stop_1, VR_tau_stop_2, VR_t
 static const R4ParamMin COMMON_PARAMS[] = {
     {VR_rb, 1}, {VR_rtp, 0}, {VR_l_arm, 1}, {VR_L_forearm, 1}, {VR_M_plate, 1}, {VR_M_forearm, 0},
     {VR_I_act, 0}, {VR_I_arm, 0}, {VR_tau_peak, 0}, {VR_w_corner, 1}, {VR_w_max, 1}, {VR_h_internal, 1},
-    {VR_k_stop, 1}, {VR_d_stop, 0}, {VR_dq_stop_ramp, 1},
+    {VR_k_stop, 1}, {VR_d_stop, 0}, {VR_dq_stop_ramp, 1}, {VR_k_stop_elbow, 1}, {VR_d_stop_elbow, 0},
 };
 #define PI_ 3.14159265358979323846
 
@@ -76,6 +76,11 @@ fmi2Status r4_plant_check_parameters(const ModelInstance *c, const R4ParamMin *e
                          "q_stop_max <= 3 pi/4 and a range below pi", R(VR_q_stop_min), R(VR_q_stop_max));
         return fmi2Error;
     }
+    if (!(R(VR_beta_stop) > 0.0 && R(VR_beta_stop) < 0.25 * PI_)) {
+        fmu_log_error(c, "parameter beta_stop = %g rad is invalid: the elbow stop's transmission angle must be "
+                         "between 0 and pi/4", R(VR_beta_stop));
+        return fmi2Error;
+    }
     if (!(R(VR_w_max) > R(VR_w_corner))) {
         fmu_log_error(c, "parameters w_corner = %g rad/s and w_max = %g rad/s: need w_corner < w_max",
                       R(VR_w_corner), R(VR_w_max));
@@ -93,10 +98,11 @@ void r4_plant_update_parameters(ModelInstance *c)
     c->s.d.kin_valid = 0; /* the geometry may have changed */
     R(VR_Mtot) = R(VR_M_plate) + 2.0 * R(VR_M_forearm);
     R(VR_Itot) = R(VR_I_act) + R(VR_I_arm);
-    c->s.d.stop_cs[0] = cos(R(VR_q_stop_min));
-    c->s.d.stop_cs[1] = sin(R(VR_q_stop_min));
-    c->s.d.stop_cs[2] = cos(R(VR_q_stop_max));
-    c->s.d.stop_cs[3] = sin(R(VR_q_stop_max));
+    c->s.d.stop_trig[0] = cos(R(VR_q_stop_min));
+    c->s.d.stop_trig[1] = sin(R(VR_q_stop_min));
+    c->s.d.stop_trig[2] = cos(R(VR_q_stop_max));
+    c->s.d.stop_trig[3] = sin(R(VR_q_stop_max));
+    c->s.d.stop_trig[4] = sin(R(VR_beta_stop));
 }
 
 void r4_plant_start_states(const ModelInstance *c, double x[6])

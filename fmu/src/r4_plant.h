@@ -9,14 +9,16 @@
  * - the error messages of a failed kinematics evaluation
  * - the symmetric 3x3 solve of the plate's equation of motion, M Xdd = b
  * - writing the contract outputs q, w, tau_applied, n_clipped, x, v, a, der(x), der(v)
- * - the arms' mechanical stops (stops_on) and their outputs tau_stop, P_stop, n_at_stop
+ * - the mechanical stops (stops_on) of the arms and of the elbows, and their outputs tau_stop,
+ *   P_stop, n_at_stop
  *
  * The states of both plants start with X = x[0..2], V = x[3..5]. ModelData (config.h) must have,
  * besides r[] and i[], the fields kin (the kinematics of the model's own type), double kin_x[6],
- * int kin_valid and double stop_cs[4]. Each model file keeps only its own physics and its own
+ * int kin_valid and double stop_trig[5]. Each model file keeps only its own physics and its own
  * extra variables.
  *
- * Bits of the flags that model_rhs OR-s: 1 << i motor i clipped, 16 << i arm i at a stop.
+ * Bits of the flags that model_rhs OR-s: 1 << i motor i clipped, 16 << i leg i at a stop (of its arm
+ * or of its elbow).
  */
 #ifndef R4_PLANT_H
 #define R4_PLANT_H
@@ -109,7 +111,7 @@ static inline int r4_plant_solve(const ModelInstance *c, double M[3][3], const d
  * cos q, sin q against cached cos, sin of the limits: no trigonometric function) it is 0. */
 static inline double r4_stop_torque(const ModelInstance *c, int i, double cq, double sq, double w, unsigned *flags)
 {
-    const double *cs = c->s.d.stop_cs; /* cos, sin of q_stop_min, then of q_stop_max */
+    const double *cs = c->s.d.stop_trig; /* cos, sin of q_stop_min, then of q_stop_max */
     const double two_pi = 6.283185307179586476925;
     double p, f, ramp;
     int lower;
@@ -132,6 +134,43 @@ static inline double r4_stop_torque(const ModelInstance *c, int i, double cq, do
         return 0.0;
     *flags |= 16u << i;
     return lower ? -f : f;
+}
+
+/* The elbow stops (stops_on): the passive elbow joints' limits keep each leg's transmission angle
+ * beta = asin(mu) (r4_leg_transmission: 90 deg at the best, 0 where the leg stretches or folds
+ * and the model breaks down) at or above beta_stop. Below it the stop pushes beta back with
+ *     f = k_stop_elbow p + d_stop_elbow min(1, p / dq_stop_ramp) dp/dt >= 0,  p = beta_stop - beta,
+ * a generalized force f dbeta/dX on the plate (the gradient of the stop's potential along the
+ * constraint), never pulling. It adds that force to F and -F.V (the power it takes) to *P_stop.
+ * The test mu >= sin(beta_stop) costs one dot product: mu = 1 / (l |J|) with J the leg's row of
+ * Jm (|d| = L). */
+static inline void r4_elbow_stop(const ModelInstance *c, const R4Geometry *g, int i, const double X[3],
+                                 const double V[3], double cq, double sq, const double J[3], double F[3],
+                                 double *P_stop, unsigned *flags)
+{
+    const double s_min = c->s.d.stop_trig[4] * g->l; /* sin(beta_stop) l */
+    double mu, grad[3], cb, beta, p, pdot, ramp, f, gb[3];
+    int k;
+    if (!c->s.d.i[VR_stops_on] || (J[0] * J[0] + J[1] * J[1] + J[2] * J[2]) * s_min * s_min <= 1.0)
+        return;
+    if (r4_leg_transmission(g, i, X, cq, sq, &mu, grad) || !(mu < 1.0))
+        return;
+    beta = asin(mu);
+    cb = sqrt(1.0 - mu * mu);
+    p = c->s.d.r[VR_beta_stop] - beta;
+    if (!(p > 0.0)) /* at the limit up to rounding */
+        return;
+    for (k = 0; k < 3; k++)
+        gb[k] = grad[k] / cb; /* dbeta/dX */
+    pdot = -(gb[0] * V[0] + gb[1] * V[1] + gb[2] * V[2]);
+    ramp = p < c->s.d.r[VR_dq_stop_ramp] ? p / c->s.d.r[VR_dq_stop_ramp] : 1.0;
+    f = c->s.d.r[VR_k_stop_elbow] * p + c->s.d.r[VR_d_stop_elbow] * ramp * pdot;
+    if (!(f > 0.0))
+        return;
+    for (k = 0; k < 3; k++)
+        F[k] += f * gb[k];
+    *P_stop += f * pdot;
+    *flags |= 16u << i;
 }
 
 /* the contract outputs: q[1..4] = q, w[1..4] = k->w, tau_applied = tau_app, n_clipped and n_at_stop

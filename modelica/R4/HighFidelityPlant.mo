@@ -49,11 +49,14 @@ model HighFidelityPlant "Higher-fidelity R4 dynamics: gravity, rod forearms, joi
   parameter R4.Length dL_forearm[4] = {-0.2e-3, 0.3e-3, 0.15e-3, -0.1e-3} "Forearm length offsets";
   parameter R4.Angle dq0[4] = {0.5e-3, -0.3e-3, 0.2e-3, -0.4e-3} "Encoder zero offsets";
   parameter Integer stops_on = 1 "Mechanical stops of the arms (0 off, 1 on)";
-  parameter R4.Angle q_stop_min = -0.17453292519943295 "Upper stop of every arm: 10 deg above horizontal";
-  parameter R4.Angle q_stop_max = 1.3962634015954636 "Lower stop of every arm: 80 deg below horizontal";
-  parameter Real k_stop(unit = "N.m/rad") = 20000.0 "Stiffness of a stop";
-  parameter Real d_stop(unit = "N.m.s/rad") = 15.0 "Damping of a stop";
-  parameter R4.Angle dq_stop_ramp = 0.0001 "Penetration over which a stop's damping rises from 0 to d_stop";
+  parameter R4.Angle q_stop_min = -0.3490658503988659 "Upper stop of every arm: 20 deg above horizontal";
+  parameter R4.Angle q_stop_max = 1.9198621771937625 "Lower stop of every arm: 110 deg below horizontal";
+  parameter Real k_stop(unit = "N.m/rad") = 20000.0 "Stiffness of an arm stop";
+  parameter Real d_stop(unit = "N.m.s/rad") = 15.0 "Damping of an arm stop";
+  parameter R4.Angle dq_stop_ramp = 0.0001 "Penetration over which a stop's damping rises from 0 to its value";
+  parameter R4.Angle beta_stop = 0.2617993877991494 "Elbow stops: smallest transmission angle of a leg (15 deg)";
+  parameter Real k_stop_elbow(unit = "N.m/rad") = 20000.0 "Stiffness of an elbow stop";
+  parameter Real d_stop_elbow(unit = "N.m.s/rad") = 15.0 "Damping of an elbow stop";
 
   R4.Torque tau_m[4](each start = 0, each fixed = true) "Drive torque states";
 protected
@@ -87,6 +90,7 @@ protected
   Real M[3, 3](each unit = "kg") "Mass matrix in plate coordinates";
   Real cvec[3](each unit = "N") "Velocity terms";
   Real qm[4] "Encoder angle before quantization";
+  Real F_elbow[4, 3](each unit = "N") "Plate force of each leg's elbow stop";
 equation
   for i in 1:4 loop
     P[i, :] = x + (rtp - rbi)*U[i, :];
@@ -110,6 +114,8 @@ equation
                      else R4.torqueEnvelope(tau[i], w[i], tau_peak, w_corner, w_max);
     tau_f[i] = fric*(b_visc*w[i] + tau_c*tanh(w[i]/w_eps));
     tau_stop[i] = stops_on*R4.stopTorque(q_true[i], w[i], q_stop_min, q_stop_max, k_stop, d_stop, dq_stop_ramp);
+    F_elbow[i, :] = stops_on*R4.elbowStopForce(x, v, q_true[i], U[i, :], rbi, rtp, li[i], Li[i],
+                                               beta_stop, k_stop_elbow, d_stop_elbow, dq_stop_ramp);
     Q[i] = tau_applied[i] - tau_f[i] + tau_stop[i] + grav*g*(M_arm*r_arm_com + 0.5*M_forearm*li[i])*cos(q_true[i]);
     qm[i] = q_true[i] + geo*dq0[i];
     q[i] = if quantization_on == 1 then qstep*floor(qm[i]/qstep + 0.5) else qm[i];
@@ -122,7 +128,8 @@ equation
                 + (M_forearm/3)*transpose(l2J)*jdv);
   der(x) = v;
   der(v) = a;
-  M*a = transpose(Jm)*Q - cvec - {0, 0, grav*(M_plate + m_payload + 2*M_forearm)*g};
+  M*a = transpose(Jm)*Q - cvec - {0, 0, grav*(M_plate + m_payload + 2*M_forearm)*g}
+      + F_elbow[1, :] + F_elbow[2, :] + F_elbow[3, :] + F_elbow[4, :];
   annotation(
     experiment(StartTime = 0, StopTime = 0.2, Interval = 1e-4, Tolerance = 1e-10),
     Documentation(info = "<html>

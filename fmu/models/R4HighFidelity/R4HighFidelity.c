@@ -20,7 +20,8 @@
  *   c = sum_i [ Itot J_i jdv_i + m/6 (r_i jdv_i + s_i w_i^2) + m/3 l_i^2 J_i jdv_i ]
  * (the m terms only with rod_forearms), joint torques
  *   Q_i = tau_applied_i - tau_f_i + tau_stop_i + g (M_arm r_arm_com + m l_i / 2) cos q_i
- * (tau_stop_i: the arm's mechanical stops, r4_plant.h, zero inside [q_stop_min, q_stop_max])
+ * (tau_stop_i: the arm's mechanical stops, r4_plant.h, zero inside [q_stop_min, q_stop_max]; the
+ * elbows' stops add a plate force below the transmission angle beta_stop)
  * and plate force F_g = -(M_plate + m_payload + 2 m) g e_z (gravity terms only with gravity_on;
  * the forearm's weight acts at its centre, half on the plate, half on the elbow).
  * Friction: tau_f_i = b_visc w_i + tau_c tanh(w_i / w_eps) (friction_on).
@@ -94,7 +95,7 @@ static int evaluate(const ModelInstance *c, const double x[NX], R4KinematicsLegs
     const double Itot = R(VR_I_act) + R(VR_I_arm);
     const double Mp = R(VR_M_plate) + pay + (rod ? 0.0 : 2.0 * mf);
     const double gacc = grav ? R(VR_g) : 0.0;
-    double M[3][3], b[3];
+    double M[3][3], b[3], Fe[3] = {0.0, 0.0, 0.0};
     int leg = 0, i, j, st;
 
     built_geometry(c, g);
@@ -144,6 +145,7 @@ static int evaluate(const ModelInstance *c, const double x[NX], R4KinematicsLegs
         e->P_motor += ta * w;
         e->tau_stop[i] = r4_stop_torque(c, i, k->k.c[i], k->k.s[i], w, flags);
         e->P_stop -= e->tau_stop[i] * w;
+        r4_elbow_stop(c, &g[i], i, X, V, k->k.c[i], k->k.s[i], J, Fe, &e->P_stop, flags);
         /* generalized force Q_i and velocity term Itot jdv_i: f = Q_i - Itot jdv_i */
         f = ta - tf - Itot * jdv + e->tau_stop[i];
         if (grav)
@@ -173,6 +175,9 @@ static int evaluate(const ModelInstance *c, const double x[NX], R4KinematicsLegs
     }
     if (grav)
         b[2] -= (R(VR_M_plate) + pay + 2.0 * mf) * gacc;
+    b[0] += Fe[0];
+    b[1] += Fe[1];
+    b[2] += Fe[2];
     M[0][0] += Mp;
     M[1][1] += Mp;
     M[2][2] += Mp;

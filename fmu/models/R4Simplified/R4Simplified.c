@@ -8,9 +8,10 @@
  * Hypotheses: no joint friction, forearm inertia neglected, gravity neglected.
  * tau_applied is the commanded torque clipped by the torque-speed envelope at the present
  * motor speed w = Jm V (r4_motor.h), evaluated in every RK4 stage.
- * Beyond eq. 1, the arms' mechanical stops (r4_plant.h, stops_on): outside [q_stop_min,
- * q_stop_max] a stop torque tau_stop joins tau_applied; zero inside, so eq. 1 is unchanged over
- * the workspace.
+ * Beyond eq. 1, the mechanical stops (r4_plant.h, stops_on): outside [q_stop_min, q_stop_max] an
+ * arm's stop torque tau_stop joins tau_applied, and below the transmission angle beta_stop an
+ * elbow's stop force F_e acts on the plate; both are zero inside, so eq. 1 is unchanged over the
+ * workspace: M Xdd = Jm^T (tau_applied + tau_stop - Itot Jm_dot Xdot) + sum F_e.
  * The kinematics of the last output state are kept (ModelData.kin) and reused when a stage is
  * evaluated at exactly that state (the first RK4 stage of the next step); a parameter change
  * invalidates them.
@@ -40,6 +41,7 @@ static int plate_acceleration(const ModelInstance *c, const double X[3], const d
         st = r4_kinematics(&g, X, V, k, &leg);
     if (st != R4_KIN_OK)
         return r4_plant_kin_error(c, &g, 1, X, st, leg);
+    double Fe[3] = {0.0, 0.0, 0.0};
     aux[8] = 0.0;
     for (i = 0; i < 4; i++) {
         int cl;
@@ -48,6 +50,7 @@ static int plate_acceleration(const ModelInstance *c, const double X[3], const d
             *flags |= 1u << i;
         aux[4 + i] = r4_stop_torque(c, i, k->c[i], k->s[i], k->w[i], flags);
         aux[8] -= aux[4 + i] * k->w[i];
+        r4_elbow_stop(c, &g, i, X, V, k->c[i], k->s[i], k->Jm[i], Fe, aux + 8, flags);
     }
     /* M = Mtot I + Itot Jm^T Jm, b = Jm^T (tau_applied + tau_stop - Itot Jm_dot Xdot) */
     for (i = 0; i < 3; i++) {
@@ -68,6 +71,9 @@ static int plate_acceleration(const ModelInstance *c, const double X[3], const d
         M[1][2] += J[1] * J[2];
         M[2][2] += J[2] * J[2];
     }
+    b[0] += Fe[0];
+    b[1] += Fe[1];
+    b[2] += Fe[2];
     M[0][0] = Mtot + Itot * M[0][0];
     M[1][1] = Mtot + Itot * M[1][1];
     M[2][2] = Mtot + Itot * M[2][2];

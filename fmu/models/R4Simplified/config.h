@@ -21,7 +21,8 @@ typedef struct {
     R4Kinematics kin;
     double kin_x[NX];
     int kin_valid;
-    double stop_cs[4]; /* cos, sin of q_stop_min and q_stop_max (r4_plant.h), set with the parameters */
+    double stop_trig[5]; /* cos, sin of q_stop_min and q_stop_max, sin of beta_stop (r4_plant.h), set with the
+                            parameters */
 } ModelData;
 
 #endif /* R4SIMPLIFIED_CONFIG_H */

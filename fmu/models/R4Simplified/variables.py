@@ -24,12 +24,13 @@ VARIABLES = []
 _v = VARIABLES.append
 
 # inputs. An importer that leaves an input unconnected (a default experiment) applies its start
-# value: 1 N.m on motor 1 makes the default experiment show the plant (arm 1 swings down onto its
-# stop after 0.3 s, bounces and comes to rest on it); a host sets all four torques every step.
+# value: 2 N.m on motor 1 makes the default experiment show the plant (arm 1 swings down onto its
+# lower stop at 0.24 s, bounces and comes to rest on it by 0.74 s, the plate 0.31 m off centre);
+# a host sets all four torques every step.
 for i in range(1, 5):
-    _v(real(f"tau[{i}]", i, "input", "continuous", start=1.0 if i == 1 else 0.0, unit="N.m",
+    _v(real(f"tau[{i}]", i, "input", "continuous", start=2.0 if i == 1 else 0.0, unit="N.m",
             description=f"commanded torque of motor {i}, held over the step; clipped by the envelope"
-                        + ("; start 1 N.m: what an unconnected input applies (the default experiment)"
+                        + ("; start 2 N.m: what an unconnected input applies (the default experiment)"
                            if i == 1 else "")))
 _v(real("m_payload", 5, "input", "continuous", start=0.0, unit="kg",
         description="payload mass carried by the plate (>= 0); may change between steps"))
@@ -107,14 +108,20 @@ _v(integer("stops_on", 160, "parameter", "tunable", initial="exact", start=1,
            description="switch (0 off, 1 on): each arm's mechanical stops at q_stop_min and q_stop_max, a "
                        "stiff spring-damper contact"))
 _stops = [
-    ("q_stop_min", 161, math.radians(-10.0), "rad", "upper mechanical stop of every arm: 10 deg above horizontal "
-                                                     "(the arm cannot rise further)"),
-    ("q_stop_max", 162, math.radians(80.0), "rad", "lower mechanical stop of every arm: 80 deg below horizontal, "
-                                                    "10 deg short of hanging straight down"),
+    ("q_stop_min", 161, math.radians(-20.0), "rad", "upper mechanical stop of every arm: 20 deg above horizontal "
+                                                     "(the arm cannot rise further towards the base)"),
+    ("q_stop_max", 162, math.radians(110.0), "rad", "lower mechanical stop of every arm: 110 deg below horizontal, "
+                                                     "20 deg past hanging straight down, before the elbows meet "
+                                                     "under the base"),
     ("k_stop", 163, 2.0e4, "N.m/rad", "stiffness of a stop (polyurethane bumper, 2.5e6 N/m at 0.09 m "
                                  "from the motor axis); 127 N.m compresses it by 6.4 mrad"),
     ("d_stop", 164, 15.0, "N.m.s/rad", "damping of a stop (coefficient of restitution about 0.4 against "
                                 "an arm with the plate's inertia)"),
+    ("beta_stop", 166, math.radians(15.0), "rad", "elbow stops: the passive elbow joints keep each leg's "
+                                                   "transmission angle (between the forearm and the plane normal "
+                                                   "to the elbow's path; 0 = stretched or folded leg) above 15 deg"),
+    ("k_stop_elbow", 167, 2.0e4, "N.m/rad", "stiffness of an elbow stop, per rad of transmission angle"),
+    ("d_stop_elbow", 168, 15.0, "N.m.s/rad", "damping of an elbow stop"),
     ("dq_stop_ramp", 165, 1.0e-4, "rad", "penetration over which the stop's damping rises from 0 to d_stop (9 um "
                                          "of bumper at 0.09 m), so that the contact torque is continuous"),
 ]
