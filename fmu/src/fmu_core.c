@@ -452,29 +452,39 @@ static const FMUStateCopy *state_arg(ModelInstance *c, const char *fn, const voi
     return st;
 }
 
-int fmu_get_fmu_state(ModelInstance *c, const char *fn, void **state)
+/* the copy that *state names (re-used) or a new one (*state NULL): where a state is written; NULL
+ * after logging */
+static FMUStateCopy *state_slot(ModelInstance *c, const char *fn, void **state)
 {
     FMUStateCopy *st;
     if (!state) {
         fmu_log_error(c, "%s: argument 'FMUstate' is NULL", fn);
-        return FMU_ERROR;
+        return NULL;
     }
     st = (FMUStateCopy *)*state;
     if (st && st->magic != FMUSTATE_MAGIC) {
         fmu_log_error(c, "%s: *FMUstate is neither NULL nor a state made by this FMU", fn);
-        return FMU_ERROR;
+        return NULL;
     }
     if (!st) {
         st = c->allocate ? (FMUStateCopy *)c->allocate(1, sizeof *st) : (FMUStateCopy *)calloc(1, sizeof *st);
         if (!st) {
             fmu_log_error(c, "%s: out of memory", fn);
-            return FMU_ERROR;
+            return NULL;
         }
         st->magic = FMUSTATE_MAGIC;
+        *state = st;
     }
+    return st;
+}
+
+int fmu_get_fmu_state(ModelInstance *c, const char *fn, void **state)
+{
+    FMUStateCopy *st = state_slot(c, fn, state);
+    if (!st)
+        return FMU_ERROR;
     st->type = c->type;
     st->s = c->s;
-    *state = st;
     return FMU_OK;
 }
 
@@ -758,22 +768,11 @@ int fmu_deserialize(ModelInstance *c, const char *fn, const unsigned char *in, s
             s.d.i[vr] = (int)(int32_t)get_u32(p);
             p += 4;
         }
-    st = (FMUStateCopy *)*state;
-    if (st && st->magic != FMUSTATE_MAGIC) {
-        fmu_log_error(c, "%s: *FMUstate is neither NULL nor a state made by this FMU", fn);
+    st = state_slot(c, fn, state);
+    if (!st)
         return FMU_ERROR;
-    }
-    if (!st) {
-        st = c->allocate ? (FMUStateCopy *)c->allocate(1, sizeof *st) : (FMUStateCopy *)calloc(1, sizeof *st);
-        if (!st) {
-            fmu_log_error(c, "%s: out of memory", fn);
-            return FMU_ERROR;
-        }
-        st->magic = FMUSTATE_MAGIC;
-    }
     st->type = type;
     st->s = s;
-    *state = st;
     return FMU_OK;
 }
 
