@@ -295,7 +295,7 @@ class Plant:
             while (len(chain) < 3 and len(errs) > len(chain)
                    and any(ref in chain[0] for ref in ("previous message", "named above"))):
                 chain.insert(0, errs[-1 - len(chain)])
-            return prefix + "; ".join(m.rstrip(". ") for m in chain[:-1]) + ("; " if len(chain) > 1 else "") + chain[-1]
+            return prefix + "; ".join([m.rstrip(". ") for m in chain[:-1]] + [chain[-1]])
         return prefix + self.log[-1][2] if self.log else ""
 
     # ------------------------------------------------------------------ parameters
