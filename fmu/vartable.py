@@ -34,6 +34,9 @@ UNITS = {
     "kg": {"kg": 1},
     "kg.m2": {"kg": 1, "m": 2},
     "s": {"s": 1},
+    "N.m/rad": {"kg": 1, "m": 2, "s": -2, "rad": -1},
+    "N.m.s/rad": {"kg": 1, "m": 2, "s": -1, "rad": -1},
+    "W": {"kg": 1, "m": 2, "s": -3},
 }
 
 
@@ -127,7 +130,7 @@ def model_description_xml(model_name: str, description: str, variables: list[Var
     index = {v.name: i + 1 for i, v in enumerate(variables)}  # ScalarVariable index, 1-based
     derivatives = [v for v in variables if v.derivative_of is not None]
     sources = "\n".join(f'      <File name="{f}"/>' for f in source_files)
-    common = ('canGetAndSetFMUstate="true" canSerializeFMUstate="false" '
+    common = ('canGetAndSetFMUstate="true" canSerializeFMUstate="true" '
               'providesDirectionalDerivative="true"')
     out = [
         '<?xml version="1.0" encoding="UTF-8"?>',
@@ -202,7 +205,7 @@ def model_description_xml3(model_name: str, description: str, variables: list[Va
     _check(variables)
     guid = model_guid(model_name, variables)
     byname = {v.name: v for v in variables}
-    common = ('canGetAndSetFMUState="true" canSerializeFMUState="false" providesDirectionalDerivatives="true" '
+    common = ('canGetAndSetFMUState="true" canSerializeFMUState="true" providesDirectionalDerivatives="true" '
               'providesAdjointDerivatives="false"')
     out = [
         '<?xml version="1.0" encoding="UTF-8"?>',

@@ -19,7 +19,7 @@ PLANTS = [m for m in ("R4Simplified", "R4HighFidelity") if m in MODELS and (MODE
 @pytest.fixture(scope="module")
 def built(tmp_path_factory):
     """{model: (FMI 2 path, FMI 3 path)} built into one folder."""
-    out = tmp_path_factory.mktemp("fmi3")
+    out = tmp_path_factory.getbasetemp() / "fmu"     # shared by the FMU tests: each FMU is built once
     return {m: (str(build_fmu(m, out_dir=out)), str(build_fmu(m, out_dir=out, fmi_version="3.0"))) for m in PLANTS}
 
 
@@ -203,10 +203,10 @@ def test_fmi3_errors_name_the_problem(built):
         refused(s, s.fmu.setFloat64, [s.vr["x_start[1]"]], [0.1], match="before fmi3ExitInitializationMode")
         refused(s, s.fmu.getBoolean, [1], match="no Boolean variables")
         refused(s, s.fmu.doStep, 0.5, 1e-4, match="does not match the FMU's time")
-        refused(s, s.fmu.doStep, 0.0, 1.5e-4, match="not an integer multiple of h_internal")
+        refused(s, s.fmu.doStep, 0.0, -1e-4, match="must be positive")
         refused(s, s.fmu.enterConfigurationMode, match="not supported")
         refused(s, s.fmu.enterStepMode, match="not supported")
-        refused(s, s.fmu.serializeFMUState, None, match="not supported")
+        refused(s, s.fmu.serializeFMUState, None, match="FMUstate is NULL or not a state made by fmi3GetFMUState")
         refused(s, s.fmu.enterInitializationMode, match="'step mode'")
         s.fmu.reset()                                                 # back to instantiated
         refused(s, s.fmu.getFloat64, [s.vr["q[1]"]], match="fmi3GetFloat64 must not be called")
@@ -319,5 +319,6 @@ def test_builtin_fmi3_plant_names():
             return 0
     off = {"workspace_radius_m": 0, "z_min_m": -math.inf, "z_max_m": math.inf, "tracking_error_m": 0,
            "min_singular_value": 0}
-    bad = run(trj.spiral(t_end=1.0), Push(), plant="simplified-fmi3", guards=off)
+    # without its mechanical stops the plate is pushed out of the workspace
+    bad = run(trj.spiral(t_end=1.0), Push(), plant="simplified-fmi3", guards=off, params={"stops_on": 0})
     assert not bad.completed and "fmi3DoStep" in bad.status and "fmi2" not in bad.status.split(":")[0]

@@ -5,9 +5,10 @@
 3. an independent scipy ``solve_ivp`` integration of the same equations, written here from
    R4_PAPER.md / PLANT_CONTRACT.md (not from either implementation).
 
-All three are driven by the same torques, tau_i(t) = tau0_i + A_i sin(2 pi f_i t + phi_i), in two
+All three are driven by the same torques, tau_i(t) = tau0_i + A_i sin(2 pi f_i t + phi_i), in three
 scenarios (small sinusoids for 0.2 s; large constant torques that run into the torque-speed
-envelope), and their plate positions must agree within 1e-6 m. Each pair has its own test, so a
+envelope; moderate constant torques that drive two arms onto their lower mechanical stops), and
+their plate positions must agree within 1e-6 m. Each pair has its own test, so a
 failure tells which implementation disagrees. Further tests: the Modelica outputs against the
 spec's formulas, the Modelica interface against the C FMU's, and (only where OpenModelica's omc
 is installed) the FMU exported by ``modelica/export_fmu.mos``.
@@ -43,6 +44,22 @@ SCENARIOS = {
         stop=0.014, amp=[0.0, 0.0, 0.0, 0.0], freq=[1.0, 1.0, 1.0, 1.0], phase=[0.0, 0.0, 0.0, 0.0],
         offset=[100.0, 90.0, 100.0, 80.0], m_payload=0.0, x_start=[0.0, 0.0, -0.55],
     ),
+    # "elbow_stops": constant torques for 0.15 s: the plate runs sideways and down until a leg's
+    #         transmission angle reaches its elbow stop (70 ms), bounces, and an arm its stop;
+    # "arm_stops": negative torques for 0.1 s: the plate is thrown up and every arm hits its upper
+    #         stop (50 ms). The stops are a spring and a ramped damper that never pulls, in all
+    #         three implementations. Their damper engages within microseconds of the onset, which a
+    #         fixed-step RK4 resolves only with steps of about a microsecond: the FMU is stepped at
+    #         fmu_h = 1e-6 s in these two (measured against scipy through the elbow impacts: 1.9e-4 m
+    #         at 1e-4 s, 5.2e-6 m at 1e-5 s, 4.7e-7 m at 1e-6 s).
+    "elbow_stops": dict(
+        stop=0.15, amp=[0.0, 0.0, 0.0, 0.0], freq=[1.0, 1.0, 1.0, 1.0], phase=[0.0, 0.0, 0.0, 0.0],
+        offset=[12.0, 8.0, -4.0, 10.0], m_payload=0.0, x_start=[0.0, 0.0, -0.55], fmu_h=1e-6,
+    ),
+    "arm_stops": dict(
+        stop=0.1, amp=[0.0, 0.0, 0.0, 0.0], freq=[1.0, 1.0, 1.0, 1.0], phase=[0.0, 0.0, 0.0, 0.0],
+        offset=[-15.0, -10.0, -15.0, -5.0], m_payload=0.0, x_start=[0.0, 0.0, -0.55], fmu_h=1e-6,
+    ),
 }
 GRID_DT = 1e-3  # s, comparison grid
 TOL = 1e-6  # m, required agreement of plate positions
@@ -72,6 +89,9 @@ FMU_H = 1e-5
 RB, RTP, L_ARM, L_FORE = 0.135, 0.05, 0.2, 0.53
 M_PLATE, M_FOREARM, I_ACT, I_ARM = 0.495, 0.065, 0.003, 0.009
 TAU_PEAK, W_CORNER, W_MAX = 127.0, 275 * 2 * np.pi / 60, 550 * 2 * np.pi / 60
+Q_STOP_MIN, Q_STOP_MAX = np.radians(-20.0), np.radians(110.0)      # the arms' stops (fmu/README.md)
+K_STOP, D_STOP, RAMP_STOP = 2.0e4, 15.0, 1.0e-4
+BETA_STOP = np.radians(15.0)                                        # the elbows' stops, same k, d, ramp
 ALPHA = np.arange(4) * np.pi / 2
 U = np.stack([np.cos(ALPHA), np.sin(ALPHA), np.zeros(4)], axis=1)  # (4, 3), rows u_i
 EZ = np.array([0.0, 0.0, 1.0])
@@ -101,6 +121,31 @@ def _envelope(tau, w):
     return np.clip(tau, -avail, avail)
 
 
+def _stop(q, w):
+    """Torque of the arms' stops: beyond a stop by p, f = k p + d min(1, p / ramp) dp/dt >= 0 pushes back."""
+    p_low, p_up = q - Q_STOP_MAX, Q_STOP_MIN - q
+    f_low = np.maximum(0.0, K_STOP * p_low + D_STOP * np.minimum(1.0, p_low / RAMP_STOP) * w)
+    f_up = np.maximum(0.0, K_STOP * p_up - D_STOP * np.minimum(1.0, p_up / RAMP_STOP) * w)
+    return np.where(p_low > 0, -f_low, np.where(p_up > 0, f_up, 0.0))
+
+
+def _elbow(d, r, ss, jm, v):
+    """Plate force of the elbow stops: for each leg with transmission angle beta = asin(|d.r| / (l L))
+    below beta_stop, f = k p + d min(1, p / ramp) dp/dt >= 0 (p = beta_stop - beta) along dbeta/dx,
+    dbeta/dx = sign(d.r) (r + J (s.d - l^2)) / (l L cos beta)."""
+    force = np.zeros(3)
+    for i in range(4):
+        D = d[i] @ r[i]
+        mu = abs(D) / (L_ARM * L_FORE)
+        if mu >= np.sin(BETA_STOP):
+            continue
+        beta = np.arcsin(mu)
+        g = np.sign(D) * (r[i] + jm[i] * (ss[i] @ d[i] - L_ARM ** 2)) / (L_ARM * L_FORE * np.cos(beta))
+        p = BETA_STOP - beta
+        force += max(0.0, K_STOP * p + D_STOP * min(1.0, p / RAMP_STOP) * -(g @ v)) * g
+    return force
+
+
 def _plant(x, v, tau, m_payload):
     """The simplified plant's outputs at state (x, v) under commanded torques tau."""
     q = _ik(x)
@@ -116,8 +161,10 @@ def _plant(x, v, tau, m_payload):
     mtot = M_PLATE + 2 * M_FOREARM + m_payload
     itot = I_ACT + I_ARM
     tau_app = _envelope(np.asarray(tau, dtype=float), w)
-    a = np.linalg.solve(mtot * np.eye(3) + itot * jm.T @ jm, jm.T @ (tau_app - itot * jdv))
-    return {"q": q, "w": w, "a": a, "tau_applied": tau_app}
+    tau_stop = _stop(q, w)
+    a = np.linalg.solve(mtot * np.eye(3) + itot * jm.T @ jm,
+                        jm.T @ (tau_app + tau_stop - itot * jdv) + _elbow(d, r, ss, jm, v))
+    return {"q": q, "w": w, "a": a, "tau_applied": tau_app, "tau_stop": tau_stop}
 
 
 def _rhs(t, y, sc):
@@ -168,19 +215,20 @@ def fmu_path(tmp_path_factory):
         from r4cosim.fmu.build import build_fmu
     except ImportError as exc:  # the C FMU is built by another part of the project
         pytest.skip(f"r4cosim.fmu.build not available ({exc})")
-    return build_fmu("R4Simplified", out_dir=tmp_path_factory.mktemp("fmu"))
+    return build_fmu("R4Simplified", out_dir=tmp_path_factory.getbasetemp() / "fmu")
 
 
 @pytest.fixture(scope="module")
 def fmu_x(scenario, fmu_path):
     from r4cosim.fmu.testing import open_loop
-    n_steps = int(round(scenario["stop"] / FMU_H))
+    h = scenario.get("fmu_h", FMU_H)
+    n_steps = int(round(scenario["stop"] / h))
     # all commands at once: tau at the middle of each communication step (see FMU_H)
-    taus = torque(scenario, (np.arange(n_steps) + 0.5) * FMU_H)
+    taus = torque(scenario, (np.arange(n_steps) + 0.5) * h)
     reals = {**{f"x_start[{k}]": scenario["x_start"][k - 1] for k in range(1, 4)},
-             "h_internal": FMU_H, "m_payload": scenario["m_payload"]}
-    return open_loop(fmu_path, taus, FMU_H, [f"x[{k}]" for k in range(1, 4)], reals=reals,
-                     every=int(round(GRID_DT / FMU_H)), name="crosscheck")
+             "h_internal": h, "m_payload": scenario["m_payload"]}
+    return open_loop(fmu_path, taus, h, [f"x[{k}]" for k in range(1, 4)], reals=reals,
+                     every=int(round(GRID_DT / h)), name="crosscheck")
 
 
 def _maxdiff(a, b):
@@ -208,6 +256,19 @@ def test_rumoca_envelope_active(rumoca_run, scenario):
         assert w_peak > W_CORNER and cut > 20.0
     else:
         assert cut == 0.0
+
+
+def test_rumoca_stops_active(rumoca_run, scenario):
+    """The stops cases must hit their stops (else they check nothing), the others must not."""
+    res, _ = rumoca_run
+    arm = max(float(np.max(np.abs(res[f"plant.tau_stop[{i}]"]))) for i in range(1, 5))
+    elbow = max(float(np.max(np.abs(res[f"plant.F_elbow[{i},{k}]"]))) for i in range(1, 5) for k in (1, 2, 3))
+    if scenario["name"] == "arm_stops":
+        assert arm > 20.0
+    elif scenario["name"] == "elbow_stops":                 # (an arm reaches its stop there too)
+        assert elbow > 20.0
+    else:
+        assert arm == 0.0 and elbow == 0.0
 
 
 def test_rumoca_vs_scipy(rumoca_x, scipy_x, rumoca_run, scenario):
@@ -272,7 +333,7 @@ def test_rumoca_outputs_match_reference(rumoca_run, scenario):
         x = np.array([res[f"plant.x[{j}]"][k] for j in (1, 2, 3)])
         v = np.array([res[f"plant.v[{j}]"][k] for j in (1, 2, 3)])
         ref = _plant(x, v, torque(scenario, t), scenario["m_payload"])
-        for name, n in (("q", 4), ("w", 4), ("a", 3), ("tau_applied", 4)):
+        for name, n in (("q", 4), ("w", 4), ("a", 3), ("tau_applied", 4), ("tau_stop", 4)):
             got = np.array([res[f"plant.{name}[{j}]"][k] for j in range(1, n + 1)])
             err = np.max(np.abs(got - ref[name]) / (1.0 + np.abs(ref[name])))
             worst = max(worst, float(err))
@@ -355,7 +416,7 @@ def test_om_fmu_derivatives_match_reference(om_fmu):
             ref_der |= {f"v[{k}]": ref["a"][k - 1] for k in (1, 2, 3)}
             errs = [abs(dxs[j] - ref_der[name]) / (1 + abs(ref_der[name]))
                     for j, name in enumerate(states)]
-            for name, n in (("q", 4), ("w", 4), ("a", 3), ("tau_applied", 4)):
+            for name, n in (("q", 4), ("w", 4), ("a", 3), ("tau_applied", 4), ("tau_stop", 4)):
                 got = np.array(fmu.getReal([vr[f"{name}[{j}]"] for j in range(1, n + 1)]))
                 errs.extend(np.abs(got - ref[name]) / (1 + np.abs(ref[name])))
             worst = max(worst, float(max(errs)))

@@ -10,6 +10,7 @@ model HighFidelityPlant "Higher-fidelity R4 dynamics: gravity, rod forearms, joi
   output R4.Acceleration a[3] "Plate acceleration (kinematic)";
   output R4.Torque tau_applied[4] "Torque the motors apply (after drive / envelope, before friction)";
   output R4.Angle q_true[4] "True arm angles";
+  output R4.Torque tau_stop[4] "Torque of each arm's mechanical stops on the arm (0 inside [q_stop_min, q_stop_max])";
 
   // ---- parameters: those of SimplifiedPlant (identified set) ----
   parameter R4.Length x_start[3] = {0, 0, -0.55} "Initial plate position (plate at rest)";
@@ -47,6 +48,15 @@ model HighFidelityPlant "Higher-fidelity R4 dynamics: gravity, rod forearms, joi
   parameter R4.Length dl_arm[4] = {0.3e-3, -0.2e-3, 0.1e-3, -0.25e-3} "Arm length offsets";
   parameter R4.Length dL_forearm[4] = {-0.2e-3, 0.3e-3, 0.15e-3, -0.1e-3} "Forearm length offsets";
   parameter R4.Angle dq0[4] = {0.5e-3, -0.3e-3, 0.2e-3, -0.4e-3} "Encoder zero offsets";
+  parameter Integer stops_on = 1 "Mechanical stops of the arms (0 off, 1 on)";
+  parameter R4.Angle q_stop_min = -0.3490658503988659 "Upper stop of every arm: 20 deg above horizontal";
+  parameter R4.Angle q_stop_max = 1.9198621771937625 "Lower stop of every arm: 110 deg below horizontal";
+  parameter Real k_stop(unit = "N.m/rad") = 20000.0 "Stiffness of an arm stop";
+  parameter Real d_stop(unit = "N.m.s/rad") = 15.0 "Damping of an arm stop";
+  parameter R4.Angle dq_stop_ramp = 0.0001 "Penetration over which a stop's damping rises from 0 to its value";
+  parameter R4.Angle beta_stop = 0.2617993877991494 "Elbow stops: smallest transmission angle of a leg (15 deg)";
+  parameter Real k_stop_elbow(unit = "N.m/rad") = 20000.0 "Stiffness of an elbow stop";
+  parameter Real d_stop_elbow(unit = "N.m.s/rad") = 15.0 "Damping of an elbow stop";
 
   R4.Torque tau_m[4](each start = 0, each fixed = true) "Drive torque states";
 protected
@@ -80,6 +90,7 @@ protected
   Real M[3, 3](each unit = "kg") "Mass matrix in plate coordinates";
   Real cvec[3](each unit = "N") "Velocity terms";
   Real qm[4] "Encoder angle before quantization";
+  Real F_elbow[4, 3](each unit = "N") "Plate force of each leg's elbow stop";
 equation
   for i in 1:4 loop
     P[i, :] = x + (rtp - rbi)*U[i, :];
@@ -102,7 +113,10 @@ equation
     tau_applied[i] = if drive_on == 1 then min(hi[i], max(lo[i], tau_m[i]))
                      else R4.torqueEnvelope(tau[i], w[i], tau_peak, w_corner, w_max);
     tau_f[i] = fric*(b_visc*w[i] + tau_c*tanh(w[i]/w_eps));
-    Q[i] = tau_applied[i] - tau_f[i] + grav*g*(M_arm*r_arm_com + 0.5*M_forearm*li[i])*cos(q_true[i]);
+    tau_stop[i] = stops_on*R4.stopTorque(q_true[i], w[i], q_stop_min, q_stop_max, k_stop, d_stop, dq_stop_ramp);
+    F_elbow[i, :] = stops_on*R4.elbowStopForce(x, v, q_true[i], U[i, :], rbi, rtp, li[i], Li[i],
+                                               beta_stop, k_stop_elbow, d_stop_elbow, dq_stop_ramp);
+    Q[i] = tau_applied[i] - tau_f[i] + tau_stop[i] + grav*g*(M_arm*r_arm_com + 0.5*M_forearm*li[i])*cos(q_true[i]);
     qm[i] = q_true[i] + geo*dq0[i];
     q[i] = if quantization_on == 1 then qstep*floor(qm[i]/qstep + 0.5) else qm[i];
   end for;
@@ -114,7 +128,8 @@ equation
                 + (M_forearm/3)*transpose(l2J)*jdv);
   der(x) = v;
   der(v) = a;
-  M*a = transpose(Jm)*Q - cvec - {0, 0, grav*(M_plate + m_payload + 2*M_forearm)*g};
+  M*a = transpose(Jm)*Q - cvec - {0, 0, grav*(M_plate + m_payload + 2*M_forearm)*g}
+      + F_elbow[1, :] + F_elbow[2, :] + F_elbow[3, :] + F_elbow[4, :];
   annotation(
     experiment(StartTime = 0, StopTime = 0.2, Interval = 1e-4, Tolerance = 1e-10),
     Documentation(info = "<html>
@@ -122,7 +137,7 @@ equation
 M(X) a + c(X, v) = Jm^T Q + F_g with the rod forearms' mass matrix
 M = Mp I + Itot Jm^T Jm + m/3 sum (l_i^2 J_i J_i^T + (J_i r_i^T + r_i J_i^T)/2 + I),
 c = Itot Jm^T jdv + m/6 sum (r_i jdv_i + s_i w_i^2) + m/3 sum l_i^2 J_i jdv_i.
-With every switch 0 it is SimplifiedPlant.</p>
+With every effect switch 0 it is SimplifiedPlant (both have the arms' mechanical stops, stops_on).</p>
 <p>Differences to the C FMU: the drive's guard for speeds above twice the no-load speed (where the
 current and voltage limits cross) is left out; tau_applied is instantaneous (the FMU reports the
 step's mean).</p>

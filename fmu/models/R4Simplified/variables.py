@@ -23,10 +23,15 @@ RPM = 2.0 * math.pi / 60.0
 VARIABLES = []
 _v = VARIABLES.append
 
-# inputs
+# inputs. An importer that leaves an input unconnected (a default experiment) applies its start
+# value: 2 N.m on motor 1 makes the default experiment show the plant (arm 1 swings down onto its
+# lower stop at 0.24 s, bounces and comes to rest on it by 0.74 s, the plate 0.31 m off centre);
+# a host sets all four torques every step.
 for i in range(1, 5):
-    _v(real(f"tau[{i}]", i, "input", "continuous", start=0.0, unit="N.m",
-            description=f"commanded torque of motor {i}, held over the step; clipped by the envelope"))
+    _v(real(f"tau[{i}]", i, "input", "continuous", start=2.0 if i == 1 else 0.0, unit="N.m",
+            description=f"commanded torque of motor {i}, held over the step; clipped by the envelope"
+                        + ("; start 2 N.m: what an unconnected input applies (the default experiment)"
+                           if i == 1 else "")))
 _v(real("m_payload", 5, "input", "continuous", start=0.0, unit="kg",
         description="payload mass carried by the plate (>= 0); may change between steps"))
 
@@ -55,6 +60,17 @@ for i in range(1, 5):
 _v(integer("n_clipped", 40, "output", "discrete", initial="calculated",
            description="number of motors whose torque the envelope clipped in the last step "
                        "(in any RK4 stage)"))
+for i in range(1, 5):
+    _v(real(f"tau_stop[{i}]", 33 + i, "output", "continuous", initial="calculated", unit="N.m",
+            description=f"torque of arm {i}'s mechanical stop on the arm (0 between q_stop_min and "
+                        "q_stop_max): co-simulation, the RK4-weighted mean over the last step; model "
+                        "exchange, at the present state"))
+_v(real("P_stop", 38, "output", "continuous", initial="calculated", unit="W",
+        description="power the mechanical stops take from the arms, -sum tau_stop[i] w[i] (spring and "
+                    "damper, so it is negative while a compressed stop pushes back): co-simulation, the "
+                    "RK4-weighted mean over the last step, so that P_stop * step = the stops' work"))
+_v(integer("n_at_stop", 41, "output", "discrete", initial="calculated",
+           description="number of arms in contact with a mechanical stop in the last step (in any RK4 stage)"))
 
 # state derivatives (model exchange)
 for k in range(1, 4):
@@ -87,8 +103,33 @@ _par = [
 ]
 for name, vr, val, unit, desc in _par:
     _v(real(name, vr, "parameter", "tunable", initial="exact", start=val, unit=unit, description=desc))
+# mechanical stops (fmu/README.md: the reasoning behind these defaults)
+_v(integer("stops_on", 160, "parameter", "tunable", initial="exact", start=1,
+           description="switch (0 off, 1 on): each arm's mechanical stops at q_stop_min and q_stop_max, a "
+                       "stiff spring-damper contact"))
+_stops = [
+    ("q_stop_min", 161, math.radians(-20.0), "rad", "upper mechanical stop of every arm: 20 deg above horizontal "
+                                                     "(the arm cannot rise further towards the base)"),
+    ("q_stop_max", 162, math.radians(110.0), "rad", "lower mechanical stop of every arm: 110 deg below horizontal, "
+                                                     "20 deg past hanging straight down, before the elbows meet "
+                                                     "under the base"),
+    ("k_stop", 163, 2.0e4, "N.m/rad", "stiffness of a stop (polyurethane bumper, 2.5e6 N/m at 0.09 m "
+                                 "from the motor axis); 127 N.m compresses it by 6.4 mrad"),
+    ("d_stop", 164, 15.0, "N.m.s/rad", "damping of a stop (coefficient of restitution about 0.4 against "
+                                "an arm with the plate's inertia)"),
+    ("beta_stop", 166, math.radians(15.0), "rad", "elbow stops: the passive elbow joints keep each leg's "
+                                                   "transmission angle (between the forearm and the plane normal "
+                                                   "to the elbow's path; 0 = stretched or folded leg) above 15 deg"),
+    ("k_stop_elbow", 167, 2.0e4, "N.m/rad", "stiffness of an elbow stop, per rad of transmission angle"),
+    ("d_stop_elbow", 168, 15.0, "N.m.s/rad", "damping of an elbow stop"),
+    ("dq_stop_ramp", 165, 1.0e-4, "rad", "penetration over which the stop's damping rises from 0 to d_stop (9 um "
+                                         "of bumper at 0.09 m), so that the contact torque is continuous"),
+]
+for name, vr, val, unit, desc in _stops:
+    _v(real(name, vr, "parameter", "tunable", initial="exact", start=val, unit=unit, description=desc))
 _v(real("h_internal", 140, "parameter", "fixed", initial="exact", start=1e-4, unit="s",
-        description="internal RK4 step; a communication step must be an integer multiple of it"))
+        description="internal RK4 step; a communication step is full steps of it plus, when it is not a "
+                    "multiple, one partial step of the rest"))
 _v(real("Mtot", 150, "calculatedParameter", "tunable", initial="calculated", unit="kg",
         description="M_plate + 2 M_forearm (without payload; the dynamics add m_payload)"))
 _v(real("Itot", 151, "calculatedParameter", "tunable", initial="calculated", unit="kg.m2",
