@@ -138,11 +138,15 @@ class DualSpaceAdaptive(Controller):
         self.state[7:9] = g["theta0"]
 
     def finalize_metrics(self, result):
-        """Final and settled estimates (settled: mean over the last 10 % of the window)."""
-        Mh, Ih = result.signals["Mtot_hat"], result.signals["Itot_hat"]
+        """Final and settled estimates (settled: mean over the last 10 % of the window).
+
+        Only the rows where the law ran count: after an emergency stop the host applies zero
+        torque without calling the controller, and records its signals there as NaN."""
+        ran = np.isfinite(result.signals["Mtot_hat"])
+        Mh, Ih = result.signals["Mtot_hat"][ran], result.signals["Itot_hat"][ran]
         if Mh.size == 0:
             return {}
-        t = result.t
+        t = result.t[ran]
         t0, t1 = result.metadata["trajectory"]["window_s"]
         sel = (t >= t1 - 0.1 * (t1 - t0)) & (t <= t1)
         if not sel.any():
@@ -151,4 +155,4 @@ class DualSpaceAdaptive(Controller):
                 "theta_hat_settled": [float(np.mean(Mh[sel])), float(np.mean(Ih[sel]))],
                 "theta_hat_range": {"Mtot_hat": [float(Mh.min()), float(Mh.max())],
                                     "Itot_hat": [float(Ih.min()), float(Ih.max())]},
-                "projection_clamps": int(result.signals["clamps"][-1])}
+                "projection_clamps": int(result.signals["clamps"][ran][-1])}

@@ -1,6 +1,7 @@
 """User-facing errors of the host: each carries one line that names the problem and the fix."""
 
-__all__ = ["R4Error", "PlantError", "ContractError", "ConfigError", "RunError"]
+__all__ = ["R4Error", "PlantError", "ContractError", "ConfigError", "RunError", "OutputBusyError", "SaveError",
+           "RunInterrupted"]
 
 
 class R4Error(Exception):
@@ -25,3 +26,23 @@ class RunError(R4Error):
     def __init__(self, message, result=None):
         super().__init__(message)
         self.result = result
+
+
+class OutputBusyError(ConfigError):
+    """An output folder that another run is writing (its lock names that run)."""
+
+
+class SaveError(RunError):
+    """A run whose result files could not be written (a full disk); ``result`` holds the result."""
+
+
+class RunInterrupted(KeyboardInterrupt):
+    """A run stopped by SIGINT or SIGTERM, raised once its result is saved.
+
+    A KeyboardInterrupt, so that a script's loop of runs stops too; ``result`` holds the
+    result, ``signal`` the signal's name ("SIGINT", "SIGTERM")."""
+
+    def __init__(self, message, result=None, signal=None):
+        super().__init__(message)
+        self.result = result
+        self.signal = signal

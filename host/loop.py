@@ -2,10 +2,18 @@
 
 One numba function steps the FMU through its C entry points and calls the controller's C step
 (a compiled cfunc, or a ctypes callback wrapping a Python controller: the same loop serves
-both). It logs nothing and records into arrays the caller owns; the only allocation is the
-singularity guard's eigenvalue call every SIGMA_EVERY steps. Recorded rows: X, q and w at t_k,
-the commanded torque of sample k, and tau_applied as the plant's mean over [t_k, t_k+1].
-The caller runs it in chunks, so that progress is shown and Ctrl-C is honoured between chunks.
+both). It logs nothing and records into arrays the caller owns (memory-mapped files of the
+run's folder, see :mod:`r4cosim.host.recording`); the only allocation is the singularity guard's
+eigenvalue call every SIGMA_EVERY steps. Recorded rows: X, q and w at t_k, the commanded torque
+of sample k, and tau_applied as the plant's mean over [t_k, t_k+1].
+
+The caller runs it in chunks bounded by wall time (``ctl[CTL_DEADLINE]``, about 10 ms), so that
+progress is shown and signals are honoured between chunks; a stop request in ``ctl[CTL_STOP]``
+(set by a signal handler, or by the parent of an isolated run through shared memory) ends the
+chunk before the next step, and ``ctl[CTL_DONE]`` holds the number of completed steps after every
+step: the heartbeat a parent process watches, and the number of whole rows in the recording
+whatever happens to the process. :func:`bind` types the arguments once per run, so that each
+chunk costs a few microseconds instead of the dispatcher's half millisecond.
 
 Timing convention (R4_PAPER.md 5b): at t_k = k h the loop reads the plant's outputs y(t_k),
 the controller computes tau_k from q(t_k), and tau_k is held over [t_k, t_k+1] (zero-order
@@ -19,9 +27,11 @@ from numba.extending import overload
 
 from r4cosim.controllers.kinematics import fk_into, jacobian_into
 
-__all__ = ["step_chunk", "STATUS", "GUARD_NAMES", "monotonic_clock"]
+__all__ = ["step_chunk", "bind", "STATUS", "GUARD_NAMES", "monotonic_clock", "CTL_STOP", "CTL_DONE",
+           "CTL_DEADLINE", "CTL_RAW_STATUS"]
 
-#: loop status codes (the controller's own codes come back as 100 + code)
+#: loop status codes (the controller's own codes come back as 100 + code); "{raw}" is the status
+#: the FMI call returned (ctl[CTL_RAW_STATUS]), as r4cosim.host.plant.status_text words it
 STATUS = {
     0: "ok",
     1: "the controller commanded a non-finite torque",
@@ -33,7 +43,17 @@ STATUS = {
     7: "forward kinematics of the measured q did not converge",
     8: "emergency stop",
     9: "the FMU asked to terminate the simulation (fmi3DoStep terminateSimulation)",
+    10: "{do_step} returned fmi2Pending: asynchronous doStep is not supported",
+    11: "{do_step} returned {raw}",
+    12: "{set_real} returned {raw}",
+    13: "{get_real} returned {raw}",
+    14: "{get_int} (n_clipped) returned {raw}",
 }
+#: slots of the int64 control array shared by the loop and its caller (or a parent process)
+CTL_STOP = 0          # != 0: stop before the next step (a signal, a time limit, the parent)
+CTL_DONE = 1          # completed steps so far: whole rows of the recording, and the heartbeat
+CTL_DEADLINE = 2      # CLOCK_MONOTONIC ns at which the chunk returns (0: none)
+CTL_RAW_STATUS = 3    # the status an FMI call returned when the loop stopped on it
 #: order of the guards array, and the index the loop reports as the tripped guard
 GUARD_NAMES = ("torque_limit_Nm", "workspace_radius_m", "z_min_m", "z_max_m", "tracking_error_m",
                "min_singular_value")
@@ -53,8 +73,12 @@ def step_chunk(k0, k1, h, comp, set_real, get_real, do_step, get_int,
                i_x, i_w, i_ta, geo, X_meas,
                guards, trip,
                rec_X, rec_q, rec_tau, rec_ta, rec_w, rec_pl, rec_sig, rec_clip,
-               clock, pace, ts, lat):
+               clock, pace, ts, lat, ctl):
     """Run steps k0 <= k < k1. Returns (status, k) where k is the first step not completed.
+
+    The chunk also ends early with status 0 when ``ctl[CTL_STOP]`` is set (checked before every
+    step) or when CLOCK_MONOTONIC passes ``ctl[CTL_DEADLINE]`` (checked every 16 steps, every
+    step when paced); ``ctl[CTL_DONE]`` = k + 1 after step k is recorded.
 
     y (and X_meas) must hold the outputs at t_k0 on entry; they hold those at t_k1 on return.
     ``u`` is tau (4) followed by m_payload when the FMU has it (len(vr_in) == 5).
@@ -69,12 +93,16 @@ def step_chunk(k0, k1, h, comp, set_real, get_real, do_step, get_int,
     n_out = vr_out.size
     n_sig = rec_sig.shape[1]          # sig may be a 1-element dummy for a controller without signals
     nh = delay + 1
+    now = 0.0
     Jm = np.empty((4, 3))
     step_flags = np.zeros(3, dtype=np.uint8)   # FMI 3 doStep out-arguments (unused with FMI 2)
     step_time = np.zeros(1)
     paced = pace[0] >= 0.0
     due = 0.0
+    deadline = ctl[CTL_DEADLINE]
     for k in range(k0, k1):
+        if ctl[CTL_STOP] != 0:
+            return 0, k
         t = k * h
         if paced:
             due = pace[0] + k * h * 1e9
@@ -153,15 +181,27 @@ def step_chunk(k0, k1, h, comp, set_real, get_real, do_step, get_int,
         if n_in == 5:
             u[4] = payload[k]
         rec_pl[k] = payload[k]
-        if fmi_set(set_real, comp, vr_in, n_in, u) > 1:
-            return (8 if stopping else 2), k
+        # an FMI status is 0 (OK) or 1 (warning) to go on; anything else stops the run, a value
+        # outside the standard's enumeration too (a negative status is not "better than OK")
+        s = fmi_set(set_real, comp, vr_in, n_in, u)
+        if s != 0 and s != 1:
+            ctl[CTL_RAW_STATUS] = s
+            return (8 if stopping else (2 if 2 <= s <= 4 else 12)), k
         s = fmi_do_step(do_step, comp, t, h, step_flags, step_time)
-        if s > 1:
-            return (8 if stopping else (9 if s == 9 else (4 if s == 2 else 3))), k
-        if fmi_get(get_real, comp, vr_out, n_out, y) > 1:
-            return (8 if stopping else 5), k
+        if s != 0 and s != 1:
+            ctl[CTL_RAW_STATUS] = s
+            return (8 if stopping else _step_status(s)), k
+        if step_flags[1] != 0:           # fmi3DoStep's terminateSimulation (never set by FMI 2)
+            return (8 if stopping else 9), k
+        s = fmi_get(get_real, comp, vr_out, n_out, y)
+        if s != 0 and s != 1:
+            ctl[CTL_RAW_STATUS] = s
+            return (8 if stopping else (5 if 2 <= s <= 4 else 13)), k
         if n_int > 0:
-            fmi_get(get_int, comp, vr_int, n_int, yi)
+            s = fmi_get(get_int, comp, vr_int, n_int, yi)
+            if s != 0 and s != 1:
+                ctl[CTL_RAW_STATUS] = s
+                return (8 if stopping else 14), k
             rec_clip[k] = yi[0]
         for j in range(n_out):
             if not np.isfinite(y[j]):
@@ -169,12 +209,46 @@ def step_chunk(k0, k1, h, comp, set_real, get_real, do_step, get_int,
         for j in range(4):
             rec_ta[k, j] = y[i_ta + j] if i_ta >= 0 else u[j]     # mean over [t_k, t_k+1]
         if paced:
-            lat[k] = (_now_ns(clock, ts) - due) * 1e-9
+            now = _now_ns(clock, ts)
+            lat[k] = (now - due) * 1e-9
+        ctl[CTL_DONE] = k + 1
         if stopping:
             trip[2] -= 1.0
             if trip[2] <= 0.0:
                 return 8, k + 1
+        if deadline > 0 and (paced or (k & 15) == 15):
+            if not paced:
+                now = _now_ns(clock, ts)
+            if now >= deadline:
+                return 0, k + 1
     return 0, k1
+
+
+@njit(cache=True)
+def _step_status(s):
+    """Loop status of a doStep that returned s (not OK, not warning)."""
+    if s == 2:
+        return 4
+    if s == 3 or s == 4:
+        return 3
+    if s == 5:
+        return 10            # fmi2Pending: only an asynchronous doStep returns it
+    return 11
+
+
+def bind(*args):
+    """``chunk(k0, k1) -> (status, k)``: step_chunk on these arguments (all but k0, k1).
+
+    The first call goes through numba's dispatcher (typing the 45 arguments, compiling or
+    loading the cache); later calls go straight to the compiled entry point of that signature
+    (8 us instead of 0.5 ms a call), so that chunks can be short in wall time."""
+    step_chunk(0, 0, *args)                      # zero steps: types and compiles only
+    sig = tuple(step_chunk.typeof_pyval(a) for a in (0, 0, *args))
+    cres = step_chunk.overloads.get(sig)
+    if cres is None:                             # never seen: fall back on the dispatcher
+        return lambda k0, k1: step_chunk(k0, k1, *args)
+    entry = cres.entry_point
+    return lambda k0, k1: entry(k0, k1, *args)
 
 
 # ---------------------------------------------------------------------- FMI 2 / FMI 3 calls
@@ -195,7 +269,7 @@ def fmi_get(f, comp, vr, n, values):
 def fmi_do_step(f, comp, t, h, flags, last_time):
     """fmi2DoStep(comp, t, h, 1), or fmi3DoStep(comp, t, h, 1, &eventHandlingNeeded,
     &terminateSimulation, &earlyReturn, &lastSuccessfulTime) with the flags (uint8[3]) and
-    last_time (float64[1]) buffers; a terminateSimulation request comes back as status 9."""
+    last_time (float64[1]) buffers; a terminateSimulation request comes back in flags[1]."""
 
 
 def _n_args(f):
@@ -222,10 +296,7 @@ def _ov_fmi_do_step(f, comp, t, h, flags, last_time):
     if _n_args(f) == 8:
         def step3(f, comp, t, h, flags, last_time):
             flags[1] = 0
-            s = f(comp, t, h, 1, flags[0:1].ctypes, flags[1:2].ctypes, flags[2:3].ctypes, last_time.ctypes)
-            if s <= 1 and flags[1] != 0:
-                return 9
-            return s
+            return f(comp, t, h, 1, flags[0:1].ctypes, flags[1:2].ctypes, flags[2:3].ctypes, last_time.ctypes)
         return step3
     return lambda f, comp, t, h, flags, last_time: f(comp, t, h, 1)
 

@@ -6,20 +6,31 @@ contract of shared/spec/PLANT_CONTRACT.md, a logger that keeps the FMU's message
 error can be reported with the FMU's own words, and plain ctypes prototypes of the four
 functions the 10 kHz loop calls (pointers as ``void*`` so that compiled and Python code can
 both pass numpy buffers).
+
+An FMU is trusted no further than its folder: the archive must be a regular file with at most
+``MAX_MEMBERS`` members and ``MAX_UNZIPPED_BYTES`` unzipped (1 GiB; environment variables
+``R4_FMU_MAX_BYTES`` and ``R4_FMU_MAX_MEMBERS`` change them), its ``modelIdentifier`` a plain C
+identifier and its library a file inside the unzipped folder, every variable name declared once,
+and every status an FMI call returns one of the standard's values. Unzipped folders are removed
+when the process ends, after a failed extraction, and (named by their process id) by the next
+process when a process was killed before it could remove them.
 """
 
 import atexit
 import ctypes
 import math
 import os
+import re
 import shutil
+import stat
 import tempfile
 import zipfile
 from dataclasses import dataclass, field
 
 from r4cosim.host.errors import ContractError, ConfigError, PlantError
 
-__all__ = ["Plant", "check_contract", "resolve_plant", "REQUIRED", "OPTIONAL", "PLANTS"]
+__all__ = ["Plant", "check_contract", "resolve_plant", "prepare", "identity", "REQUIRED", "OPTIONAL", "PLANTS",
+           "MAX_UNZIPPED_BYTES", "MAX_MEMBERS"]
 
 #: Built-in plant names accepted by ``--plant`` and the FMU model they build (FMI 2.0).
 PLANTS = {"simplified": "R4Simplified", "highfidelity": "R4HighFidelity"}
@@ -59,11 +70,24 @@ def resolve_plant(plant):
         if plant in PLANTS:
             return str(ensure_fmu(PLANTS[plant]))
         return str(ensure_fmu(PLANTS_FMI3[plant], fmi_version="3.0"))
-    if not os.path.exists(plant):
+    if not isinstance(plant, (str, os.PathLike)):
+        raise ConfigError(f"plant must be a built-in name or the path of an .fmu file, got {type(plant).__name__}")
+    plant = os.fspath(plant)
+    try:
+        st = os.stat(plant)          # stat, never open: opening a FIFO would block
+    except FileNotFoundError:
+        st = None
+    except OSError as e:
+        raise PlantError(f"plant FMU '{plant}' cannot be read: {e.strerror}") from None
+    if st is None:
         raise PlantError(f"plant FMU '{plant}' not found: give an existing .fmu file or one of "
                          f"{', '.join([*PLANTS, *PLANTS_FMI3])}")
-    if os.path.isdir(plant):
+    if stat.S_ISDIR(st.st_mode):
         raise PlantError(f"plant '{plant}' is a folder: give the .fmu file")
+    if not stat.S_ISREG(st.st_mode):
+        kind = ("a character device" if stat.S_ISCHR(st.st_mode) else "a block device" if stat.S_ISBLK(st.st_mode)
+                else "a FIFO" if stat.S_ISFIFO(st.st_mode) else "a socket" if stat.S_ISSOCK(st.st_mode) else "special")
+        raise PlantError(f"plant '{plant}' is not a regular file ({kind}): give the .fmu file")
     return os.path.abspath(plant)
 
 
@@ -73,10 +97,67 @@ def resolve_plant(plant):
 _EXTRACTED = {}
 
 
-def _extract(path):
+def _limit(name, default):
+    v = os.environ.get(name)
+    if v is None:
+        return default
+    m = re.fullmatch(r"\s*(\d+(?:\.\d+)?)\s*([kmgt]?)i?b?\s*", v.lower())
+    if not m:
+        raise ConfigError(f"environment variable {name}={v!r}: give a whole number, e.g. 2GiB or 500000")
+    return int(float(m.group(1)) * 1024 ** " kmgt".index(m.group(2) or " "))
+
+
+#: unzipped size and member count an FMU archive may have (a real plant is a few MB)
+MAX_UNZIPPED_BYTES = 1 << 30
+MAX_MEMBERS = 10000
+_PREFIX = "r4fmu_"
+
+
+def _remove_orphans():
+    """Unzipped folders of processes that no longer exist (killed before their atexit ran)."""
+    tmp = tempfile.gettempdir()
+    try:
+        names = os.listdir(tmp)
+    except OSError:
+        return
+    for name in names:
+        m = re.fullmatch(_PREFIX + r"(\d+)_\w+", name)
+        if not m or int(m.group(1)) == os.getpid():
+            continue
+        try:
+            os.kill(int(m.group(1)), 0)
+        except ProcessLookupError:
+            shutil.rmtree(os.path.join(tmp, name), ignore_errors=True)
+        except OSError:
+            pass
+
+
+def _check_size(path, zinfo):
+    """Refuse an archive with too many members or too many bytes unzipped, before anything is
+    decompressed (zipfile stops each member at its declared size, so the sum bounds the disk)."""
+    max_bytes = _limit("R4_FMU_MAX_BYTES", MAX_UNZIPPED_BYTES)
+    max_members = _limit("R4_FMU_MAX_MEMBERS", MAX_MEMBERS)
+    if len(zinfo) > max_members:
+        raise PlantError(f"plant '{path}' has {len(zinfo)} archive members, more than the {max_members} allowed "
+                         "(set R4_FMU_MAX_MEMBERS to allow more)")
+    total = sum(i.file_size for i in zinfo)
+    if total > max_bytes:
+        raise PlantError(f"plant '{path}' unzips to {total / 2 ** 20:.0f} MiB, more than the {max_bytes / 2 ** 20:.0f} "
+                         "MiB allowed (set R4_FMU_MAX_BYTES to allow more)")
+
+
+def _extract(path, zinfo):
+    _check_size(path, zinfo)
     from fmpy import extract
-    d = tempfile.mkdtemp(prefix="r4fmu_")
-    extract(path, d)
+    _remove_orphans()
+    d = tempfile.mkdtemp(prefix=f"{_PREFIX}{os.getpid()}_")
+    try:
+        extract(path, d)
+    except BaseException as e:
+        shutil.rmtree(d, ignore_errors=True)
+        if isinstance(e, Exception) and not isinstance(e, PlantError):
+            raise PlantError(f"plant '{path}' cannot be unzipped: {e}") from None
+        raise
     return d
 
 
@@ -89,7 +170,9 @@ def _extracted(path):
         md, names = _read_description(path)
         if check_contract(md, path):
             return md, names, None           # refused by the caller; nothing to keep
-        hit = _EXTRACTED[key] = (md, names, _extract(path))
+        with zipfile.ZipFile(path) as z:
+            zinfo = z.infolist()
+        hit = _EXTRACTED[key] = (md, names, _extract(path, zinfo))
     return hit
 
 
@@ -105,7 +188,9 @@ def _read_description(path):
         raise PlantError(f"plant '{path}' is not an FMU: not a zip archive")
     try:
         with zipfile.ZipFile(path) as z:
+            zinfo = z.infolist()
             names = set(z.namelist())
+            _check_size(path, zinfo)         # testzip decompresses every member
             bad = z.testzip()
     except (zipfile.BadZipFile, OSError) as e:
         raise PlantError(f"plant '{path}' is a corrupt FMU archive: {e}") from None
@@ -136,6 +221,9 @@ def _fmi_version(path):
     return m.group(1) if m else None
 
 
+_IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
 def check_contract(md, path="<fmu>"):
     """Problems (list of str) that keep the host from stepping this model description."""
     problems = []
@@ -143,7 +231,27 @@ def check_contract(md, path="<fmu>"):
         problems.append(f"FMI version {md.fmiVersion} (needs 2.0 or 3.0)")
     if md.coSimulation is None:
         problems.append("no co-simulation interface (Model Exchange only; needs FMI co-simulation)")
+    else:
+        mi = md.coSimulation.modelIdentifier
+        if not isinstance(mi, str) or not _IDENTIFIER.fullmatch(mi):
+            # it names the library file: a separator or '..' would load a library outside the FMU
+            problems.append(f"modelIdentifier {mi!r} is not a plain C identifier (letters, digits and '_', "
+                            "no path separator, no '..')")
+    counts = {}
+    for v in md.modelVariables:
+        counts[v.name] = counts.get(v.name, 0) + 1
+    dups = [f"{n} ({c} times)" for n, c in counts.items() if c > 1]
+    if dups:
+        problems.append("variables declared more than once: " + ", ".join(dups))
     byname = {v.name: v for v in md.modelVariables}
+    by_vr = {}
+    for name in (*REQUIRED, *OPTIONAL):
+        v = byname.get(name)
+        if v is not None and counts[name] == 1:
+            by_vr.setdefault((v.type, v.valueReference), []).append(name)
+    for (_, vr), names in by_vr.items():
+        if len(names) > 1:
+            problems.append(f"{' and '.join(names)} share value reference {vr}: each contract variable needs its own")
     real_types = ("Real", "Float64")
     for name, causality in REQUIRED.items():
         v = byname.get(name)
@@ -162,6 +270,82 @@ def check_contract(md, path="<fmu>"):
         elif v.type not in real_types:
             problems.append(f"{name} is {v.type}, must be Real")
     return problems
+
+
+def prepare(path):
+    """Check an FMU file and unzip it (once per process), without loading its binary.
+
+    Returns (model description, member names, unzipped folder). Raises PlantError or
+    ContractError naming the problem. Everything here reads files only: what can run the FMU's
+    code (its library) is left to :meth:`Plant.open`, which an isolated run calls in a child."""
+    md, names, unzipdir = _extracted(path)
+    problems = check_contract(md, path)
+    if problems:
+        raise ContractError(f"plant FMU '{path}' does not meet the R4 plant contract: " + "; ".join(problems))
+    mi = md.coSimulation.modelIdentifier
+    plat = "binaries/x86_64-linux/" if _is_fmi3(md) else "binaries/linux64/"
+    if not any(n.startswith(plat + mi + ".so") for n in names):
+        have = sorted({n.split("/")[1] for n in names if n.startswith("binaries/") and n.count("/") >= 2})
+        raise PlantError(f"plant FMU '{path}' has no {plat.split('/')[1]} binary {plat}{mi}.so "
+                         f"(it has: {', '.join(have) or 'no binaries'}); rebuild it for this platform")
+    root = os.path.realpath(unzipdir)
+    lib = os.path.realpath(os.path.join(unzipdir, plat, mi + ".so"))
+    if os.path.commonpath([root, lib]) != root or not os.path.isfile(lib):
+        raise PlantError(f"plant FMU '{path}': its library {plat}{mi}.so resolves to '{lib}', outside the FMU's "
+                         "folder; refusing to load it")
+    return md, names, unzipdir
+
+
+def identity(md, path):
+    """What a run's metadata records of its plant (from the model description alone)."""
+    byname = {v.name for v in md.modelVariables}
+    return {"path": path, "modelName": md.modelName, "guid": md.guid, "fmiVersion": md.fmiVersion,
+            "generationTool": md.generationTool, "generationDateAndTime": md.generationDateAndTime,
+            "optional_variables": sorted(n for n in OPTIONAL if n in byname)}
+
+
+def call_names(fmi3):
+    """The FMI function names the host calls, for messages."""
+    if fmi3:
+        return {"set_real": "fmi3SetFloat64", "get_real": "fmi3GetFloat64", "do_step": "fmi3DoStep",
+                "get_int": "fmi3GetInt32", "instantiate": "fmi3InstantiateCoSimulation",
+                "terminate": "fmi3Terminate", "free": "fmi3FreeInstance"}
+    return {"set_real": "fmi2SetReal", "get_real": "fmi2GetReal", "do_step": "fmi2DoStep", "get_int": "fmi2GetInteger",
+            "instantiate": "fmi2Instantiate", "terminate": "fmi2Terminate", "free": "fmi2FreeInstance"}
+
+
+_vp, _sz, _i32, _dbl = ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int32, ctypes.c_double
+#: (name, restype, argtypes) of the four functions the loop calls, in the order of
+#: Plant.entry_points; pointers as void* (numpy buffers). FMI 3.0's fmi3Boolean
+#: noSetFMUStatePriorToCurrentPoint is passed as a 32-bit 1 (a valid C bool in any ABI).
+LOOP_PROTOTYPES = {
+    False: (("fmi2SetReal", _i32, (_vp, _vp, _sz, _vp)), ("fmi2GetReal", _i32, (_vp, _vp, _sz, _vp)),
+            ("fmi2DoStep", _i32, (_vp, _dbl, _dbl, _i32)), ("fmi2GetInteger", _i32, (_vp, _vp, _sz, _vp))),
+    True: (("fmi3SetFloat64", _i32, (_vp, _vp, _sz, _vp, _sz)), ("fmi3GetFloat64", _i32, (_vp, _vp, _sz, _vp, _sz)),
+           ("fmi3DoStep", _i32, (_vp, _dbl, _dbl, _i32, _vp, _vp, _vp, _vp)),
+           ("fmi3GetInt32", _i32, (_vp, _vp, _sz, _vp, _sz))),
+}
+
+
+def stand_in_entry_points(fmi3):
+    """ctypes functions of the loop's four prototypes that point at a harmless libc function:
+    numba types a function pointer by its prototype alone, so these compile (or load) the very
+    loop a real plant will use, in a process that never loads the plant (never called)."""
+    libc = ctypes.CDLL(None)
+    addr = ctypes.cast(libc.abs, ctypes.c_void_p).value
+    return tuple(ctypes.CFUNCTYPE(res, *args)(addr) for _, res, args in LOOP_PROTOTYPES[fmi3])
+
+
+#: FMI status names (fmi2Status; fmi3Status has the first five)
+STATUS_NAMES = {0: "OK", 1: "Warning", 2: "Discard", 3: "Error", 4: "Fatal", 5: "Pending"}
+
+
+def status_text(status, fmi3=False):
+    """'fmi2Error (3)', or '-5, which is not an FMI status'."""
+    prefix = "fmi3" if fmi3 else "fmi2"
+    if status in STATUS_NAMES and not (fmi3 and status == 5):
+        return f"{prefix}{STATUS_NAMES[status]} ({status})"
+    return f"{status}, which is not an FMI status"
 
 
 @dataclass
@@ -194,19 +378,12 @@ class Plant:
     # ------------------------------------------------------------------ loading
     @classmethod
     def open(cls, path, instance_name="r4"):
-        md, names, unzipdir = _extracted(path)
-        problems = check_contract(md, path)
-        if problems:
-            raise ContractError(f"plant FMU '{path}' does not meet the R4 plant contract: "
-                                + "; ".join(problems))
-        mi = md.coSimulation.modelIdentifier
-        plat = "binaries/x86_64-linux/" if _is_fmi3(md) else "binaries/linux64/"
-        if not any(n.startswith(plat + mi + ".so") for n in names):
-            have = sorted({n.split("/")[1] for n in names if n.startswith("binaries/") and n.count("/") >= 2})
-            raise PlantError(f"plant FMU '{path}' has no {plat.split('/')[1]} binary {plat}{mi}.so "
-                             f"(it has: {', '.join(have) or 'no binaries'}); rebuild it for this platform")
+        if not isinstance(instance_name, str):
+            raise ConfigError(f"Plant.open: instance_name must be a string, got {type(instance_name).__name__}")
+        path = resolve_plant(path) if not isinstance(path, str) or not os.path.isfile(path) else path
+        md, names, unzipdir = prepare(path)
         self = cls(path=path, md=md)
-        self.unzipdir = unzipdir or _extract(path)
+        self.unzipdir = unzipdir
         self.vr = {v.name: v.valueReference for v in md.modelVariables}
         self.optional = {n for n in OPTIONAL if n in self.vr}
         self.parameters = {v.name: ParameterInfo(v.name, v.type, v.start, getattr(v, "unit", None) or
@@ -232,9 +409,13 @@ class Plant:
     @property
     def call_names(self):
         """The FMI function names the loop calls on this FMU, for error messages."""
-        if self.fmi3:
-            return {"set_real": "fmi3SetFloat64", "get_real": "fmi3GetFloat64", "do_step": "fmi3DoStep"}
-        return {"set_real": "fmi2SetReal", "get_real": "fmi2GetReal", "do_step": "fmi2DoStep"}
+        return call_names(self.fmi3)
+
+    def _live(self):
+        """The instance's slave, or PlantError once closed (a closed FMU's functions would crash)."""
+        if self.slave is None:
+            raise PlantError(f"plant '{os.path.basename(self.path)}' is closed: open it again with Plant.open")
+        return self.slave
 
     @property
     def fmi3(self):
@@ -298,6 +479,9 @@ class Plant:
     # ------------------------------------------------------------------ parameters
     def set_parameters(self, values):
         """Set parameters by name before initialization; unknown names refused with the list."""
+        if not isinstance(values, dict):
+            raise ConfigError(f"set_parameters needs a dict of NAME: VALUE, got {type(values).__name__}")
+        self._live()
         for name, value in values.items():
             info = self.parameters.get(name)
             if info is None:
@@ -327,26 +511,44 @@ class Plant:
                 raise ConfigError(f"plant refused parameter {name} = {value}{self.last_message(': ')}") from None
 
     def _check(self, status, what):
-        if status > 1:
-            raise PlantError(f"plant FMU refused {what}{self.last_message(': ')}")
+        if status not in (0, 1):
+            raise PlantError(f"plant FMU refused {what} ({status_text(status, self.fmi3)}){self.last_message(': ')}")
         return status
 
     def initialize(self, start_time=0.0):
-        s = self.slave
+        """Set up the experiment at ``start_time`` (s) and run the initialization mode.
+
+        The FMI calls go straight to the library so that every returned status is checked
+        against the standard's values (fmpy lets a negative status pass as OK)."""
         try:
-            if self.fmi3:
-                s.enterInitializationMode(startTime=start_time)
-            else:
-                s.setupExperiment(startTime=start_time)
-                s.enterInitializationMode()
-            s.exitInitializationMode()
-        except Exception:
-            raise PlantError(f"plant FMU '{os.path.basename(self.path)}' failed to initialize"
-                             f"{self.last_message(': ')}") from None
+            start_time = float(start_time)
+        except (TypeError, ValueError):
+            raise ConfigError(f"initialize: start_time must be a number of seconds, got {start_time!r}") from None
+        dll, c = self._live().dll, self.slave.component
+        if self.fmi3:
+            calls = (("fmi3EnterInitializationMode", [_vp, ctypes.c_bool, _dbl, _dbl, ctypes.c_bool, _dbl],
+                      (c, False, 0.0, start_time, False, 0.0)),
+                     ("fmi3ExitInitializationMode", [_vp], (c,)))
+        else:
+            calls = (("fmi2SetupExperiment", [_vp, ctypes.c_int, _dbl, _dbl, ctypes.c_int, _dbl],
+                      (c, 0, 0.0, start_time, 0, 0.0)),
+                     ("fmi2EnterInitializationMode", [_vp], (c,)),
+                     ("fmi2ExitInitializationMode", [_vp], (c,)))
+        for name, argtypes, args in calls:
+            f = dll[name]
+            f.argtypes, f.restype = argtypes, _i32
+            st = f(*args)
+            if st not in (0, 1):
+                raise PlantError(f"plant FMU '{os.path.basename(self.path)}' failed to initialize: {name} returned "
+                                 f"{status_text(st, self.fmi3)}{self.last_message(': ')}")
 
     def get_reals(self, names):
-        vrs = [self.vr[n] for n in names]
-        return list(self.slave.getFloat64(vrs) if self.fmi3 else self.slave.getReal(vrs))
+        slave = self._live()
+        try:
+            vrs = [self.vr[n] for n in names]
+        except (KeyError, TypeError):
+            raise ConfigError(f"get_reals needs a list of variable names of the plant, got {names!r}") from None
+        return list(slave.getFloat64(vrs) if self.fmi3 else slave.getReal(vrs))
 
     # ------------------------------------------------------------------ loop entry points
     def entry_points(self):
@@ -356,31 +558,20 @@ class Plant:
         FMI 3.0: fmi3SetFloat64, fmi3GetFloat64, fmi3DoStep, fmi3GetInt32 with their standard
         signatures (the loop's helpers tell the versions apart by the number of arguments).
         """
-        dll = self.slave.dll
-        vp, sz, i32, dbl = ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int32, ctypes.c_double
-        if self.fmi3:
-            set_real = dll["fmi3SetFloat64"]; set_real.argtypes = [vp, vp, sz, vp, sz]; set_real.restype = i32
-            get_real = dll["fmi3GetFloat64"]; get_real.argtypes = [vp, vp, sz, vp, sz]; get_real.restype = i32
-            get_int = dll["fmi3GetInt32"]; get_int.argtypes = [vp, vp, sz, vp, sz]; get_int.restype = i32
-            # fmi3Boolean noSetFMUStatePriorToCurrentPoint passed as a 32-bit 1 (a valid C bool in any ABI)
-            do_step = dll["fmi3DoStep"]; do_step.argtypes = [vp, dbl, dbl, i32, vp, vp, vp, vp]
-            do_step.restype = i32
-            return set_real, get_real, do_step, get_int
-        set_real = dll["fmi2SetReal"]; set_real.argtypes = [vp, vp, sz, vp]; set_real.restype = i32
-        get_real = dll["fmi2GetReal"]; get_real.argtypes = [vp, vp, sz, vp]; get_real.restype = i32
-        get_int = dll["fmi2GetInteger"]; get_int.argtypes = [vp, vp, sz, vp]; get_int.restype = i32
-        do_step = dll["fmi2DoStep"]; do_step.argtypes = [vp, dbl, dbl, i32]; do_step.restype = i32
-        return set_real, get_real, do_step, get_int
+        dll = self._live().dll
+        fns = []
+        for name, restype, argtypes in LOOP_PROTOTYPES[self.fmi3]:
+            f = dll[name]
+            f.argtypes, f.restype = list(argtypes), restype
+            fns.append(f)
+        return tuple(fns)
 
     @property
     def component(self):
-        return self.slave.component or 0
+        return self._live().component or 0
 
     def identity(self):
-        md = self.md
-        return {"path": self.path, "modelName": md.modelName, "guid": md.guid, "fmiVersion": md.fmiVersion,
-                "generationTool": md.generationTool, "generationDateAndTime": md.generationDateAndTime,
-                "optional_variables": sorted(self.optional)}
+        return identity(self.md, self.path)
 
     def close(self):
         if self.slave is not None:

@@ -1,10 +1,26 @@
 """One closed-loop co-simulation run: plant + controller + trajectory -> recorded result.
 
-:func:`run` is the Python call behind ``r4 run``. It loads the plant by path (or built-in name),
-checks the trajectory before stepping, prepares the recording arrays, steps the loop of
-:mod:`r4cosim.host.loop` in chunks (progress, Ctrl-C) and computes the metrics. A run that
-stops midway (FMU error, controller error, non-finite values, emergency stop, Ctrl-C) keeps
-every sample recorded up to the stop; ``RunResult.status`` says why it stopped.
+:func:`run` is the Python call behind ``r4 run``. It checks everything it can before loading
+anything (options, trajectory, the FMU's archive and contract, the reference), prepares the
+recording (:mod:`r4cosim.host.recording`: files of ``out`` while the run runs, so that every
+completed row survives whatever stops the process), steps the loop of
+:mod:`r4cosim.host.loop` in chunks of about 10 ms of wall time (progress, stop requests) and
+computes the metrics.
+
+**Every ending is a result.** A run that stops midway (emergency stop, FMU error, controller
+error, non-finite values, SIGINT, SIGTERM, a time limit, and for an isolated plant a crash, an
+``exit`` or a doStep that never returns) keeps every sample recorded up to the stop;
+``RunResult.status`` says why in one line naming the simulated time, ``RunResult.ending`` says
+it as data (``cause``, ``t_s``, ``rows``, ``signal``). Only problems found before the first step
+raise (``ConfigError``, ``PlantError``, ``ContractError``); a signal raises
+:class:`~r4cosim.host.errors.RunInterrupted` once the result is saved, a full disk
+:class:`~r4cosim.host.errors.SaveError`.
+
+**Isolation.** With ``isolate=True`` (the default for an FMU given by path; the built-in plants
+run in process) the plant side of the run (loading the binary, initializing, stepping) happens in
+a forked child process (:mod:`r4cosim.host.isolation`) that records into the same shared
+arrays; an FMU call stuck for ``step_timeout_s`` is killed. A sweep runs a point isolated with
+``run(..., isolate=True, step_timeout_s=..., time_limit_s=...)``, from any thread.
 """
 
 import json
@@ -13,19 +29,26 @@ import os
 import sys
 import time
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import numpy as np
 
 from r4cosim.controllers import make_controller, Controller, GainError
-from r4cosim.controllers.base import STATUS_MESSAGES
+from r4cosim.controllers.base import STATUS_MESSAGES, STEP_PROTOTYPE, REF_WIDTH
 from r4cosim.controllers.kinematics import WorkspaceError, forward_kinematics
 from r4cosim.host import trajectories as trj
-from r4cosim.host.errors import ConfigError, RunError
-from r4cosim.host.loop import STATUS, GUARD_NAMES, monotonic_clock, step_chunk
+from r4cosim.host.errors import ConfigError, PlantError, RunError, RunInterrupted, SaveError
+from r4cosim.host.isolation import (PHASES, PH_CLOSE, PH_DONE, PH_INIT, PH_LOAD, PH_PARAMS, PH_PYTHON, PH_STEP,
+                                    run_isolated, set_phase)
+from r4cosim.host.loop import STATUS, GUARD_NAMES, bind, monotonic_clock
 from r4cosim.host.metrics import compute_metrics
-from r4cosim.host.plant import Plant, resolve_plant
+from r4cosim.host.plant import (PLANTS, PLANTS_FMI3, Plant, call_names, identity, prepare, resolve_plant,
+                                stand_in_entry_points, status_text)
+from r4cosim.host.recording import (CTL_DEADLINE, CTL_DONE, CTL_N, CTL_NPRE, CTL_RAW_STATUS, CTL_STATUS, CTL_STOP,
+                                    LIVE_DIR, OutputFolder, Recording, read_live)
+from r4cosim.host.stopping import StopRequests
 
-__all__ = ["run", "RunResult", "DEFAULT_GUARDS", "PREPOSITION_MOVE_S", "PREPOSITION_SETTLE_S"]
+__all__ = ["run", "RunResult", "DEFAULT_GUARDS", "PREPOSITION_MOVE_S", "PREPOSITION_SETTLE_S", "ENDINGS"]
 
 H_S = 1e-4
 #: duration of the quintic that brings the plate to the trajectory's start when the FMU has no
@@ -35,7 +58,11 @@ PREPOSITION_SETTLE_S = 0.5
 #: emergency-stop bounds (see GUARD_NAMES); 0 disables a guard.
 DEFAULT_GUARDS = {"torque_limit_Nm": 127.0, "workspace_radius_m": 0.4, "z_min_m": -0.8,
                   "z_max_m": -0.3, "tracking_error_m": 0.1, "min_singular_value": 1.0}
-CHUNK = 20000    # steps per call into the compiled loop: each call costs ~0.5 ms of argument typing
+#: wall time of one call into the compiled loop: signals and progress are seen between calls
+CHUNK_S = 0.01
+#: how a run can end (``RunResult.ending["cause"]``)
+ENDINGS = ("completed", "emergency_stop", "fmu_error", "controller_error", "plant_crashed", "plant_exited",
+           "plant_hung", "time_limit", "interrupted", "host_error")
 
 
 @dataclass
@@ -56,6 +83,7 @@ class RunResult:
     metadata: dict
     metrics: dict = field(default_factory=dict)
     wall_time_s: float = 0.0
+    ending: dict = field(default_factory=dict)
 
     @property
     def steps(self):
@@ -79,6 +107,7 @@ class RunResult:
             "realtime_factor": sim / self.wall_time_s if self.wall_time_s > 0 else float("inf"),
             "completed": self.completed,
             "status": self.status,
+            "ending": self.ending,
         }
         s["metrics"] = m
         s["trajectory"] = self.metadata.get("trajectory")
@@ -90,23 +119,49 @@ class RunResult:
             s["realtime_latency"] = m["realtime_latency"]
         return s
 
-    def save(self, out_dir, stem="run", csv=True):
-        """Write ``stem.npz`` (+ ``stem.csv`` readable by fmpy.util.read_csv) and ``stem.json``."""
-        os.makedirs(out_dir, exist_ok=True)
+    def save(self, out_dir, stem="run", csv=True, folder=None):
+        """Write ``stem.npz`` (+ ``stem.csv`` readable by fmpy.util.read_csv) and ``stem.json``.
+
+        Each file is written under a temporary name and renamed into place; ``stem.json`` is
+        removed first and written last, so that a folder with a ``stem.json`` holds whole files
+        of this one result. The folder is locked while it is written (``folder``: a lock this
+        process already holds). Raises SaveError naming the file and the cause (a full disk)."""
+        own = folder is None
+        if own:
+            folder = OutputFolder.acquire(out_dir, f"saving a run result ({stem})")
+        try:
+            return self._save(folder, stem, csv)
+        finally:
+            if own:
+                folder.release()
+
+    def _save(self, folder, stem, csv):
         arrays = dict(t=self.t, Xd=self.Xd, X=self.X, error=self.error, q=self.q, tau_cmd=self.tau_cmd,
                       tau_applied=self.tau_applied, w=self.w, payload=self.payload, clipped=self.clipped,
                       **{f"sig_{k}": v for k, v in self.signals.items()})
-        meta = json.dumps(_jsonable({"metadata": self.metadata, "summary": self.summary()}))
-        paths = {"npz": os.path.join(out_dir, stem + ".npz"), "json": os.path.join(out_dir, stem + ".json")}
-        np.savez_compressed(paths["npz"], metadata=np.array(meta), **arrays)
-        with open(paths["json"], "w", encoding="utf-8") as f:
-            f.write(json.dumps(_jsonable({"metadata": self.metadata, "summary": self.summary()}), indent=2))
-        if csv:
-            paths["csv"] = os.path.join(out_dir, stem + ".csv")
-            self._write_csv(paths["csv"])
+        doc = _jsonable({"metadata": self.metadata, "summary": self.summary()})
+        meta = json.dumps(doc)
+        paths = {"npz": folder.file(stem + ".npz"), "json": folder.file(stem + ".json")}
+        name = stem + ".npz"
+        try:
+            folder.remove(stem + ".json")
+            folder.replace(name, lambda f: np.savez_compressed(f, metadata=np.array(meta), **arrays))
+            name = stem + ".csv"
+            if csv:
+                paths["csv"] = folder.replace(name, self._write_csv)
+            else:
+                folder.remove(name)       # a previous run's CSV must not stay beside this result
+            name = stem + ".json"
+            folder.replace(name, lambda f: f.write(json.dumps(doc, indent=2)), binary=False)
+        except OSError as e:
+            for other in (".npz", ".csv"):     # the previous result's files: never beside this one
+                if name != stem + ".json":
+                    folder.remove(stem + other)
+            raise SaveError(f"cannot save the results into '{folder.path}': {e.strerror or e} while writing "
+                            f"{name}", self) from None
         return paths
 
-    def _write_csv(self, path):
+    def _write_csv(self, f):
         # The FMI cross-check CSV form that fmpy.util.read_csv reads: quoted names, first column
         # "time", one scalar per column. fmpy.util.write_csv writes it row by row in Python,
         # about 100x slower than numpy.savetxt for 200 000 rows, so we write the same form here.
@@ -122,7 +177,37 @@ class RunResult:
             cols.append(v[:, None]); names.append(k)
         data = np.hstack(cols)
         header = ",".join(f'"{n}"' for n in names)
-        np.savetxt(path, data, delimiter=",", header=header, comments="", fmt="%.12g")
+        np.savetxt(f, data, delimiter=",", header=header, comments="", fmt="%.12g")
+
+    @classmethod
+    def load(cls, out_dir, stem="run"):
+        """The result saved in ``out_dir``, or, when its run's process ended before it could save
+        (SIGKILL, a full disk), the rows of its live recording (``completed`` False)."""
+        live = os.path.join(out_dir, LIVE_DIR)
+        npz, js = os.path.join(out_dir, stem + ".npz"), os.path.join(out_dir, stem + ".json")
+        # a live recording is always the newest: a successful save removes it
+        if not (stem == "run" and os.path.isdir(live)) and os.path.isfile(js) and os.path.isfile(npz):
+            with open(js, encoding="utf-8") as f:
+                doc = json.load(f)
+            with np.load(npz) as z:
+                a = {k: z[k] for k in z.files if k != "metadata"}
+            s = doc["summary"]
+            return cls(t=a["t"], Xd=a["Xd"], X=a["X"], q=a["q"], tau_cmd=a["tau_cmd"], tau_applied=a["tau_applied"],
+                       w=a["w"], payload=a["payload"], clipped=a["clipped"],
+                       signals={k[4:]: v for k, v in a.items() if k.startswith("sig_")}, status=s["status"],
+                       completed=bool(s["completed"]), metadata=doc["metadata"], metrics=s.get("metrics") or {},
+                       wall_time_s=s.get("wall_time_s") or 0.0, ending=s.get("ending") or {})
+        if not os.path.isdir(live):
+            raise ConfigError(f"no run result in '{out_dir}' (no {stem}.json and {stem}.npz, no live recording)")
+        layout, a, ctl = read_live(live)
+        k, n_pre = int(ctl[CTL_DONE]), int(ctl[CTL_NPRE])
+        why = f"the run's process ended before it saved (killed?) at t = {k * H_S:.4f} s; {k} rows recorded"
+        sig = a.get("sig", np.zeros((k, 0)))
+        return cls(t=np.arange(k) * H_S - n_pre * H_S, Xd=a["Xd"], X=a["X"], q=a["q"], tau_cmd=a["tau_cmd"],
+                   tau_applied=a["tau_applied"], w=a["w"], payload=a["payload"], clipped=a["clipped"],
+                   signals={nm: sig[:, j] for j, nm in enumerate(layout.get("signal_names", []))}, status=why,
+                   completed=False, metadata=layout.get("metadata", {}),
+                   ending={"cause": "unsaved", "t_s": k * H_S, "rows": k, "signal": None})
 
 
 def _jsonable(o):
@@ -157,24 +242,53 @@ def _preposition(X0, X1, h):
     return Xd, V, A
 
 
+#: steps of the pre-positioning (a recording always has room for them)
+N_PREPOSITION = int(round(PREPOSITION_MOVE_S / H_S)) + int(round(PREPOSITION_SETTLE_S / H_S))
+
+
 def parse_param_values(params):
     """Accept a dict or 'NAME=VALUE' strings; values stay strings for the plant to check."""
     if params is None:
         return {}
     if isinstance(params, dict):
         return dict(params)
+    if isinstance(params, (str, bytes)) or not hasattr(params, "__iter__"):
+        raise ConfigError(f"plant parameters must be a dict or a list of 'NAME=VALUE' strings, got {params!r}")
     out = {}
     for item in params:
-        if "=" not in item:
+        if not isinstance(item, str) or "=" not in item:
             raise ConfigError(f"--param needs NAME=VALUE, got '{item}'")
         k, v = item.split("=", 1)
         out[k.strip()] = v.strip()
     return out
 
 
+def _builtin_paths():
+    """The FMU files of the built-in plants (what `r4 fmu build` writes), resolved."""
+    from r4cosim.fmu.build import default_build_dir, fmu_file_name
+    d = default_build_dir()
+    return {os.path.realpath(d / fmu_file_name(m, v)) for m in PLANTS.values() for v in ("2.0", "3.0")}
+
+
+def is_builtin_plant(plant, path):
+    """True for a built-in plant: by name, or the FMU file the build writes for one."""
+    return (isinstance(plant, str) and (plant in PLANTS or plant in PLANTS_FMI3)) or \
+        os.path.realpath(path) in _builtin_paths()
+
+
+def _seconds(what, v, lo, hi, note=""):
+    """``v`` as float seconds in (lo, hi], or ConfigError (also for a string or a bool)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or \
+            not (math.isfinite(v) and lo < v <= hi):
+        bound = "" if math.isinf(lo) else f" above {lo:g}" + ("" if math.isinf(hi) else f" and at most {hi:g}{note}")
+        raise ConfigError(f"{what} must be a number of seconds{bound}, got {v!r}")
+    return float(v)
+
+
 def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.0, t_move=None,
         t_end=None, params=None, gains=None, delay=0, guards=None, progress=False,
-        payload_schedule_kg=None, out=None, save_csv=True, raise_on_failure=False, realtime=False):
+        payload_schedule_kg=None, out=None, save_csv=True, raise_on_failure=False, realtime=False,
+        isolate=None, step_timeout_s=10.0, time_limit_s=None):
     """Run one closed-loop experiment and return a :class:`RunResult`.
 
     Parameters
@@ -200,41 +314,68 @@ def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.
     guards : dict
         Emergency-stop bounds, see DEFAULT_GUARDS; 0 disables one.
     out : str, optional
-        Folder to save ``run.npz``, ``run.csv`` and ``run.json`` into (also after a failure).
+        Folder to save ``run.npz``, ``run.csv`` and ``run.json`` into (also after a failure). It
+        holds the live recording while the run runs, and is locked against other runs.
     raise_on_failure : bool
         Raise RunError (with ``.result``) instead of returning an incomplete result.
     realtime : bool
         Pace the steps to the wall clock (step k starts at k h after the first), for
         hardware-in-the-loop or digital-twin use; the metrics then hold per-step latency
         statistics. Default: as fast as possible.
+    isolate : bool, optional
+        Run the plant in a child process (see the module docstring). Default: True for an FMU
+        given by path, False for a built-in plant. A Controller object then steps in the child:
+        its attributes after the run are those it had before (the recorded signals are here).
+    step_timeout_s : float
+        Isolated runs: an FMU call that has not returned after this (s of wall time) is killed.
+    time_limit_s : float, optional
+        Stop the run after this much wall time (s); it ends as a result, cause ``time_limit``.
     """
     h = H_S
     # -- check everything that can be checked before loading anything
-    if not isinstance(delay, int) or delay < 0 or delay > 100:
+    if isinstance(delay, bool) or not isinstance(delay, (int, np.integer)) or delay < 0 or delay > 100:
         raise ConfigError(f"--delay must be a whole number of samples from 0 to 100, got {delay}")
+    delay = int(delay)
     payload_kg = _finite_nonneg("--payload", payload_kg)
     if payload_schedule_kg is not None:
         payload_schedule_kg = _finite_nonneg("payload schedule", payload_schedule_kg)
-    if t_move is not None and not (math.isfinite(t_move) and 0.01 <= t_move <= 10):
-        raise ConfigError(f"--t-move must be between 0.01 and 10 s, got {t_move}")
-    if t_end is not None and not (math.isfinite(t_end) and 0 < t_end <= 3600 * 24):
-        raise ConfigError(f"--t-end must be a number of seconds above 0 and at most 86400 (24 h), got {t_end}")
+    if t_move is not None:
+        _seconds("--t-move", t_move, -math.inf, math.inf)
+        if not 0.01 <= t_move <= 10:
+            raise ConfigError(f"--t-move must be between 0.01 and 10 s, got {t_move}")
     if t_end is not None:
+        _seconds("--t-end", t_end, 0, 3600 * 24, " (24 h)")
         _check_memory(int(round(t_end / h)), out is not None)
+    step_timeout_s = _seconds("--step-timeout", step_timeout_s, 0, 3600 * 24, " (24 h)")
+    if time_limit_s is not None:
+        time_limit_s = _seconds("time_limit_s", time_limit_s, 0, math.inf)
+    if isolate is not None and not isinstance(isolate, bool):
+        raise ConfigError(f"isolate must be True, False or None, got {isolate!r}")
     if out is not None:
+        if not isinstance(out, (str, os.PathLike)):
+            raise ConfigError(f"out must be a folder path, got {type(out).__name__}")
+        out = os.fspath(out)
         _check_writable(out)
     if isinstance(controller, Controller):
         ctrl = controller
-    else:
+    elif isinstance(controller, str):
+        if gains is not None and not isinstance(gains, dict):
+            raise ConfigError(f"gains must be a dict of NAME: VALUE, got {type(gains).__name__}")
         try:
             ctrl = make_controller(controller, **(gains or {}))
         except GainError as e:
             raise ConfigError(str(e)) from None
+    else:
+        raise ConfigError(f"controller must be a controller name or a Controller object, got "
+                          f"{type(controller).__name__}")
     if isinstance(trajectory, trj.Trajectory):
         traj = trajectory
-    else:
-        traj = trj.build(trajectory, h, t_move=t_move, t_end=t_end, payload_schedule_kg=payload_schedule_kg,
+    elif isinstance(trajectory, (str, os.PathLike)):
+        traj = trj.build(os.fspath(trajectory), h, t_move=t_move, t_end=t_end,
+                         payload_schedule_kg=payload_schedule_kg,
                          check_steps=lambda n: _check_memory(n, out is not None))
+    else:
+        raise ConfigError(f"trajectory must be a name, a CSV path or a Trajectory, got {type(trajectory).__name__}")
     if payload_schedule_kg is not None and traj.payload_kg is None:
         raise ConfigError("a payload schedule applies to pick_and_place only")
     _check_memory(traj.t.size, out is not None)
@@ -242,15 +383,71 @@ def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.
     pvals = parse_param_values(params)
     gvals = parse_guards(guards)
 
-    # -- plant
+    # -- the plant's files (read, never run here), the reference
     path = resolve_plant(plant)
-    p = Plant.open(path)
-    try:
-        return _run_on_plant(p, traj, ctrl, payload_kg, pvals, delay, gvals, progress, out, save_csv,
-                             raise_on_failure, plant, realtime)
-    finally:
-        p.close()
+    md, _, _ = prepare(path)
+    if isolate is None:
+        isolate = not is_builtin_plant(plant, path)
+    spec = _prepare_spec(path, md, plant, traj, ctrl, payload_kg, pvals, delay, gvals, realtime)
 
+    # -- the run: its folder, its recording, then the plant side here or in a child process
+    folder = OutputFolder.acquire(out, f"r4 run {traj.name} --controller {ctrl.name}") if out is not None else None
+    try:
+        rec = _new_recording(spec, folder)
+        with StopRequests(rec.ctl, time_limit_s) as stop:
+            show = _Progress(traj.name, rec.ctl, progress)
+            t0 = time.perf_counter()
+            try:
+                if isolate:
+                    end, child = _run_isolated(spec, rec, stop, step_timeout_s, show)
+                else:
+                    end, child = _session(spec, rec, between=lambda k: (show(k), stop.check_time())), None
+            except BaseException:
+                rec.close(remove=True)       # stopped before the first step: nothing was recorded
+                raise
+            show.clear()
+            result = _finalize(spec, rec, end, child, stop, time.perf_counter() - t0, step_timeout_s,
+                               time_limit_s)
+            if folder is not None:
+                _save_run(result, folder, rec, save_csv)
+            else:
+                rec.close()
+    finally:
+        if folder is not None:
+            folder.release()
+    if stop.signal is not None:
+        raise RunInterrupted(result.status, result, stop.signal)
+    if not result.completed and raise_on_failure:
+        raise RunError(result.status, result)
+    return result
+
+
+def _save_run(result, folder, rec, save_csv):
+    """The result files, then the live recording goes; after a failed save the live recording
+    stays (RunResult.load reads it) and run.json says so when it still fits."""
+    try:
+        result.save(folder.path, csv=save_csv, folder=folder)
+    except SaveError as e:
+        k = result.steps
+        msg = (f"{e}; the recording ({k} rows) stays in {folder.file(LIVE_DIR)} (RunResult.load('{folder.path}') "
+               "reads it)")
+        result.metadata["save_error"] = msg
+        try:
+            doc = _jsonable({"metadata": result.metadata, "summary": result.summary()})
+            folder.replace("run.json", lambda f: f.write(json.dumps(doc, indent=2)), binary=False)
+        except OSError:
+            pass
+        rec.close()
+        raise SaveError(msg, result) from None
+    _own_arrays(result)
+    rec.close(remove=True)
+
+
+def _own_arrays(result):
+    """Copies of the arrays that view the live files, so that the files can go."""
+    for name in ("t", "Xd", "X", "q", "tau_cmd", "tau_applied", "w", "payload", "clipped"):
+        setattr(result, name, np.array(getattr(result, name)))
+    result.signals = {k: np.array(v) for k, v in result.signals.items()}
 
 def parse_guards(guards):
     """DEFAULT_GUARDS updated by a dict (or 'NAME=VALUE' strings) and checked: a bound is a
@@ -344,17 +541,142 @@ def latency_stats(lat, h):
             "over_budget_steps": int(np.count_nonzero(v > h)), "budget_us": h * 1e6}
 
 
-def _run_on_plant(p, traj, ctrl, payload_kg, pvals, delay, gvals, progress, out, save_csv,
-                  raise_on_failure, plant_arg, realtime=False):
-    h = H_S
-    has_xstart = p.has("x_start")
-    if has_xstart:
+
+# ---------------------------------------------------------------------- the run's parts
+def _prepare_spec(path, md, plant_arg, traj, ctrl, payload_kg, pvals, delay, gvals, realtime):
+    """What both sides of a run need, checked from the model description alone (the parent)."""
+    names = {v.name for v in md.modelVariables}
+    parameters = sorted(v.name for v in md.modelVariables if v.causality == "parameter")
+
+    def has(group, n):
+        return all(f"{group}[{i}]" in names for i in range(1, n + 1))
+    pvals = dict(pvals)
+    if has("x_start", 3):
         for i in range(3):
             pvals.setdefault(f"x_start[{i + 1}]", float(traj.Xd[0, i]))
-    p.set_parameters(pvals)
-    if (payload_kg > 0 or traj.payload_kg is not None) and not p.has("m_payload"):
-        raise ConfigError(f"plant '{os.path.basename(p.path)}' has no m_payload input: it cannot carry a payload")
+    for name in pvals:
+        if name not in parameters:
+            raise ConfigError(f"unknown plant parameter '{name}'; valid: {', '.join(parameters)}")
+    if (payload_kg > 0 or traj.payload_kg is not None) and "m_payload" not in names:
+        raise ConfigError(f"plant '{os.path.basename(path)}' has no m_payload input: it cannot carry a payload")
+    try:
+        ref_traj = ctrl.reference_rows(traj.Xd, traj.Xd_dot, traj.Xd_ddot)
+    except WorkspaceError as e:
+        raise RunError(str(e)) from None
+    fmi3 = str(md.fmiVersion).startswith("3.")
+    metadata = {
+        "emergency_stop": None,
+        "plant": {**identity(md, path), "argument": plant_arg, "parameters_set": pvals},
+        "controller": ctrl.config(),
+        "trajectory": traj.describe(),
+        "payload_kg": payload_kg,
+        "delay_samples": delay,
+        "timing": ("torque computed from q(t_k) held over [t_k, t_k+1]" if delay == 0 else
+                   f"torque computed from q(t_k) applied over [t_k+{delay}, t_k+{delay + 1}]"),
+        "step_s": H_S,
+        "paced_realtime": bool(realtime),
+        "preposition_s": 0.0,
+        "x_source": "fmu output x" if has("x", 3) else "forward kinematics of the measured q (the FMU has no x output)",
+        "guards": gvals,
+        "fmu_messages": [],
+    }
+    return SimpleNamespace(path=path, name=os.path.basename(path), fmi3=fmi3, traj=traj, ctrl=ctrl,
+                           payload_kg=payload_kg, pvals=pvals, delay=delay, gvals=gvals, realtime=bool(realtime),
+                           ref_traj=ref_traj, metadata=metadata)
+
+
+def _new_recording(spec, folder):
+    cap = spec.traj.t.size + N_PREPOSITION
+    f8, n_sig = np.float64, len(spec.ctrl.signal_names)
+    arrays = {"Xd": ((cap, 3), f8), "X": ((cap, 3), f8), "q": ((cap, 4), f8), "tau_cmd": ((cap, 4), f8),
+              "tau_applied": ((cap, 4), f8), "w": ((cap, 4), f8), "payload": ((cap,), f8),
+              "clipped": ((cap,), np.int32), "sig": ((cap, n_sig), f8), "trip": ((4,), f8)}
+    if spec.realtime:
+        arrays["latency"] = ((cap,), f8)
+    layout = {"capacity": cap, "step_s": H_S, "signal_names": list(spec.ctrl.signal_names),
+              "metadata": _jsonable(spec.metadata)}
+    rec = Recording(arrays, live_dir=None if folder is None else folder.file(LIVE_DIR), layout=layout)
+    rec.arrays["trip"][:] = (-1.0, 0.0, -1.0, -1.0)
+    return rec
+
+
+class _Progress:
+    """The progress line on stderr (a terminal: updated in place every 0.5 s; else every 5 s)."""
+
+    def __init__(self, name, ctl, enabled):
+        self.name, self.ctl, self.enabled = name, ctl, enabled
+        self.tty = sys.stderr.isatty()
+        self.last = time.perf_counter()
+        self.shown = False
+
+    def __call__(self, k=None):
+        now = time.perf_counter()
+        if not self.enabled or now - self.last <= (0.5 if self.tty else 5.0):
+            return
+        self.last, self.shown = now, True
+        k = int(self.ctl[CTL_DONE]) if k is None else k
+        print(f"{chr(13) if self.tty else ''}  {self.name}: {k * H_S:7.2f} / {int(self.ctl[CTL_N]) * H_S:.2f} s "
+              "simulated", end="" if self.tty else "\n", file=sys.stderr, flush=True)
+
+    def clear(self):
+        if self.shown and self.tty:
+            print("\r" + " " * 60 + "\r", end="", file=sys.stderr, flush=True)
+
+
+def _loop_args(comp, fns, vr_in, u, vr_out, y, vr_int, yi, n_int, fn_ctrl, ref, params, state, tau, sig, pl,
+               delay, tau_hist, ix, iw, ita, geo, X_meas, guards, trip, A, clock, pace, ts, lat, ctl):
+    """step_chunk's arguments after (k0, k1), in its order and with the types it is compiled for
+    (the real run and the parent's warm-up build them here, so that both meet one signature)."""
+    set_real, get_real, do_step, get_int = fns
+    return (H_S, int(comp or 0), set_real, get_real, do_step, get_int,
+            vr_in, u, vr_out, y, vr_int, yi, int(n_int),
+            fn_ctrl, ref, params, state, tau, sig,
+            pl, int(delay), tau_hist,
+            int(ix), int(iw), int(ita), geo, X_meas, guards, trip,
+            A["X"], A["q"], A["tau_cmd"], A["tau_applied"], A["w"], A["payload"], A["sig"], A["clipped"],
+            clock, pace, ts, lat, ctl)
+
+
+def _warm_loop(spec, rec):
+    """Compile (or load from the cache) the loop for this run's argument types here, with
+    stand-in FMU functions, so that a forked child inherits it instead of loading it itself."""
+    import ctypes
+    fns = stand_in_entry_points(spec.fmi3)
+    fn_ctrl = STEP_PROTOTYPE(ctypes.cast(fns[0], ctypes.c_void_p).value)
+    z, u32 = np.zeros, np.uint32
+    A = rec.arrays
+    lat = A["latency"] if "latency" in A else np.full(1, np.nan)
+    bind(*_loop_args(0, fns, z(1, u32), z(5), z(1, u32), z(15), z(1, u32), z(1, np.int32), 0, fn_ctrl,
+                     z((2, REF_WIDTH)), z(1), z(1), z(4), z(1), z(2), 0, z((1, 4)), -1, -1, -1,
+                     np.asarray(spec.ctrl.geometry, dtype=np.float64), z(3), z(6), A["trip"], A,
+                     monotonic_clock(), np.full(1, -1.0), z(2, dtype=np.int64), lat, rec.ctl))
+
+
+def _session(spec, rec, send=None, between=None):
+    """The plant side of a run (here, or in the isolated child): load, initialize, step.
+    Returns the end record (a JSON-able dict; ``send`` gets it before the plant is freed)."""
+    ctl = rec.ctl
+    set_phase(ctl, PH_LOAD)
+    p = Plant.open(spec.path)
+    try:
+        end = _step_plant(p, spec, rec, between)
+        if send is not None:
+            send(end)
+        return end
+    finally:
+        set_phase(ctl, PH_CLOSE)
+        p.close()
+        set_phase(ctl, PH_DONE)
+
+
+def _step_plant(p, spec, rec, between):
+    h = H_S
+    ctl, A, ctrl, traj = rec.ctl, rec.arrays, spec.ctrl, spec.traj
+    set_phase(ctl, PH_PARAMS)
+    p.set_parameters(spec.pvals)
+    set_phase(ctl, PH_INIT)
     p.initialize(0.0)
+    set_phase(ctl, PH_PYTHON)
 
     # -- output layout: q first, then what the FMU has
     out_names = [f"q[{i}]" for i in range(1, 5)]
@@ -377,140 +699,190 @@ def _run_on_plant(p, traj, ctrl, payload_kg, pvals, delay, gvals, progress, out,
     # -- reference: optional pre-positioning, then the trajectory (with one spare row)
     start = traj.Xd[0]
     n_pre = 0
+    ref, Xd = spec.ref_traj, traj.Xd
     if np.linalg.norm(X0 - start) > 1e-6:
         Xp, Vp, Ap = _preposition(X0, start, h)
         n_pre = Xp.shape[0]
-        Xd = np.vstack([Xp, traj.Xd]); Vd = np.vstack([Vp, traj.Xd_dot]); Ad = np.vstack([Ap, traj.Xd_ddot])
-    else:
-        Xd, Vd, Ad = traj.Xd, traj.Xd_dot, traj.Xd_ddot
+        try:
+            ref = np.vstack([ctrl.reference_rows(Xp, Vp, Ap), ref])
+        except WorkspaceError as e:
+            raise RunError(str(e)) from None
+        Xd = np.vstack([Xp, traj.Xd])
     ctrl.reset(h, ctrl.geometry, X0)
-    try:
-        ref = ctrl.reference_rows(Xd, Vd, Ad)
-    except WorkspaceError as e:
-        raise RunError(str(e)) from None
     ref = np.vstack([ref, ref[-1:]])            # the step may read sample k+1
     n = ref.shape[0] - 2                          # steps: from t_0 to t_n over the trajectory grid
-    pl = np.full(n + 1, payload_kg)
+    pl = np.full(n + 1, spec.payload_kg)
     if traj.payload_kg is not None:
-        pl[n_pre:n_pre + traj.payload_kg.size] = payload_kg + traj.payload_kg
-        pl[:n_pre] = payload_kg + traj.payload_kg[0]
+        pl[n_pre:n_pre + traj.payload_kg.size] = spec.payload_kg + traj.payload_kg
+        pl[:n_pre] = spec.payload_kg + traj.payload_kg[0]
+    A["Xd"][:n] = Xd[:n]
+    ctl[CTL_NPRE] = n_pre
+    ctl[CTL_N] = n
 
     n_sig = len(ctrl.signal_names)
-    rec = dict(X=np.full((n, 3), np.nan), q=np.full((n, 4), np.nan), tau=np.full((n, 4), np.nan),
-               ta=np.full((n, 4), np.nan), w=np.full((n, 4), np.nan), pl=np.zeros(n),
-               sig=np.full((n, n_sig), np.nan), clip=np.zeros(n, dtype=np.int32))
     u = np.zeros(vr_in.size)
     yi = np.zeros(1, dtype=np.int32)
     tau = np.zeros(4)
     sig = np.zeros(max(n_sig, 1))
-    tau_hist = np.zeros((delay + 1, 4))
-    X_meas = X0.copy()
-    trip = np.array([-1.0, 0.0, -1.0, -1.0])
-    guards = np.array([gvals[g] for g in GUARD_NAMES], dtype=np.float64)
+    tau_hist = np.zeros((spec.delay + 1, 4))
+    guards = np.array([spec.gvals[g] for g in GUARD_NAMES], dtype=np.float64)
     fn_ctrl = ctrl.c_function(y, ref, tau, sig)
-    set_real, get_real, do_step, get_int = p.entry_points()
-    comp = p.component
     params = ctrl.params if ctrl.params is not None else np.zeros(1)
     state = ctrl.state if ctrl.state is not None else np.zeros(1)
-
-    clock = monotonic_clock()
-    ts = np.zeros(2, dtype=np.int64)
     pace = np.array([-1.0])
-    lat = np.full(n if realtime else 1, np.nan)
+    ts = np.zeros(2, dtype=np.int64)
+    lat = A["latency"] if "latency" in A else np.full(1, np.nan)
+    chunk = bind(*_loop_args(p.component, p.entry_points(), vr_in, u, vr_out, y, vr_int, yi, n_int, fn_ctrl, ref,
+                             params, state, tau, sig, pl, spec.delay, tau_hist, idx.get("x", -1), idx.get("w", -1),
+                             idx.get("tau_applied", -1), np.asarray(ctrl.geometry, dtype=np.float64), X0.copy(),
+                             guards, A["trip"], A, monotonic_clock(), pace, ts, lat, ctl))
 
-    def chunk(k0, k1):
-        return step_chunk(k0, k1, h, comp, set_real, get_real, do_step, get_int,
-                          vr_in, u, vr_out, y, vr_int, yi, n_int,
-                          fn_ctrl, ref, params, state, tau, sig,
-                          pl, delay, tau_hist,
-                          idx.get("x", -1), idx.get("w", -1), idx.get("tau_applied", -1),
-                          ctrl.geometry, X_meas, guards, trip,
-                          rec["X"], rec["q"], rec["tau"], rec["ta"], rec["w"], rec["pl"], rec["sig"], rec["clip"],
-                          clock, pace, ts, lat)
-
-    status, k = 0, 0
-    wall = 0.0
-    tty = sys.stderr.isatty()
-    latency = None
-    interrupted = False
+    # -- stepping: chunks of CHUNK_S of wall time; a stop request ends the chunk at once
+    set_phase(ctl, PH_STEP)
+    status, k, host_error = 0, 0, None
+    t_start = time.perf_counter()
+    if spec.realtime:
+        pace[0] = time.monotonic_ns()            # step k is due k h after now
+    chunk_ns = int(CHUNK_S * 1e9)
     try:
-        if n > 0:
-            status, k = chunk(0, 1)                  # compiles (or loads the cache) outside the timing
-        t_start = time.perf_counter()
-        last_print = [t_start]
+        while status == 0 and k < n and ctl[CTL_STOP] == 0:
+            ctl[CTL_DEADLINE] = time.monotonic_ns() + chunk_ns
+            status, k = chunk(k, n)
+            if between is not None:
+                between(k)
+    except Exception as e:  # noqa: BLE001 - whatever the host does wrong, the rows stay a result
+        host_error = f"{type(e).__name__}: {e}"
+        k = int(ctl[CTL_DONE])
+    wall = time.perf_counter() - t_start
+    set_phase(ctl, PH_PYTHON)
+    ctl[CTL_STATUS] = status
+    try:
+        why = _loop_why(status, k, p, spec, A["trip"], n_pre, int(ctl[CTL_RAW_STATUS]))
+    except Exception as e:  # noqa: BLE001
+        why = f"loop status {status} at t = {k * h:.4f} s ({type(e).__name__} while describing it)"
+    return {"status": int(status), "k": int(k), "why": why, "wall_s": wall, "host_error": host_error,
+            "fmu_messages": [m for _, _, m in p.log[-20:]]}
 
-        def show(k):
-            if progress and time.perf_counter() - last_print[0] > (0.5 if tty else 5.0):
-                last_print[0] = time.perf_counter()
-                print(f"{chr(13) if tty else ''}  {traj.name}: {k * h:7.2f} / {n * h:.2f} s simulated",
-                      end="" if tty else "\n", file=sys.stderr, flush=True)
-        if realtime:
-            # the loop paces itself; between chunks (2 s) Python shows progress and sees Ctrl-C
-            pace[0] = time.monotonic_ns() - k * h * 1e9
-            latency = lat
-        while status == 0 and k < n:
-            status, k = chunk(k, min(k + CHUNK, n))
-            show(k)
-        wall = time.perf_counter() - t_start
-    except KeyboardInterrupt:
-        interrupted = True
-        wall = time.perf_counter() - t_start
-    if progress and tty:
-        print("\r" + " " * 60 + "\r", end="", file=sys.stderr, flush=True)
 
-    # -- what stopped it
-    why = "completed"
-    if interrupted:
-        why = f"interrupted (Ctrl-C) at t = {k * h:.4f} s"
-    elif status >= 100:
+def _loop_why(status, k, p, spec, trip, n_pre, raw):
+    """The stop's one line, for a status of the loop (None: it ran to its end or was asked to stop)."""
+    h, ctrl, gvals = H_S, spec.ctrl, spec.gvals
+    if status == 0:
+        return None
+    if status >= 100:
         code = status - 100
         why = f"controller stopped at t = {k * h:.4f} s: {STATUS_MESSAGES.get(code, f'status {code}')}"
         if code == 9 and getattr(ctrl, "error", None) is not None:
             why += f" ({type(ctrl.error).__name__}: {ctrl.error})"
-            if isinstance(ctrl.error, KeyboardInterrupt):
-                why = f"interrupted (Ctrl-C) at t = {k * h:.4f} s"
-    elif status == 8:
+        return why
+    if status == 8:
         gname = GUARD_NAMES[int(trip[0])]
         t_trip = (trip[3] - n_pre) * h
-        why = (f"emergency stop at t = {t_trip:.4f} s: guard {gname} tripped (value {trip[1]:.6g}, "
-               f"bound {gvals[gname]:.6g}); zero torque for {(k - int(trip[3])) * h * 1e3:.1f} ms, run ended")
-    elif status != 0:
-        why = f"{STATUS[status].format(**p.call_names)} at t = {k * h:.4f} s{p.last_message(': ')}"
-    completed = status == 0 and not interrupted and k == n
+        return (f"emergency stop at t = {t_trip:.4f} s: guard {gname} tripped (value {trip[1]:.6g}, "
+                f"bound {gvals[gname]:.6g}); zero torque for {(k - int(trip[3])) * h * 1e3:.1f} ms, run ended")
+    return f"{STATUS[status].format(raw=status_text(raw, p.fmi3), **p.call_names)} at t = {k * h:.4f} s" \
+           f"{p.last_message(': ')}"
+
+
+def _run_isolated(spec, rec, stop, step_timeout_s, show):
+    """The session in a child process; returns (end record or None, ChildEnd). Raises what the
+    child raised before its first step, and PlantError for a plant that crashed, ended or hung
+    before it (nothing recorded)."""
+    _warm_loop(spec, rec)
+    ctl = rec.ctl
+
+    def watch():
+        show()
+        stop.check_time()
+    child = run_isolated(lambda send: _session(spec, rec, send), ctl, step_timeout_s, stop, watch)
+    if child.value is not None:
+        return child.value, child
+    if child.error is not None and int(ctl[CTL_DONE]) == 0:
+        raise child.error
+    if int(ctl[CTL_N]) == 0 and child.killed != "stopped":
+        where = PHASES[child.phase].format(**call_names(spec.fmi3))
+        if child.killed == "hung":
+            raise PlantError(f"the plant FMU '{spec.name}' has not returned after {step_timeout_s:g} s while {where}: "
+                             "killed it (a slower plant needs a larger --step-timeout)")
+        if child.signal is not None:
+            raise PlantError(f"the plant FMU '{spec.name}' crashed ({child.signal}) while {where}; nothing was "
+                             "recorded")
+        raise PlantError(f"the plant FMU '{spec.name}' ended its process (exit status {child.exit_code}) while "
+                         f"{where}; nothing was recorded")
+    return None, child
+
+
+def _finalize(spec, rec, end, child, stop, wall, step_timeout_s, time_limit_s):
+    """The RunResult of whatever happened: the recording's whole rows, the ending named."""
+    h = H_S
+    ctl, A = rec.ctl, rec.arrays
+    k, n, n_pre = int(ctl[CTL_DONE]), int(ctl[CTL_N]), int(ctl[CTL_NPRE])
+    at = f"t = {k * h:.4f} s"
+    names = call_names(spec.fmi3)
+    signal_name = stop.signal
+    if end is not None:
+        status, why = end["status"], end["why"]
+        k = min(k, end["k"]) if end["host_error"] is None else k
+        if end["host_error"] is not None:
+            cause, why = "host_error", f"the host stopped at {at}: {end['host_error']}"
+        elif status == 0 and k == n:
+            cause, why = "completed", "completed"
+        elif status == 0:
+            cause = stop.cause or "interrupted"
+        elif status == 8:
+            cause = "emergency_stop"
+        elif status >= 100 or status in (1, 7):
+            cause = "controller_error"
+        else:
+            cause = "fmu_error"
+        wall = end["wall_s"]
+    elif child.killed == "hung":
+        cause = "plant_hung"
+        why = (f"the plant FMU's {names['do_step']} has not returned after {step_timeout_s:g} s at {at}: killed it "
+               "(--step-timeout)")
+    elif child.killed == "stopped":
+        cause = stop.cause or "interrupted"
+    elif child.signal is not None:
+        cause = "plant_crashed"
+        why = f"the plant FMU crashed ({child.signal}) at {at}"
+        if child.signal == "SIGKILL":
+            why = f"the plant's process was killed (SIGKILL, out of memory?) at {at}"
+        signal_name = signal_name or child.signal
+    else:
+        cause = "plant_exited"
+        why = f"the plant FMU ended its process (exit status {child.exit_code}) at {at}"
+    if cause == "interrupted":
+        why = f"interrupted ({stop.signal or 'stop request'}) at {at}"
+    elif cause == "time_limit":
+        why = f"time limit of {time_limit_s:g} s of wall time reached at {at}"
+    completed = cause == "completed"
 
     t = np.arange(k) * h - n_pre * h        # trajectory time: 0 where the experiment starts
+    sig = A["sig"]
+    meta = dict(spec.metadata)
+    trip = A["trip"]
+    if cause == "emergency_stop" and trip[0] >= 0:
+        g = GUARD_NAMES[int(trip[0])]
+        meta["emergency_stop"] = {"guard": g, "value": float(trip[1]), "bound": spec.gvals[g],
+                                  "t_s": float((trip[3] - n_pre) * h)}
+    meta["preposition_s"] = n_pre * h
+    meta["fmu_messages"] = list(end["fmu_messages"]) if end is not None else []
+    meta["isolated"] = child is not None
     result = RunResult(
-        t=t, Xd=Xd[:k].copy(), X=rec["X"][:k], q=rec["q"][:k], tau_cmd=rec["tau"][:k],
-        tau_applied=rec["ta"][:k], w=rec["w"][:k], payload=rec["pl"][:k], clipped=rec["clip"][:k],
-        signals={name: rec["sig"][:k, j] for j, name in enumerate(ctrl.signal_names)},
-        status=why, completed=completed, wall_time_s=wall,
-        metadata={
-            "emergency_stop": None if status != 8 else {"guard": GUARD_NAMES[int(trip[0])], "value": float(trip[1]),
-                                                        "bound": gvals[GUARD_NAMES[int(trip[0])]],
-                                                        "t_s": float((trip[3] - n_pre) * h)},
-            "plant": {**p.identity(), "argument": plant_arg, "parameters_set": pvals},
-            "controller": ctrl.config(),
-            "trajectory": traj.describe(),
-            "payload_kg": payload_kg,
-            "delay_samples": delay,
-            "timing": ("torque computed from q(t_k) held over [t_k, t_k+1]" if delay == 0 else
-                       f"torque computed from q(t_k) applied over [t_k+{delay}, t_k+{delay + 1}]"),
-            "step_s": h,
-            "paced_realtime": bool(realtime),
-            "preposition_s": n_pre * h,
-            "x_source": "fmu output x" if "x" in idx else "forward kinematics of q (the FMU has no x output)",
-            "guards": gvals,
-            "fmu_messages": [m for _, _, m in p.log[-20:]],
-        })
-    crest = (10.4, 10.6) if traj.name in ("spiral", "vertical") else None
-    result.metrics = compute_metrics(t, result.Xd, result.X, result.tau_cmd, result.tau_applied, result.w,
-                                     result.clipped, traj.window, crest)
-    if latency is not None:
-        result.metrics["realtime_latency"] = latency_stats(latency[:k], h)
-    if hasattr(ctrl, "finalize_metrics"):
-        result.metrics.update(ctrl.finalize_metrics(result))
-    if out is not None:
-        result.save(out, csv=save_csv)
-    if not completed and raise_on_failure:
-        raise RunError(why, result)
+        t=t, Xd=A["Xd"][:k], X=A["X"][:k], q=A["q"][:k], tau_cmd=A["tau_cmd"][:k], tau_applied=A["tau_applied"][:k],
+        w=A["w"][:k], payload=A["payload"][:k], clipped=A["clipped"][:k],
+        signals={name: sig[:k, j] for j, name in enumerate(spec.ctrl.signal_names)},
+        status=why, completed=completed, wall_time_s=wall, metadata=meta,
+        ending={"cause": cause, "t_s": k * h, "rows": k,
+                "signal": signal_name if cause in ("interrupted", "plant_crashed") else None})
+    try:
+        crest = (10.4, 10.6) if spec.traj.name in ("spiral", "vertical") else None
+        result.metrics = compute_metrics(t, result.Xd, result.X, result.tau_cmd, result.tau_applied, result.w,
+                                         result.clipped, spec.traj.window, crest)
+        if "latency" in A:
+            result.metrics["realtime_latency"] = latency_stats(A["latency"][:k], h)
+        if hasattr(spec.ctrl, "finalize_metrics"):
+            result.metrics.update(spec.ctrl.finalize_metrics(result))
+    except Exception as e:  # noqa: BLE001 - a metric that fails must not lose the recording
+        result.metrics["error"] = f"metrics could not be computed: {type(e).__name__}: {e}"
     return result

@@ -97,7 +97,8 @@ class Recorder(Controller):
 
 def test_time_grid_and_zero_order_hold(plant_fmu):
     c = Recorder()
-    r = run(trj.spiral(t_end=0.05), c, plant=plant_fmu)
+    # in process: the controller object keeps what it saw (an isolated run steps a copy of it)
+    r = run(trj.spiral(t_end=0.05), c, plant=plant_fmu, isolate=False)
     assert r.completed and r.steps == 500
     ks = np.array([s[0] for s in c.seen]); ts = np.array([s[1] for s in c.seen])
     assert np.array_equal(ks, np.arange(500))

@@ -41,6 +41,15 @@ def _add_plant(p):
                    help="plant parameter by its FMU name (repeatable), e.g. --param l_arm=0.2005")
 
 
+def _add_isolation(p):
+    p.add_argument("--isolate", action=argparse.BooleanOptionalAction, default=None,
+                   help="step the plant FMU in a child process, so that its crash or hang ends the run as a result "
+                        "(default: on for an FMU given by path, off for the built-in plants)")
+    p.add_argument("--step-timeout", type=_finite, default=10.0, metavar="S",
+                   help="isolated plant: kill an FMU call (doStep, instantiate, initialization) that has not "
+                        "returned after S seconds (default 10)")
+
+
 def _add_gains(p):
     p.add_argument("--gain", action="append", default=[], metavar="NAME=VALUE",
                    help="controller gain by the paper's name (repeatable), e.g. --gain Kffc=0.825")
@@ -53,7 +62,13 @@ def _gains(args):
     return load_gains(args.config, args.gain)
 
 
-def _build_parser():
+#: the subcommands defined here (the others come from COMMAND_MODULES)
+CORE_COMMANDS = ("fmu", "run", "reproduce", "bench")
+
+
+def _build_parser(argv=None):
+    """The parser; the modules of COMMAND_MODULES are imported only when their command (or the
+    full help) is asked for: `r4 run` must not pay for python-control and matplotlib (5 s)."""
     from r4cosim.controllers import CONTROLLERS
     p = _Parser(prog="r4", description="R4 parallel robot co-simulation (plant FMU + 10 kHz host + controllers)")
     sub = p.add_subparsers(dest="cmd", parser_class=_Parser)
@@ -87,6 +102,7 @@ def _build_parser():
     r.add_argument("--guard", action="append", default=[], metavar="NAME=VALUE",
                    help="emergency-stop bound (repeatable): torque_limit_Nm, workspace_radius_m, z_min_m, "
                         "z_max_m, tracking_error_m, min_singular_value; 0 disables one (z bounds: -inf/inf)")
+    _add_isolation(r)
 
     rp = sub.add_parser("reproduce", help="the paper's experiments: results.json, report.md and figures")
     rp.add_argument("--plant", default="simplified", help="simplified (default), highfidelity, or an FMU path")
@@ -98,13 +114,18 @@ def _build_parser():
                          "'none' to skip; nothing is added when --plant is that plant)")
     rp.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
-    for name, mod in _command_modules():
+    first = next((a for a in argv or () if not a.startswith("-")), None)
+    lazy = first in CORE_COMMANDS
+    for name, mod in _command_modules(None if not lazy else ()):
         try:
             if isinstance(mod, Exception):
                 raise mod
             mod.register(sub)
         except Exception as e:  # noqa: BLE001 - a broken subcommand module must not break `r4 run`
             _register_unavailable(sub, name.rsplit(".", 1)[-1], e)
+    if lazy:
+        for name in COMMAND_MODULES:
+            sub.add_parser(name.rsplit(".", 1)[-1], help=f"see r4 {name.rsplit('.', 1)[-1]} --help")
 
     b = sub.add_parser("bench", help="speed of the 10 kHz loop, side by side in one process")
     b.add_argument("--t-end", type=_finite, default=2.0, metavar="S", help="simulated seconds per row (default 2)")
@@ -128,23 +149,40 @@ def _cmd_fmu(args):
     return 0
 
 
+#: exit codes of `r4 run` (README): a run that stopped before its end, results that could not
+#: be saved; a signal gives 128 + its number (130 SIGINT, 143 SIGTERM)
+EXIT_STOPPED = 3
+EXIT_NOT_SAVED = 4
+
+
 def _cmd_run(args):
-    from r4cosim.host.run import run
-    res = run(args.trajectory, controller=args.controller, plant=args.plant, payload_kg=args.payload,
-              t_move=args.t_move, t_end=args.t_end, params=args.param, gains=_gains(args), delay=args.delay,
-              payload_schedule_kg=args.payload_schedule, out=args.out, guards=args.guard,
-              progress=not (args.quiet or args.json), realtime=args.realtime)
+    from r4cosim.host.errors import RunInterrupted, SaveError
+    from r4cosim.host.run import run, _jsonable
+    from r4cosim.host.stopping import SIGNAL_EXIT_CODES
+    code, error = 0, None
+    try:
+        res = run(args.trajectory, controller=args.controller, plant=args.plant, payload_kg=args.payload,
+                  t_move=args.t_move, t_end=args.t_end, params=args.param, gains=_gains(args), delay=args.delay,
+                  payload_schedule_kg=args.payload_schedule, out=args.out, guards=args.guard,
+                  progress=not (args.quiet or args.json), realtime=args.realtime, isolate=args.isolate,
+                  step_timeout_s=args.step_timeout)
+    except RunInterrupted as e:
+        res, code = e.result, SIGNAL_EXIT_CODES.get(e.signal, 130)
+    except SaveError as e:
+        res, code, error = e.result, EXIT_NOT_SAVED, str(e)
     s = res.summary()
-    from r4cosim.host.run import _jsonable
-    if args.json:
-        print(json.dumps(_jsonable(s)))
-    else:
-        print(format_summary(s))
+    try:
+        print(json.dumps(_jsonable(s)) if args.json else format_summary(s), flush=True)
+    except (OSError, ValueError):     # a closed stdout must not hide the reason on stderr
+        pass
+    if error is not None:
+        print(f"r4: error: {error}", file=sys.stderr)
+        return code
     if not res.completed:
-        print(f"r4: error: run stopped: {res.status}" + (f"; recorded data kept in {args.out}" if args.out else ""),
-              file=sys.stderr)
-        return 3
-    return 0
+        kept = f"; {res.steps} rows kept in {args.out}" if args.out else f" ({res.steps} rows recorded)"
+        print(f"r4: error: run stopped: {res.status}{kept}", file=sys.stderr)
+        return code or EXIT_STOPPED
+    return code
 
 
 def format_summary(s):
@@ -215,12 +253,34 @@ def _cmd_bench(args):
     return 0
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM outside a run's stepping: unwinds like Ctrl-C, so that cleanups (the unzipped FMU
+    folders, temporary files) run; a run in progress catches SIGTERM itself and saves first."""
+
+
+def _on_sigterm(signum, frame):
+    raise _Terminated()
+
+
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
     from r4cosim.host.errors import R4Error
     from r4cosim.controllers.kinematics import WorkspaceError
+    import signal
+    import threading
+    old_term = None
+    if threading.current_thread() is threading.main_thread():
+        old_term = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
-        parser = _build_parser()
+        return _main(argv, R4Error, WorkspaceError)
+    finally:
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
+
+
+def _main(argv, R4Error, WorkspaceError):
+    try:
+        parser = _build_parser(argv)
         if argv and argv[0] in _UNAVAILABLE:
             raise _UsageError(_UNAVAILABLE[argv[0]])
         args = parser.parse_args(argv)
@@ -238,6 +298,9 @@ def main(argv=None):
     except (R4Error, WorkspaceError) as e:
         print(f"r4: error: {e}", file=sys.stderr)
         return 1
+    except _Terminated:
+        print("r4: terminated (SIGTERM)", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print("r4: interrupted", file=sys.stderr)
         return 130
@@ -254,11 +317,14 @@ def main(argv=None):
 COMMAND_MODULES = ("r4cosim.stability", "r4cosim.sweep")
 
 
-def _command_modules():
-    """(name, module) pairs; the module is the exception instead when it fails to import."""
+def _command_modules(only=None):
+    """(name, module) pairs; the module is the exception instead when it fails to import.
+    ``only``: the command names wanted (None: all)."""
     import importlib
     mods = []
     for name in COMMAND_MODULES:
+        if only is not None and name.rsplit(".", 1)[-1] not in only:
+            continue
         try:
             mods.append((name, importlib.import_module(name)))
         except ModuleNotFoundError as e:

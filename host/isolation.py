@@ -1,0 +1,210 @@
+"""Plant isolation: the plant FMU steps in a child process, its parent watches.
+
+A plant FMU is foreign machine code: it can segfault, abort, call ``exit(0)``, or never return
+from a doStep. :func:`run_isolated` forks the current process (which has already checked the
+FMU, unzipped it and prepared the recording and the compiled loop, so that the child starts in
+a few milliseconds), and the child runs the plant side of the run: it loads the binary, steps
+the loop and writes every row into the recording's shared memory or files
+(:class:`r4cosim.host.recording.Recording`). The parent meanwhile
+
+- watches the child's heartbeat: ``ctl[CTL_DONE]`` (rows completed) and ``ctl[CTL_PHASE]``
+  (what the child is doing); an FMU call (loading, fmi2Instantiate, initialization, a doStep,
+  fmi2Terminate) that has not returned after ``step_timeout_s`` is killed (SIGKILL) and named;
+- forwards stop requests (SIGINT, SIGTERM, a time limit: ``ctl[CTL_STOP]``, read by the loop
+  before every step), and kills a child that does not stop within ``STOP_GRACE_S``;
+- names the child's end: the signal of a crash (``SIGSEGV``, ``SIGABRT``...), the exit status of
+  a plant that ended the process, or the value the child sent back (a JSON object) when it
+  finished normally.
+
+The child ignores SIGINT and SIGTERM (its parent decides), dies with its parent
+(``PR_SET_PDEATHSIG``) and leaves with ``os._exit``: none of the parent's atexit handlers (the
+unzipped FMU folders are the parent's) runs in it.
+
+This is the mechanism behind ``run(..., isolate=True)``, the public way to run a plant isolated
+(what ``r4 run --plant PATH`` and a sweep point do); it can be called from any thread.
+"""
+
+import ctypes
+import importlib
+import json
+import os
+import select
+import signal
+import sys
+import time
+from dataclasses import dataclass
+
+from r4cosim.host.recording import CTL_DONE, CTL_PHASE
+
+__all__ = ["run_isolated", "ChildEnd", "set_phase", "PHASES", "PH_PYTHON", "PH_LOAD", "PH_PARAMS", "PH_INIT",
+           "PH_STEP", "PH_CLOSE", "STOP_GRACE_S"]
+
+# what the plant's process is doing (ctl[CTL_PHASE]); the FMU-call phases are timed
+PH_PYTHON, PH_LOAD, PH_PARAMS, PH_INIT, PH_STEP, PH_CLOSE, PH_DONE = range(7)
+#: phase -> words for a message ("... while {words}"); {instantiate} etc. filled per FMI version
+PHASES = {PH_PYTHON: "preparing the run", PH_LOAD: "loading its binary and in {instantiate}",
+          PH_PARAMS: "setting its parameters", PH_INIT: "initializing", PH_STEP: "in {do_step}",
+          PH_CLOSE: "in {terminate} / {free}", PH_DONE: "after the run"}
+FMU_CALL_PHASES = (PH_LOAD, PH_PARAMS, PH_INIT, PH_STEP, PH_CLOSE)
+#: how long a child has to stop after a stop request before it is killed (its rows are kept)
+STOP_GRACE_S = 0.2
+#: a pause of the watcher itself longer than this (the process was suspended, the machine
+#: starved it) is not counted against the plant
+_WATCHER_GAP_S = 1.0
+
+
+def set_phase(ctl, phase):
+    ctl[CTL_PHASE] = phase
+
+
+@dataclass
+class ChildEnd:
+    """How the child ended: ``value`` (what it sent back) or ``error`` (an exception it raised,
+    rebuilt), else ``signal`` (name) or ``exit_code``; ``killed`` is "hung" or "stopped" when the
+    parent killed it; ``phase`` and ``done`` are the heartbeat's last values."""
+    value: dict = None
+    error: BaseException = None
+    signal: str = None
+    exit_code: int = None
+    killed: str = None
+    phase: int = PH_PYTHON
+    done: int = 0
+    hung_s: float = 0.0
+
+
+def _die_with_parent(parent):
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL, 0, 0, 0)           # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() != parent:                            # the parent died before prctl took effect
+        os._exit(1)
+
+
+def _child(target, w, parent):
+    try:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        _die_with_parent(parent)
+        sent = []
+
+        def send(value):
+            if not sent:
+                sent.append(True)
+                data = json.dumps({"value": value}, default=str).encode()
+                while data:
+                    data = data[os.write(w, data):]
+        try:
+            target(send)
+        except BaseException as e:  # noqa: BLE001 - every exception goes to the parent
+            if not sent:
+                data = json.dumps({"error": {"module": type(e).__module__, "type": type(e).__qualname__,
+                                             "message": str(e)}}).encode()
+                while data:
+                    data = data[os.write(w, data):]
+    finally:
+        os._exit(0)
+
+
+def _rebuild(err):
+    """The child's exception as the same class in the parent (RuntimeError if it cannot be)."""
+    try:
+        cls = getattr(importlib.import_module(err["module"]), err["type"])
+        if isinstance(cls, type) and issubclass(cls, BaseException):
+            return cls(err["message"])
+    except Exception:  # noqa: BLE001
+        pass
+    return RuntimeError(f"{err['type']}: {err['message']}")
+
+
+def run_isolated(target, ctl, step_timeout_s=10.0, stop=None, watch=None, poll_s=0.005):
+    """Fork; the child calls ``target(send)``, ``send(value)`` sending a JSON-able dict back (at
+    most once). The parent waits, calling ``watch()`` every ``poll_s`` (progress, time limits),
+    and returns a :class:`ChildEnd`. ``stop`` is a :class:`r4cosim.host.stopping.StopRequests`
+    (its requests reach the child through ``ctl``)."""
+    for f in (sys.stdout, sys.stderr):
+        try:
+            f.flush()
+        except (OSError, ValueError):
+            pass
+    parent = os.getpid()
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:
+        os.close(r)
+        _child(target, w, parent)
+    os.close(w)
+    end = ChildEnd()
+    buf = bytearray()
+    eof = False
+    seen = (int(ctl[CTL_PHASE]), int(ctl[CTL_DONE]))
+    t_seen = time.monotonic()
+    t_last = t_seen
+    t_stop = None
+    status = None
+    try:
+        while True:
+            if not eof:
+                ready, _, _ = select.select([r], [], [], poll_s)
+                if ready:
+                    chunk = os.read(r, 1 << 16)
+                    if chunk:
+                        buf += chunk
+                    else:
+                        eof = True
+            else:
+                time.sleep(poll_s)
+            done_pid, st = os.waitpid(pid, os.WNOHANG)
+            if done_pid:
+                status = st
+                break
+            now = time.monotonic()
+            if now - t_last > _WATCHER_GAP_S:            # we were not running: neither was the clock for it
+                t_seen += now - t_last
+                if t_stop is not None:
+                    t_stop += now - t_last
+            t_last = now
+            if watch is not None:
+                watch()
+            state = (int(ctl[CTL_PHASE]), int(ctl[CTL_DONE]))
+            if state != seen:
+                seen, t_seen = state, now
+            elif state[0] in FMU_CALL_PHASES and now - t_seen > step_timeout_s:
+                end.killed, end.hung_s = "hung", now - t_seen
+                os.kill(pid, signal.SIGKILL)
+            if stop is not None and stop.requested:
+                if t_stop is None:
+                    t_stop = now
+                elif now - t_stop > STOP_GRACE_S and end.killed is None:
+                    end.killed = "stopped"
+                    os.kill(pid, signal.SIGKILL)
+        while not eof:                                     # what the child wrote before it ended
+            chunk = os.read(r, 1 << 16)
+            if not chunk:
+                break
+            buf += chunk
+    except BaseException:
+        try:
+            os.kill(pid, signal.SIGKILL)
+            os.waitpid(pid, 0)
+        except OSError:
+            pass
+        raise
+    finally:
+        os.close(r)
+    end.phase, end.done = int(ctl[CTL_PHASE]), int(ctl[CTL_DONE])
+    if os.WIFSIGNALED(status):
+        end.signal = signal.Signals(os.WTERMSIG(status)).name
+    else:
+        end.exit_code = os.WEXITSTATUS(status)
+    if buf:
+        try:
+            msg = json.loads(bytes(buf))
+        except ValueError:
+            msg = {}
+        if "value" in msg:
+            end.value = msg["value"]
+        elif "error" in msg:
+            end.error = _rebuild(msg["error"])
+    return end
