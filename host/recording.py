@@ -48,6 +48,7 @@ CTL_PHASE = 6         # what the plant's process is doing (see r4cosim.host.isol
 CTL_PHASE_NS = 7      # CLOCK_MONOTONIC ns when that phase began
 CTL_STATUS = 8        # the loop's final status (-1 while running)
 CTL_LEN = 16
+_MADV_POPULATE_WRITE = 23      # <linux/mman.h>; Python 3.11's mmap module does not name it
 
 
 def _lock_holder(path):
@@ -234,6 +235,23 @@ class Recording:
                                   "choose another --out") from None
             raise ConfigError(f"output folder '{out}' cannot hold the recording ({e.strerror}): "
                               "choose another --out") from None
+
+    def populate(self):
+        """Map every page of the recording into this process for writing, now: a forked child
+        does not inherit the page tables of a shared mapping, and a page fault on the first
+        write to each page would cost the loop about 5 % (MADV_POPULATE_WRITE, Linux 5.14;
+        else one write per page)."""
+        for mm in self._maps:
+            raw = getattr(mm, "_mmap", mm)
+            try:
+                raw.madvise(_MADV_POPULATE_WRITE)
+                continue
+            except (OSError, ValueError, AttributeError):
+                pass
+        for a in self.arrays.values():
+            if a.size and not a.flags.owndata:
+                b = a.reshape(-1).view(np.uint8)
+                b[::4096] = b[::4096]
 
     def rows(self, name, k):
         return self.arrays[name][:k]

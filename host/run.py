@@ -740,7 +740,7 @@ def _step_plant(p, spec, rec, between):
     # -- stepping: chunks of CHUNK_S of wall time; a stop request ends the chunk at once
     set_phase(ctl, PH_STEP)
     status, k, host_error = 0, 0, None
-    t_start = time.perf_counter()
+    t_start, cpu_start = time.perf_counter(), time.process_time()
     if spec.realtime:
         pace[0] = time.monotonic_ns()            # step k is due k h after now
     chunk_ns = int(CHUNK_S * 1e9)
@@ -753,14 +753,14 @@ def _step_plant(p, spec, rec, between):
     except Exception as e:  # noqa: BLE001 - whatever the host does wrong, the rows stay a result
         host_error = f"{type(e).__name__}: {e}"
         k = int(ctl[CTL_DONE])
-    wall = time.perf_counter() - t_start
+    wall, cpu = time.perf_counter() - t_start, time.process_time() - cpu_start
     set_phase(ctl, PH_PYTHON)
     ctl[CTL_STATUS] = status
     try:
         why = _loop_why(status, k, p, spec, A["trip"], n_pre, int(ctl[CTL_RAW_STATUS]))
     except Exception as e:  # noqa: BLE001
         why = f"loop status {status} at t = {k * h:.4f} s ({type(e).__name__} while describing it)"
-    return {"status": int(status), "k": int(k), "why": why, "wall_s": wall, "host_error": host_error,
+    return {"status": int(status), "k": int(k), "why": why, "wall_s": wall, "cpu_s": cpu, "host_error": host_error,
             "fmu_messages": [m for _, _, m in p.log[-20:]]}
 
 
@@ -794,7 +794,10 @@ def _run_isolated(spec, rec, stop, step_timeout_s, show):
     def watch():
         show()
         stop.check_time()
-    child = run_isolated(lambda send: _session(spec, rec, send), ctl, step_timeout_s, stop, watch)
+    def plant_side(send):
+        rec.populate()
+        return _session(spec, rec, send)
+    child = run_isolated(plant_side, ctl, step_timeout_s, stop, watch)
     if child.value is not None:
         return child.value, child
     if child.error is not None and int(ctl[CTL_DONE]) == 0:
@@ -868,6 +871,7 @@ def _finalize(spec, rec, end, child, stop, wall, step_timeout_s, time_limit_s):
     meta["preposition_s"] = n_pre * h
     meta["fmu_messages"] = list(end["fmu_messages"]) if end is not None else []
     meta["isolated"] = child is not None
+    meta["stepping_cpu_s"] = end["cpu_s"] if end is not None else None   # CPU time of the loop (a loaded machine)
     result = RunResult(
         t=t, Xd=A["Xd"][:k], X=A["X"][:k], q=A["q"][:k], tau_cmd=A["tau_cmd"][:k], tau_applied=A["tau_applied"][:k],
         w=A["w"][:k], payload=A["payload"][:k], clipped=A["clipped"][:k],

@@ -2,7 +2,8 @@
 this folder, and the C fuzz driver of the plant's FMI 2 interface.
 
 - :func:`fault_fmu` copies a built plant FMU and puts ``fault_shim.c`` in front of its binary:
-  NaN in the outputs, or fmi2DoStep returning discard / error after a number of steps.
+  NaN in the outputs, or fmi2DoStep returning discard / error after a number of steps; and plants
+  that crash, abort, exit, hang or return statuses outside the FMI enumeration (FAULT_MODES).
 - :func:`build_fuzz_driver` compiles ``fuzz_fmi2.c`` (with ASan + UBSan by default);
   :func:`run_fuzz` runs it on an FMU's binary and returns its report.
 """
@@ -16,7 +17,8 @@ import zipfile
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-FAULT_MODES = {"nan": 1, "discard": 2, "error": 3, "overflow": 4}
+FAULT_MODES = {"nan": 1, "discard": 2, "error": 3, "overflow": 4, "segfault": 5, "abort": 6, "exit0": 7, "hang": 8,
+               "status-5": 9, "pending": 10, "segfault_instantiate": 11, "init_status-5": 12}
 SANITIZE = ("-fsanitize=address,undefined", "-fno-omit-frame-pointer", "-g", "-fno-sanitize-recover=undefined")
 
 
@@ -25,7 +27,7 @@ def _cc():
 
 
 def fault_fmu(plant_fmu, dst, mode, after=500, sanitize=False):
-    """Copy ``plant_fmu`` to ``dst`` with a binary that fails as ``mode`` (nan, discard, error)
+    """Copy ``plant_fmu`` to ``dst`` with a binary that fails as ``mode`` (a key of FAULT_MODES)
     after ``after`` steps (``overflow``: writes past the caller's array); the real binary rides
     along as ``<id>_real.so``. ``sanitize``: compile the shim with ASan + UBSan."""
     from r4cosim.fmu.build import fmi_include_dir
