@@ -25,6 +25,7 @@ This is the mechanism behind ``run(..., isolate=True)``, the public way to run a
 """
 
 import ctypes
+import faulthandler
 import importlib
 import json
 import os
@@ -42,7 +43,7 @@ __all__ = ["run_isolated", "ChildEnd", "set_phase", "PHASES", "PH_PYTHON", "PH_L
 # what the plant's process is doing (ctl[CTL_PHASE]); the FMU-call phases are timed
 PH_PYTHON, PH_LOAD, PH_PARAMS, PH_INIT, PH_STEP, PH_CLOSE, PH_DONE = range(7)
 #: phase -> words for a message ("... while {words}"); {instantiate} etc. filled per FMI version
-PHASES = {PH_PYTHON: "preparing the run", PH_LOAD: "loading its binary and in {instantiate}",
+PHASES = {PH_PYTHON: "preparing the run", PH_LOAD: "loading its binary (dlopen, {instantiate})",
           PH_PARAMS: "setting its parameters", PH_INIT: "initializing", PH_STEP: "in {do_step}",
           PH_CLOSE: "in {terminate} / {free}", PH_DONE: "after the run"}
 FMU_CALL_PHASES = (PH_LOAD, PH_PARAMS, PH_INIT, PH_STEP, PH_CLOSE)
@@ -84,6 +85,7 @@ def _die_with_parent(parent):
 
 def _child(target, w, parent):
     try:
+        faulthandler.disable()     # the parent names a crash in one line; no traceback dump here
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
         _die_with_parent(parent)

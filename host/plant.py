@@ -178,8 +178,14 @@ def _extracted(path):
 
 @atexit.register
 def _remove_extracted():
-    for _, _, d in _EXTRACTED.values():
-        shutil.rmtree(d, ignore_errors=True)
+    for key in list(_EXTRACTED):
+        _remove_extracted_entry(key)
+
+
+def _remove_extracted_entry(key):
+    """Forget one unzipped FMU and remove its folder."""
+    _, _, d = _EXTRACTED.pop(key)
+    shutil.rmtree(d, ignore_errors=True)
 
 
 def _read_description(path):

@@ -141,24 +141,26 @@ class RunResult:
                       **{f"sig_{k}": v for k, v in self.signals.items()})
         doc = _jsonable({"metadata": self.metadata, "summary": self.summary()})
         meta = json.dumps(doc)
-        paths = {"npz": folder.file(stem + ".npz"), "json": folder.file(stem + ".json")}
+        paths = {}
         name = stem + ".npz"
         try:
             folder.remove(stem + ".json")
-            folder.replace(name, lambda f: np.savez_compressed(f, metadata=np.array(meta), **arrays))
+            paths["npz"] = folder.replace(name, lambda f: np.savez_compressed(f, metadata=np.array(meta), **arrays))
             name = stem + ".csv"
             if csv:
                 paths["csv"] = folder.replace(name, self._write_csv)
             else:
                 folder.remove(name)       # a previous run's CSV must not stay beside this result
             name = stem + ".json"
-            folder.replace(name, lambda f: f.write(json.dumps(doc, indent=2)), binary=False)
+            paths["json"] = folder.replace(name, lambda f: f.write(json.dumps(doc, indent=2)), binary=False)
         except OSError as e:
-            for other in (".npz", ".csv"):     # the previous result's files: never beside this one
-                if name != stem + ".json":
-                    folder.remove(stem + other)
-            raise SaveError(f"cannot save the results into '{folder.path}': {e.strerror or e} while writing "
-                            f"{name}", self) from None
+            for kind in ("npz", "csv"):    # a previous result's file must never stay beside this one
+                if kind not in paths:
+                    folder.remove(f"{stem}.{kind}")
+            err = SaveError(f"cannot save the results into '{folder.path}': {e.strerror or e} while writing "
+                            f"{name}", self)
+            err.written = paths
+            raise err from None
         return paths
 
     def _write_csv(self, f):
@@ -432,6 +434,7 @@ def _save_run(result, folder, rec, save_csv):
         msg = (f"{e}; the recording ({k} rows) stays in {folder.file(LIVE_DIR)} (RunResult.load('{folder.path}') "
                "reads it)")
         result.metadata["save_error"] = msg
+        result.metadata["saved_files"] = sorted(os.path.basename(p) for p in getattr(e, "written", {}).values())
         try:
             doc = _jsonable({"metadata": result.metadata, "summary": result.summary()})
             folder.replace("run.json", lambda f: f.write(json.dumps(doc, indent=2)), binary=False)
