@@ -208,33 +208,39 @@ class Recording:
             shutil.rmtree(d)                      # a dead run's leftovers (the folder is locked by us)
         os.makedirs(d)
         need = sum(int(np.prod(s)) * np.dtype(t).itemsize for s, t in self.spec.values())
+        failed = None
         try:
             for name, (shape, dtype) in self.spec.items():
-                path = os.path.join(d, name + ".npy")
-                if int(np.prod(shape)) == 0:
-                    self.arrays[name] = np.zeros(shape, dtype=dtype)
-                    continue
-                mm = np.lib.format.open_memmap(path, mode="w+", dtype=dtype, shape=shape)
-                # reserve the blocks now: a write into a hole of a full disk would be a SIGBUS
-                with open(path, "r+b") as f:
-                    os.posix_fallocate(f.fileno(), 0, os.fstat(f.fileno()).st_size)
-                a = mm.view(np.ndarray)
-                a[...] = _nan_fill(dtype)
-                self._maps.append(mm)
-                self.arrays[name] = a
+                self.arrays[name] = self._map_file(os.path.join(d, name + ".npy"), shape, dtype)
             with open(os.path.join(d, "layout.json.tmp"), "w", encoding="utf-8") as f:
                 json.dump({"arrays": {k: [list(s), t] for k, (s, t) in self.spec.items()}, **layout}, f)
             os.replace(os.path.join(d, "layout.json.tmp"), os.path.join(d, "layout.json"))
         except OSError as e:
-            shutil.rmtree(d, ignore_errors=True)
-            out = os.path.dirname(os.path.abspath(d))
-            if e.errno in (errno.ENOSPC, errno.EDQUOT):
-                free = shutil.disk_usage(out).free
-                raise ConfigError(f"output folder '{out}' has no room for the recording: no space left on device "
-                                  f"({need / 1e6:.1f} MB needed, {free / 1e6:.1f} MB free); free some space or "
-                                  "choose another --out") from None
-            raise ConfigError(f"output folder '{out}' cannot hold the recording ({e.strerror}): "
-                              "choose another --out") from None
+            failed = (e.errno, e.strerror)
+        if failed is None:
+            return
+        # raised outside the handler, so that no traceback keeps a mapping (and the disk) alive
+        self.arrays, self._maps = {}, []
+        shutil.rmtree(d, ignore_errors=True)
+        out = os.path.dirname(os.path.abspath(d))
+        if failed[0] in (errno.ENOSPC, errno.EDQUOT):
+            free = shutil.disk_usage(out).free
+            raise ConfigError(f"output folder '{out}' has no room for the recording: no space left on device "
+                              f"({need / 1e6:.1f} MB needed, {free / 1e6:.1f} MB free); free some space or "
+                              "choose another --out")
+        raise ConfigError(f"output folder '{out}' cannot hold the recording ({failed[1]}): choose another --out")
+
+    def _map_file(self, path, shape, dtype):
+        if int(np.prod(shape)) == 0:
+            return np.zeros(shape, dtype=dtype)
+        mm = np.lib.format.open_memmap(path, mode="w+", dtype=dtype, shape=shape)
+        self._maps.append(mm)
+        # reserve the blocks now: a write into a hole of a full disk would be a SIGBUS
+        with open(path, "r+b") as f:
+            os.posix_fallocate(f.fileno(), 0, os.fstat(f.fileno()).st_size)
+        a = mm.view(np.ndarray)
+        a[...] = _nan_fill(dtype)
+        return a
 
     def populate(self):
         """Map every page of the recording into this process for writing, now: a forked child
@@ -261,6 +267,7 @@ class Recording:
         the live folder (mapped files stay readable until then: Linux unlinks, never truncates)."""
         self.arrays = {}
         self._maps = []
+        self.ctl = np.array(self.ctl)
         if remove and self.live_dir is not None:
             shutil.rmtree(self.live_dir, ignore_errors=True)
 

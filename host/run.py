@@ -427,23 +427,28 @@ def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.
 def _save_run(result, folder, rec, save_csv):
     """The result files, then the live recording goes; after a failed save the live recording
     stays (RunResult.load reads it) and run.json says so when it still fits."""
+    failed = None
     try:
         result.save(folder.path, csv=save_csv, folder=folder)
     except SaveError as e:
-        k = result.steps
-        msg = (f"{e}; the recording ({k} rows) stays in {folder.file(LIVE_DIR)} (RunResult.load('{folder.path}') "
-               "reads it)")
-        result.metadata["save_error"] = msg
-        result.metadata["saved_files"] = sorted(os.path.basename(p) for p in getattr(e, "written", {}).values())
-        try:
-            doc = _jsonable({"metadata": result.metadata, "summary": result.summary()})
-            folder.replace("run.json", lambda f: f.write(json.dumps(doc, indent=2)), binary=False)
-        except OSError:
-            pass
-        rec.close()
-        raise SaveError(msg, result) from None
-    _own_arrays(result)
-    rec.close(remove=True)
+        failed = e
+    _own_arrays(result)             # nothing of this process maps the live files any more
+    if failed is None:
+        rec.close(remove=True)
+        return
+    # the failed save's frames refer to arrays that map the live files: let them go
+    failed.__traceback__ = failed.__context__ = None
+    msg = (f"{failed}; the recording ({result.steps} rows) stays in {folder.file(LIVE_DIR)} "
+           f"(RunResult.load('{folder.path}') reads it)")
+    result.metadata["save_error"] = msg
+    result.metadata["saved_files"] = sorted(os.path.basename(p) for p in getattr(failed, "written", {}).values())
+    try:
+        doc = _jsonable({"metadata": result.metadata, "summary": result.summary()})
+        folder.replace("run.json", lambda f: f.write(json.dumps(doc, indent=2)), binary=False)
+    except OSError:
+        pass
+    rec.close()
+    raise SaveError(msg, result)
 
 
 def _own_arrays(result):
@@ -622,6 +627,7 @@ class _Progress:
               "simulated", end="" if self.tty else "\n", file=sys.stderr, flush=True)
 
     def clear(self):
+        self.ctl = self.ctl.copy()        # let go of the recording's mapping
         if self.shown and self.tty:
             print("\r" + " " * 60 + "\r", end="", file=sys.stderr, flush=True)
 

@@ -62,6 +62,7 @@ class StopRequests:
         return self.cause is not None
 
     def __exit__(self, *exc):
+        self.ctl = self.ctl.copy()       # let go of the recording's mapping
         for s, old in self._old.items():
             try:
                 signal.signal(s, old)

@@ -329,7 +329,9 @@ def test_disk_full_on_a_small_tmpfs(tmp_path):
         with pytest.raises(ConfigError, match="no room for the recording: no space left on device"):
             run(trj.spiral(t_end=20), "pid", out=str(d))
     finally:
-        subprocess.run(["umount", str(d)], capture_output=True)
+        if subprocess.run(["umount", str(d)], capture_output=True).returncode:
+            subprocess.run(["umount", "-l", str(d)], capture_output=True)
+            pytest.fail("the tmpfs was still in use: something still maps or holds the run's files")
 
 
 # ------------------------------------------------------------------ 5. the FMU's contract
