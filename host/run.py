@@ -798,6 +798,11 @@ def _run_isolated(spec, rec, stop, step_timeout_s, show):
     child raised before its first step, and PlantError for a plant that crashed, ended or hung
     before it (nothing recorded)."""
     _warm_loop(spec, rec)
+    # what the child imports, imported here: a fork from a thread while another thread holds
+    # the import lock would leave the child waiting for it
+    import fmpy.fmi2  # noqa: F401
+    import fmpy.fmi3  # noqa: F401
+    import fmpy.logging  # noqa: F401
     ctl = rec.ctl
 
     def watch():

@@ -246,6 +246,21 @@ def test_sigkill_keeps_the_live_recording(plant_fmu, tmp_path):
     assert RunResult.load(str(tmp_path)).completed
 
 
+def test_a_signal_during_the_save_leaves_whole_files(tmp_path, monkeypatch):
+    import r4cosim.host.run as R
+    run(trj.spiral(t_end=0.02), "pid", out=str(tmp_path))              # a previous result
+    write_csv = R.RunResult._write_csv
+
+    def interrupted(self, f):
+        os.kill(os.getpid(), signal.SIGINT)       # Ctrl-C in the middle of the save
+        write_csv(self, f)
+    monkeypatch.setattr(R.RunResult, "_write_csv", interrupted)
+    with pytest.raises(RunInterrupted) as e:
+        run(trj.spiral(t_end=0.05), "pid", out=str(tmp_path))
+    assert e.value.result.completed                # it had run to its end: the save finished first
+    check_folder(tmp_path, 500, completed=True)
+
+
 def test_time_limit_ends_as_a_result(tmp_path):
     r = run(trj.spiral(t_end=5), "pid", realtime=True, time_limit_s=0.2, out=str(tmp_path))
     assert r.ending["cause"] == "time_limit" and "time limit of 0.2 s" in r.status
