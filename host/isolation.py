@@ -24,6 +24,7 @@ This is the mechanism behind ``run(..., isolate=True)``, the public way to run a
 (what ``r4 run --plant PATH`` and a sweep point do); it can be called from any thread.
 """
 
+import contextlib
 import ctypes
 import faulthandler
 import importlib
@@ -47,11 +48,24 @@ PHASES = {PH_PYTHON: "preparing the run", PH_LOAD: "loading its binary (dlopen, 
           PH_PARAMS: "setting its parameters", PH_INIT: "initializing", PH_STEP: "in {do_step}",
           PH_CLOSE: "in {terminate} / {free}", PH_DONE: "after the run"}
 FMU_CALL_PHASES = (PH_LOAD, PH_PARAMS, PH_INIT, PH_STEP, PH_CLOSE)
+#: the child's own work between FMU calls is bounded too (it compiles nothing: its parent did):
+#: a child that has not moved for this long is stuck, and killed
+PREPARE_TIMEOUT_S = 60.0
 #: how long a child has to stop after a stop request before it is killed (its rows are kept)
 STOP_GRACE_S = 0.2
 #: a pause of the watcher itself longer than this (the process was suspended, the machine
 #: starved it) is not counted against the plant
 _WATCHER_GAP_S = 1.0
+
+
+def _compiler_lock():
+    """numba's compiler lock: held across the fork, so that the child (whose thread then owns it,
+    and may take it again) never waits for a lock another thread held at that instant."""
+    try:
+        from numba.core.compiler_lock import global_compiler_lock
+        return global_compiler_lock
+    except ImportError:
+        return contextlib.nullcontext()
 
 
 def set_phase(ctl, phase):
@@ -132,10 +146,11 @@ def run_isolated(target, ctl, step_timeout_s=10.0, stop=None, watch=None, poll_s
             pass
     parent = os.getpid()
     r, w = os.pipe()
-    pid = os.fork()
-    if pid == 0:
-        os.close(r)
-        _child(target, w, parent)
+    with _compiler_lock():          # no other thread of ours is compiling while we fork
+        pid = os.fork()
+        if pid == 0:
+            os.close(r)
+            _child(target, w, parent)
     os.close(w)
     end = ChildEnd()
     buf = bytearray()
@@ -172,7 +187,8 @@ def run_isolated(target, ctl, step_timeout_s=10.0, stop=None, watch=None, poll_s
             state = (int(ctl[CTL_PHASE]), int(ctl[CTL_DONE]))
             if state != seen:
                 seen, t_seen = state, now
-            elif state[0] in FMU_CALL_PHASES and now - t_seen > step_timeout_s:
+            elif end.killed is None and now - t_seen > (step_timeout_s if state[0] in FMU_CALL_PHASES
+                                                        else max(step_timeout_s, PREPARE_TIMEOUT_S)):
                 end.killed, end.hung_s = "hung", now - t_seen
                 os.kill(pid, signal.SIGKILL)
             if stop is not None and stop.requested:

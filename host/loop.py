@@ -27,7 +27,7 @@ from numba.extending import overload
 
 from r4cosim.controllers.kinematics import fk_into, jacobian_into
 
-__all__ = ["step_chunk", "bind", "STATUS", "GUARD_NAMES", "monotonic_clock", "CTL_STOP", "CTL_DONE",
+__all__ = ["step_chunk", "bind", "compiled", "STATUS", "GUARD_NAMES", "monotonic_clock", "CTL_STOP", "CTL_DONE",
            "CTL_DEADLINE", "CTL_RAW_STATUS"]
 
 #: loop status codes (the controller's own codes come back as 100 + code); "{raw}" is the status
@@ -236,19 +236,35 @@ def _step_status(s):
     return 11
 
 
-def bind(*args):
-    """``chunk(k0, k1) -> (status, k)``: step_chunk on these arguments (all but k0, k1).
+def compiled(*args):
+    """(signature, entry point) of step_chunk compiled for these arguments (all but k0, k1).
 
     The first call goes through numba's dispatcher (typing the 45 arguments, compiling or
-    loading the cache); later calls go straight to the compiled entry point of that signature
-    (8 us instead of 0.5 ms a call), so that chunks can be short in wall time."""
+    loading the cache); the entry point then takes the arguments straight (8 us a call instead
+    of the dispatcher's 0.5 ms), so that chunks can be short in wall time."""
     step_chunk(0, 0, *args)                      # zero steps: types and compiles only
-    sig = tuple(step_chunk.typeof_pyval(a) for a in (0, 0, *args))
+    sig = _signature(args)
     cres = step_chunk.overloads.get(sig)
-    if cres is None:                             # never seen: fall back on the dispatcher
+    return sig, (None if cres is None else cres.entry_point)
+
+
+def _signature(args):
+    return tuple(step_chunk.typeof_pyval(a) for a in (0, 0, *args))
+
+
+def bind(*args, entry=None):
+    """``chunk(k0, k1) -> (status, k)``: step_chunk on these arguments (all but k0, k1).
+
+    ``entry``: a (signature, entry point) of :func:`compiled`, made in this process or in the
+    parent of a forked child; used when the arguments have that signature (a child then never
+    enters numba's dispatcher or compiler, whose locks another thread of the parent may have
+    held when it forked)."""
+    if entry is None or entry[1] is None or _signature(args) != entry[0]:
+        entry = compiled(*args)
+    fn = entry[1]
+    if fn is None:                               # never seen: fall back on the dispatcher
         return lambda k0, k1: step_chunk(k0, k1, *args)
-    entry = cres.entry_point
-    return lambda k0, k1: entry(k0, k1, *args)
+    return lambda k0, k1: fn(k0, k1, *args)
 
 
 # ---------------------------------------------------------------------- FMI 2 / FMI 3 calls

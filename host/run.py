@@ -35,12 +35,12 @@ import numpy as np
 
 from r4cosim.controllers import make_controller, Controller, GainError
 from r4cosim.controllers.base import STATUS_MESSAGES, STEP_PROTOTYPE, REF_WIDTH
-from r4cosim.controllers.kinematics import WorkspaceError, forward_kinematics
+from r4cosim.controllers.kinematics import WorkspaceError, forward_kinematics, inverse_kinematics
 from r4cosim.host import trajectories as trj
 from r4cosim.host.errors import ConfigError, PlantError, RunError, RunInterrupted, SaveError
 from r4cosim.host.isolation import (PHASES, PH_CLOSE, PH_DONE, PH_INIT, PH_LOAD, PH_PARAMS, PH_PYTHON, PH_STEP,
                                     run_isolated, set_phase)
-from r4cosim.host.loop import STATUS, GUARD_NAMES, bind, monotonic_clock
+from r4cosim.host.loop import STATUS, GUARD_NAMES, bind, compiled, monotonic_clock
 from r4cosim.host.metrics import compute_metrics
 from r4cosim.host.plant import (PLANTS, PLANTS_FMI3, Plant, call_names, identity, prepare, resolve_plant,
                                 stand_in_entry_points, status_text)
@@ -358,6 +358,7 @@ def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.
             raise ConfigError(f"out must be a folder path, got {type(out).__name__}")
         out = os.fspath(out)
         _check_writable(out)
+    path = resolve_plant(plant)                 # a missing or special file is refused at once
     if isinstance(controller, Controller):
         ctrl = controller
     elif isinstance(controller, str):
@@ -386,7 +387,6 @@ def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.
     gvals = parse_guards(guards)
 
     # -- the plant's files (read, never run here), the reference
-    path = resolve_plant(plant)
     md, _, _ = prepare(path)
     if isolate is None:
         isolate = not is_builtin_plant(plant, path)
@@ -588,7 +588,7 @@ def _prepare_spec(path, md, plant_arg, traj, ctrl, payload_kg, pvals, delay, gva
         "guards": gvals,
         "fmu_messages": [],
     }
-    return SimpleNamespace(path=path, name=os.path.basename(path), fmi3=fmi3, traj=traj, ctrl=ctrl,
+    return SimpleNamespace(path=path, name=os.path.basename(path), fmi3=fmi3, has_x=has("x", 3), traj=traj, ctrl=ctrl,
                            payload_kg=payload_kg, pvals=pvals, delay=delay, gvals=gvals, realtime=bool(realtime),
                            ref_traj=ref_traj, metadata=metadata)
 
@@ -647,28 +647,34 @@ def _loop_args(comp, fns, vr_in, u, vr_out, y, vr_int, yi, n_int, fn_ctrl, ref, 
 
 
 def _warm_loop(spec, rec):
-    """Compile (or load from the cache) the loop for this run's argument types here, with
-    stand-in FMU functions, so that a forked child inherits it instead of loading it itself."""
+    """Compile (or load from the cache) here what the plant side of the run compiles: the loop
+    for this run's argument types (with stand-in FMU functions) and, for a plant without an x
+    output, the forward kinematics. A forked child inherits them; returns compiled()'s entry."""
     import ctypes
     fns = stand_in_entry_points(spec.fmi3)
     fn_ctrl = STEP_PROTOTYPE(ctypes.cast(fns[0], ctypes.c_void_p).value)
     z, u32 = np.zeros, np.uint32
     A = rec.arrays
     lat = A["latency"] if "latency" in A else np.full(1, np.nan)
-    bind(*_loop_args(0, fns, z(1, u32), z(5), z(1, u32), z(15), z(1, u32), z(1, np.int32), 0, fn_ctrl,
-                     z((2, REF_WIDTH)), z(1), z(1), z(4), z(1), z(2), 0, z((1, 4)), -1, -1, -1,
-                     np.asarray(spec.ctrl.geometry, dtype=np.float64), z(3), z(6), A["trip"], A,
-                     monotonic_clock(), np.full(1, -1.0), z(2, dtype=np.int64), lat, rec.ctl))
+    geo = np.asarray(spec.ctrl.geometry, dtype=np.float64)
+    if not spec.has_x:
+        X = spec.traj.Xd[0]
+        forward_kinematics(inverse_kinematics(X, geo), X, geo)
+    return compiled(*_loop_args(0, fns, z(1, u32), z(5), z(1, u32), z(15), z(1, u32), z(1, np.int32), 0, fn_ctrl,
+                                z((2, REF_WIDTH)), z(1), z(1), z(4), z(1), z(2), 0, z((1, 4)), -1, -1, -1, geo, z(3),
+                                z(6), A["trip"], A, monotonic_clock(), np.full(1, -1.0), z(2, dtype=np.int64), lat,
+                                rec.ctl))
 
 
-def _session(spec, rec, send=None, between=None):
+def _session(spec, rec, send=None, between=None, entry=None):
     """The plant side of a run (here, or in the isolated child): load, initialize, step.
-    Returns the end record (a JSON-able dict; ``send`` gets it before the plant is freed)."""
+    Returns the end record (a JSON-able dict; ``send`` gets it before the plant is freed).
+    ``entry``: the compiled loop (see loop.bind)."""
     ctl = rec.ctl
     set_phase(ctl, PH_LOAD)
     p = Plant.open(spec.path)
     try:
-        end = _step_plant(p, spec, rec, between)
+        end = _step_plant(p, spec, rec, between, entry)
         if send is not None:
             send(end)
         return end
@@ -678,7 +684,7 @@ def _session(spec, rec, send=None, between=None):
         set_phase(ctl, PH_DONE)
 
 
-def _step_plant(p, spec, rec, between):
+def _step_plant(p, spec, rec, between, entry=None):
     h = H_S
     ctl, A, ctrl, traj = rec.ctl, rec.arrays, spec.ctrl, spec.traj
     set_phase(ctl, PH_PARAMS)
@@ -744,7 +750,7 @@ def _step_plant(p, spec, rec, between):
     chunk = bind(*_loop_args(p.component, p.entry_points(), vr_in, u, vr_out, y, vr_int, yi, n_int, fn_ctrl, ref,
                              params, state, tau, sig, pl, spec.delay, tau_hist, idx.get("x", -1), idx.get("w", -1),
                              idx.get("tau_applied", -1), np.asarray(ctrl.geometry, dtype=np.float64), X0.copy(),
-                             guards, A["trip"], A, monotonic_clock(), pace, ts, lat, ctl))
+                             guards, A["trip"], A, monotonic_clock(), pace, ts, lat, ctl), entry=entry)
 
     # -- stepping: chunks of CHUNK_S of wall time; a stop request ends the chunk at once
     set_phase(ctl, PH_STEP)
@@ -797,7 +803,7 @@ def _run_isolated(spec, rec, stop, step_timeout_s, show):
     """The session in a child process; returns (end record or None, ChildEnd). Raises what the
     child raised before its first step, and PlantError for a plant that crashed, ended or hung
     before it (nothing recorded)."""
-    _warm_loop(spec, rec)
+    entry = _warm_loop(spec, rec)
     # what the child imports, imported here: a fork from a thread while another thread holds
     # the import lock would leave the child waiting for it
     import fmpy.fmi2  # noqa: F401
@@ -810,7 +816,7 @@ def _run_isolated(spec, rec, stop, step_timeout_s, show):
         stop.check_time()
     def plant_side(send):
         rec.populate()
-        return _session(spec, rec, send)
+        return _session(spec, rec, send, entry=entry)
     child = run_isolated(plant_side, ctl, step_timeout_s, stop, watch)
     if child.value is not None:
         return child.value, child
@@ -818,6 +824,9 @@ def _run_isolated(spec, rec, stop, step_timeout_s, show):
         raise child.error
     if int(ctl[CTL_N]) == 0 and child.killed != "stopped":
         where = PHASES[child.phase].format(**call_names(spec.fmi3))
+        if child.killed == "hung" and child.phase == PH_PYTHON:
+            raise PlantError(f"the plant's process for '{spec.name}' has not finished preparing the run after "
+                             f"{child.hung_s:.0f} s: killed it")
         if child.killed == "hung":
             raise PlantError(f"the plant FMU '{spec.name}' has not returned after {step_timeout_s:g} s while {where}: "
                              "killed it (a slower plant needs a larger --step-timeout)")
@@ -855,8 +864,11 @@ def _finalize(spec, rec, end, child, stop, wall, step_timeout_s, time_limit_s):
         wall = end["wall_s"]
     elif child.killed == "hung":
         cause = "plant_hung"
-        why = (f"the plant FMU's {names['do_step']} has not returned after {step_timeout_s:g} s at {at}: killed it "
+        call = names["do_step"] if child.phase == PH_STEP else PHASES[child.phase].format(**names)
+        why = (f"the plant FMU's {call} has not returned after {step_timeout_s:g} s at {at}: killed it "
                "(--step-timeout)")
+        if child.phase not in (PH_STEP, PH_CLOSE):
+            why = f"the plant's process stopped responding ({child.hung_s:.0f} s) at {at}: killed it"
     elif child.killed == "stopped":
         cause = stop.cause or "interrupted"
     elif child.signal is not None:
