@@ -159,6 +159,19 @@ def test_isolation_default_and_flags(plant_fmu, bad):
     assert run(trj.spiral(t_end=0.01), "pid", plant=plant_fmu, isolate=False).metadata["isolated"] is False
 
 
+def test_isolated_runs_from_worker_threads(plant_fmu, bad):
+    """What a sweep's worker does: isolated runs from several threads at once, some crashing."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    def one(i):
+        return run(trj.pick_and_place(t_move=0.1), ("ff", "adaptive")[i // 4],
+                   plant=bad("segfault") if i % 2 else plant_fmu, isolate=True, time_limit_s=60)
+    with ThreadPoolExecutor(4) as ex:
+        res = list(ex.map(one, range(8)))
+    assert [r.ending["cause"] for r in res] == ["completed", "plant_crashed"] * 4
+    assert all(r.steps == AFTER for r in res[1::2]) and len({r.steps for r in res[::2]}) == 1
+
+
 # ------------------------------------------------------------------ 3. signals
 
 def _signal_when_running(live, sig, after_rows, seen):
