@@ -354,6 +354,10 @@ def status_text(status, fmi3=False):
     return f"{status}, which is not an FMI status"
 
 
+#: the callbacks fmpy's logger proxy calls (see Plant._instantiate): never freed while it may
+_PROXIED_CALLBACKS = None
+
+
 @dataclass
 class ParameterInfo:
     name: str
@@ -463,6 +467,10 @@ class Plant:
         try:
             from fmpy.logging import addLoggerProxy
             addLoggerProxy(ctypes.byref(cb))
+            # the proxy keeps the last logger it was given in one C global, and every FMU whose
+            # callbacks go through it (fmpy's defaults too) calls that one: it must outlive us
+            global _PROXIED_CALLBACKS
+            _PROXIED_CALLBACKS = cb
         except Exception:  # formatting of variadic messages is a nicety, not a requirement
             pass
         self._callbacks = cb

@@ -507,3 +507,22 @@ def test_a_closed_plant_raises_instead_of_crashing(plant_fmu):
     p.close()                                    # twice is fine
     with pytest.raises(ConfigError):
         Plant.open(123)
+
+
+def test_fmpy_logger_proxy_never_calls_a_freed_logger(plant_fmu):
+    """fmpy's logger proxy keeps the last logger it was given in a C global, and fmpy's default
+    callbacks go through it: a closed and collected Plant's logger must not be what it calls
+    (it was: the freed callback's memory, reused, ran another function, and crashed the suite)."""
+    import gc
+    from fmpy.fmi2 import FMU2Slave, fmi2CallbackLoggerTYPE
+    p = Plant.open(plant_fmu)
+    unzipdir = p.unzipdir
+    p.close()
+    del p
+    gc.collect()
+    called = []
+    decoys = [fmi2CallbackLoggerTYPE(lambda *a, i=i: called.append(i)) for i in range(500)]
+    other = FMU2Slave(guid="{0}", unzipDirectory=unzipdir, modelIdentifier="R4Simplified", instanceName="other")
+    with pytest.raises(Exception, match="Failed to instantiate"):
+        other.instantiate()                    # wrong GUID: the FMU logs why, through the proxy
+    assert called == [] and len(decoys) == 500
