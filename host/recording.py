@@ -233,13 +233,15 @@ class Recording:
     def _map_file(self, path, shape, dtype):
         if int(np.prod(shape)) == 0:
             return np.zeros(shape, dtype=dtype)
-        mm = np.lib.format.open_memmap(path, mode="w+", dtype=dtype, shape=shape)
+        tmp = path + TMP_SUFFIX           # renamed once whole: a reader never sees half a header
+        mm = np.lib.format.open_memmap(tmp, mode="w+", dtype=dtype, shape=shape)
         self._maps.append(mm)
         # reserve the blocks now: a write into a hole of a full disk would be a SIGBUS
-        with open(path, "r+b") as f:
+        with open(tmp, "r+b") as f:
             os.posix_fallocate(f.fileno(), 0, os.fstat(f.fileno()).st_size)
         a = mm.view(np.ndarray)
         a[...] = _nan_fill(dtype)
+        os.replace(tmp, path)
         return a
 
     def populate(self):

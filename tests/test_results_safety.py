@@ -184,7 +184,7 @@ def _signal_when_running(live, sig, after_rows, seen):
                 seen.append(int(ctl[CTL_DONE]))
                 os.kill(os.getpid(), sig)
                 return
-        except (OSError, ValueError):
+        except (OSError, ValueError, EOFError):
             pass
         time.sleep(0.002)
 
@@ -223,7 +223,7 @@ def test_sigterm_to_the_command(plant_fmu, tmp_path):
         try:
             if np.load(d / LIVE_DIR / "ctl.npy", mmap_mode="r")[CTL_DONE] >= 1000:
                 seen.append(time.monotonic())
-        except (OSError, ValueError):
+        except (OSError, ValueError, EOFError):
             time.sleep(0.01)
     p.send_signal(signal.SIGTERM)
     out, err = p.communicate(timeout=30)
@@ -245,7 +245,7 @@ def test_sigkill_keeps_the_live_recording(plant_fmu, tmp_path):
     while rows < 3000 and time.monotonic() - t0 < 60:
         try:
             rows = int(np.load(tmp_path / LIVE_DIR / "ctl.npy", mmap_mode="r")[CTL_DONE])
-        except (OSError, ValueError):
+        except (OSError, ValueError, EOFError):
             pass
         time.sleep(0.01)
     p.kill()
