@@ -342,7 +342,8 @@ def test_friction_coulomb_and_viscous(hf):
     inst.fmu.setContinuousStates((ctypes.c_double * 10)(0.0, 0.0, -0.55, 0.0, 0.0, w / Jz, 0, 0, 0, 0), 10)
     inst.set(TAU, [0.0] * 4)
     b, tc, weps = inst.get("b_visc", "tau_c", "w_eps")
-    assert (b, tc, weps) == (0.01, 0.3, 0.01)
+    from r4cosim.prior import medians
+    assert (b, tc, weps) == pytest.approx((medians()["b_visc"], medians()["tau_c"], 0.01), rel=1e-12)
     tf = b * w + tc * math.tanh(w / weps)
     assert_allclose(inst.get("P_friction")[0], 4 * tf * w, rtol=1e-12)
 
@@ -378,7 +379,7 @@ def test_me_matches_cs_derivatives(hf):
     buf = (ctypes.c_double * 10)()
     me.fmu.getDerivatives(buf, 10)
     dx = np.array(buf)
-    assert_allclose(dx[6:], np.array([5.0, -3.0, 4.0, 2.0]) / 1e-4, rtol=1e-12)
+    assert_allclose(dx[6:], np.array([5.0, -3.0, 4.0, 2.0]) / me.get("tau_drive")[0], rtol=1e-12)
     assert_allclose(dx[:3], 0.0)
 
 

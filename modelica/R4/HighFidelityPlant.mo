@@ -35,11 +35,11 @@ model HighFidelityPlant "Higher-fidelity R4 dynamics: gravity, rod forearms, joi
   parameter R4.Acceleration g = 9.81 "Gravitational acceleration (-z)";
   parameter R4.Mass M_arm = 0.26 "Mass of one arm";
   parameter R4.Length r_arm_com = 0.123 "Motor axis to arm centre of mass";
-  parameter Real b_visc(unit = "N.m.s/rad") = 0.01 "Viscous friction per motor";
-  parameter R4.Torque tau_c = 0.3 "Coulomb friction per motor";
+  parameter Real b_visc(unit = "N.m.s/rad") = 0.009486832980505138 "Viscous friction per motor (median of the prior)";
+  parameter R4.Torque tau_c = 0.31622776601683794 "Coulomb friction per motor (median of the prior)";
   parameter R4.AngularVelocity w_eps = 0.01 "Speed scale of tanh(w / w_eps)";
   parameter R4.Length drb = 0.1e-3 "Base radius offset";
-  parameter Real tau_drive(unit = "s") = 1e-4 "Current-loop time constant";
+  parameter Real tau_drive(unit = "s") = 9.188814923696534e-05 "Current-loop time constant (median of the prior)";
   parameter Real Kt(unit = "N.m/A") = 9.722920159795787 "Torque constant = back-EMF constant";
   parameter Real R_winding(unit = "Ohm") = 21.436359407423783 "Winding resistance";
   parameter Real U_bus(unit = "V") = 560 "Bus voltage";

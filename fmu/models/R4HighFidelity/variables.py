@@ -123,11 +123,11 @@ def _build():
                                    "consistent with Table II's I_arm = 0.005 kg m2)"),
         ("r_arm_com", 212, 0.123, "m", "distance from the motor axis to the arm's centre of mass; the arm's "
                                        "gravity torque is M_arm g r_arm_com cos q"),
-        ("b_visc", 213, 0.01, None, "viscous friction per motor, N.m.s/rad (iron losses and bearing drag of a direct-drive motor)"),
-        ("tau_c", 214, 0.3, "N.m", "Coulomb friction per motor: its crossed-roller bearing only (direct drive: no gearbox, no seals), 0.24 % of tau_peak"),
+        ("b_visc", 213, math.sqrt(0.003 * 0.03), None, "viscous friction per motor, N.m.s/rad (iron losses and bearing drag of a direct-drive motor; median of the prior 0.003-0.03)"),
+        ("tau_c", 214, math.sqrt(0.1 * 1.0), "N.m", "Coulomb friction per motor: bearing, seal and passive joints (direct drive: no gearbox); median of the prior 0.1-1 N.m"),
         ("w_eps", 215, 0.01, "rad/s", "speed scale of the smoothed Coulomb friction tau_c tanh(w / w_eps)"),
         ("drb", 216, 0.1e-3, "m", "base radius offset of the built robot (all legs)"),
-        ("tau_drive", 217, 1.0e-4, "s", "current-loop time constant of the drives (bandwidth 1.6 kHz)"),
+        ("tau_drive", 217, 1.0 / (2 * math.pi * math.sqrt(1000.0 * 3000.0)), "s", "current-loop time constant of the drives (bandwidth 1.73 kHz, median of the prior 1-3 kHz)"),
         ("Kt", 218, Kt, None, "N.m/A: motor torque constant = back-EMF constant (V.s/rad)"),
         ("R_winding", 219, R_w, None, "Ohm: winding resistance (phase-equivalent, DC model); with Kt and U_bus "
                                        "the voltage limit is tau <= Kt (U_bus - Kt w) / R_winding"),
