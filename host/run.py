@@ -71,6 +71,9 @@ class RunResult:
         s = {
             "rmse_mm": m.get("rmse_mm", float("nan")),
             "peaks_mm": m.get("peaks_mm", {}),
+            # the robot's own measurement: forward kinematics of the encoders, nominal geometry
+            "rmse_mm_measured": m.get("rmse_mm_measured", float("nan")),
+            "peaks_mm_measured": m.get("peaks_mm_measured", {}),
             "tau_peak_Nm": m.get("tau_peak_Nm", []),
             "clipped_steps": m.get("clipped_steps", 0),
             "steps": self.steps,
@@ -504,7 +507,7 @@ def _run_on_plant(p, traj, ctrl, payload_kg, pvals, delay, gvals, progress, out,
         })
     crest = (10.4, 10.6) if traj.name in ("spiral", "vertical") else None
     result.metrics = compute_metrics(t, result.Xd, result.X, result.tau_cmd, result.tau_applied, result.w,
-                                     result.clipped, traj.window, crest)
+                                     result.clipped, traj.window, crest, q=result.q, geo=ctrl.geometry)
     if latency is not None:
         result.metrics["realtime_latency"] = latency_stats(latency[:k], h)
     if hasattr(ctrl, "finalize_metrics"):

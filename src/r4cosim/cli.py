@@ -159,6 +159,9 @@ def format_summary(s):
         f"window      {m.get('window_s')} s",
         f"RMSE        {s['rmse_mm']:.4f} mm   per axis {m.get('rmse_axis_mm')}",
         "peaks       " + "  ".join(f"{ax} [{v[0]:+.3f}, {v[1]:+.3f}] mm" for ax, v in s["peaks_mm"].items()),
+        f"measured    RMSE {s.get('rmse_mm_measured', float('nan')):.4f} mm  peaks "
+        + "  ".join(f"{ax} [{v[0]:+.3f}, {v[1]:+.3f}] mm" for ax, v in (s.get("peaks_mm_measured") or {}).items())
+        + "  (forward kinematics of the encoders, nominal geometry, as the robot measures)",
         "torque      peak " + ", ".join(f"{v:.1f}" for v in s["tau_peak_Nm"]) + " N.m "
         f"({max(m.get('tau_peak_fraction', [0])) * 100:.0f} % of 127 N.m), clipped steps {s['clipped_steps']}",
         f"speed       {s['steps']} steps, {s['sim_time_s']:.3f} s simulated in {s['wall_time_s']:.3f} s "
@@ -166,7 +169,7 @@ def format_summary(s):
     ]
     if not m.get("samples"):
         # nothing to measure: say why instead of printing nan and empty lists
-        lines[5:8] = [f"metrics     {m.get('note', 'no sample in the metric window')}"]
+        lines[5:9] = [f"metrics     {m.get('note', 'no sample in the metric window')}"]
     if "crest_rmse_mm" in m:
         lines.insert(6, f"crest       RMSE {m['crest_rmse_mm']:.4f} mm over {m['crest_window_s']} s")
     if "realtime_latency" in s:
