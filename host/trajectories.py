@@ -7,11 +7,12 @@ derivatives are computed by a smoothing differentiator (Savitzky-Golay) and flag
 """
 
 from dataclasses import dataclass, field
+import hashlib
 import math
 
 import numpy as np
 
-from r4cosim.controllers.kinematics import check_pose
+from r4cosim.controllers.kinematics import GEOMETRY_NOMINAL, check_pose
 from r4cosim.host.errors import R4Error
 
 __all__ = ["Trajectory", "TrajectoryError", "spiral", "pick_and_place", "vertical",
@@ -286,12 +287,23 @@ def build(name, h=1e-4, t_move=None, t_end=None, payload_schedule_kg=None, check
     raise TrajectoryError(f"unknown trajectory '{name}': choose one of {', '.join(NAMES)} or a CSV file (t,x,y,z)")
 
 
+#: digests of (Xd, geometry, stride) already checked in this process: a sweep or a reproduction runs
+#: the same trajectories many times, and the pose-by-pose check costs more than a 20 s HF run's loop
+_CHECKED = set()
+
+
 def check_workspace(traj, geo=None, stride=10):
     """Refuse a trajectory that leaves the workspace or nears a singularity.
 
     Checks every ``stride``-th sample (and the last); raises TrajectoryError naming the first
-    offending time and point.
+    offending time and point. A trajectory that passed once (same samples, geometry and stride)
+    is not checked again.
     """
+    key = hashlib.blake2b(np.ascontiguousarray(traj.Xd, dtype=np.float64).tobytes()
+                          + np.asarray(GEOMETRY_NOMINAL if geo is None else geo, dtype=np.float64).tobytes()
+                          + str(stride).encode(), digest_size=16).digest()
+    if key in _CHECKED:
+        return
     idx = np.unique(np.r_[np.arange(0, traj.t.size, stride), traj.t.size - 1])
     for i in idx:
         why = check_pose(traj.Xd[i], geo)
@@ -299,3 +311,6 @@ def check_workspace(traj, geo=None, stride=10):
             p = ", ".join(f"{v:.4f}" for v in traj.Xd[i])
             raise TrajectoryError(f"trajectory {traj.name} leaves the workspace at t = {traj.t[i]:.4f} s, "
                                   f"X = ({p}) m: {why}")
+    if len(_CHECKED) > 256:
+        _CHECKED.clear()
+    _CHECKED.add(key)

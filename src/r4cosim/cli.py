@@ -96,6 +96,12 @@ def _build_parser():
     rp.add_argument("--compare", default="simplified", metavar="PLANT",
                     help="also run the cells on this plant and put both beside the paper (default simplified; "
                          "'none' to skip; nothing is added when --plant is that plant)")
+    rp.add_argument("--robustness", type=int, default=0, metavar="N",
+                    help="also run the graded cells on N plants drawn from the prior of plausible plants "
+                         "(docs/robustness.md; --plant highfidelity) and report each claim's fraction of plants")
+    rp.add_argument("--seed", type=int, default=0, help="seed of the robustness draws (default 0)")
+    rp.add_argument("--workers", type=int, default=None, metavar="N",
+                    help="Dask worker processes for --robustness (default: one per core; 0: in this process)")
     rp.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
     for name, mod in _command_modules():
@@ -194,15 +200,22 @@ def _cmd_reproduce(args):
     # refuse a bad --out or plant in one line before any experiment runs
     _check_out(args.out)
     Plant.open(resolve_plant(args.plant)).close()
+    if args.robustness < 0:
+        raise _UsageError(f"--robustness needs a number of plants >= 1 (0: none), got {args.robustness}")
     res = reproduce(plant=args.plant, out=args.out, params=args.param, progress=not args.quiet,
-                    figures=not args.no_figures, compare_with=None if args.compare == "none" else args.compare)
+                    figures=not args.no_figures, compare_with=None if args.compare == "none" else args.compare,
+                    robustness=args.robustness, seed=args.seed, workers=args.workers)
     print(f"wrote {os.path.join(args.out, 'results.json')}, {os.path.join(args.out, 'report.md')} and "
           f"{len(res.get('figures', []))} figures in {res['wall_time_s']:.1f} s "
           f"({len(res['cells'])} runs on {args.plant} in {res['elapsed_s']:.1f} s)")
+    from r4cosim.plants_report import grade_text
+    rob = (res.get("robustness") or {}).get("claims", {})
     for c in res["claims"]:
         verdict = "reproduced" if c["reproduced"] else ("not evaluated" if not c["evaluated"] else "NOT reproduced")
-        check = "" if c["check"] is None else f"  (check {c['check']['rule']}: {'pass' if c['check']['passed'] else 'FAIL'})"
-        print(f"  [{verdict:>14}] {c['claim']}{check}")
+        mag = grade_text(c)[1]
+        r = rob.get(c["id"])
+        frac = f"; on {100 * r['fraction_holds']:.0f} % of {r['samples']} plausible plants" if r else ""
+        print(f"  [{verdict:>14}] {c['claim']}" + ("" if mag == "-" else f"  (magnitude {mag})") + frac)
     return 0
 
 

@@ -1,11 +1,17 @@
-"""Paper-style figures of recorded runs (matplotlib, written as PNG without a display)."""
+"""Paper-style figures of recorded runs (matplotlib, written as PNG without a display).
+
+Errors are drawn as the robot measures them (forward kinematics of the recorded encoder angles
+with the controllers' nominal geometry, as in the paper's figures); wherever the paper gives a
+number (error peaks, RMSE, a torque bound) it is drawn beside ours, dashed, in the legend.
+"""
 
 import os
 
 import numpy as np
 
 __all__ = ["plot_errors", "plot_torques", "plot_torque_speed", "plot_acceleration", "plot_estimates",
-           "plot_payload_schedule", "plot_internal_torque"]
+           "plot_payload_schedule", "plot_internal_torque", "plot_rmse_vs_paper", "plot_robustness",
+           "measured_error"]
 
 
 def _plt():
@@ -29,53 +35,99 @@ def _zoom(r, zoom):
     return (r.t >= zoom[0]) & (r.t <= zoom[1])
 
 
-def plot_errors(runs, path, title, zoom=None):
-    """Tracking error e = Xd - X per axis (mm) for several runs {label: RunResult}."""
+def measured_error(r, sel=slice(None)):
+    """Xd - FK(q) (N, 3) in m over ``sel``: the error as the robot measures it (nominal geometry)."""
+    from r4cosim.controllers.kinematics import GEOMETRY_NOMINAL
+    from r4cosim.host.metrics import measured_positions
+    return r.Xd[sel] - measured_positions(r.q[sel], GEOMETRY_NOMINAL, r.X[sel])
+
+
+def _paper_lines(ax, pc, j, color, label):
+    """Dashed lines at the paper's error peaks of axis j (x-y peaks on x and y, z peaks on z)."""
+    key = "peaks_z_mm" if j == 2 else "peaks_xy_mm"
+    v = (pc or {}).get(key)
+    if not v:
+        return
+    for k, y in enumerate(v):
+        ax.axhline(y, color=color, ls="--", lw=0.9, label=f"paper {label}: {key[6:8]} peaks {v}" if k == 0 else None)
+
+
+def plot_errors(runs, path, title, zoom=None, paper=None, separate=False, axes=(0, 1, 2)):
+    """Measured tracking error per axis (mm) for several runs {label: RunResult}; ``paper``:
+    {label: the paper's cell} draws its peaks beside ours; ``separate``: one column per run, each
+    at its own scale (a small error stays visible beside a large one)."""
     plt = _plt()
-    fig, axes = plt.subplots(3, 1, figsize=(8, 6.5), sharex=True)
-    for label, r in runs.items():
+    cols = len(runs) if separate else 1
+    fig, grid = plt.subplots(len(axes), cols, figsize=(5.5 * cols if separate else 8, 2.2 * len(axes) + 0.6),
+                             sharex=True, squeeze=False)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for n, (label, r) in enumerate(runs.items()):
         sel = _zoom(r, zoom)
-        e = 1e3 * r.error[sel]
-        for j, ax in enumerate(axes):
-            ax.plot(r.t[sel], e[:, j], lw=0.8, label=label)
-    for j, ax in enumerate(axes):
-        ax.set_ylabel(f"e_{'xyz'[j]} (mm)")
-        ax.grid(alpha=0.3)
-    axes[0].legend(loc="upper right", fontsize=8)
-    axes[0].set_title(title)
-    axes[-1].set_xlabel("t (s)")
+        e = 1e3 * measured_error(r, sel)
+        col = n if separate else 0
+        for row, j in enumerate(axes):
+            ax = grid[row, col]
+            ax.plot(r.t[sel], e[:, j], lw=0.9, color=colors[n % len(colors)], label=label)
+            _paper_lines(ax, (paper or {}).get(label), j, colors[n % len(colors)], label)
+    for col in range(cols):
+        for row, j in enumerate(axes):
+            ax = grid[row, col]
+            ax.set_ylabel(f"e_{'xyz'[j]} measured (mm)")
+            ax.grid(alpha=0.3)
+            ax.legend(loc="upper right", fontsize=7)
+        grid[0, col].set_title(title if cols == 1 else f"{title}\n{list(runs)[col]}", fontsize=10)
+        grid[-1, col].set_xlabel("t (s)")
     return _save(fig, path)
 
 
-def plot_torques(r, path, title, zoom=None, tau_peak=127.0):
-    """Applied motor torques (N.m) of one run, with the peak torque as reference lines."""
+def plot_torques(r, path, title, zoom=None, tau_peak=127.0, paper_band=None):
+    """Applied motor torques (N.m) of one run, the peak torque as reference lines, and
+    ``paper_band`` = (lo, hi): where the paper puts |tau|'s peak (dashed, labelled)."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(8, 4))
     sel = _zoom(r, zoom)
     for i in range(4):
         ax.plot(r.t[sel], r.tau_applied[sel, i], lw=0.8, label=f"motor {i + 1}")
     for s in (-1, 1):
-        ax.axhline(s * tau_peak, color="k", ls="--", lw=0.8)
+        ax.axhline(s * tau_peak, color="k", ls="--", lw=0.8, label="peak torque 127 N.m" if s > 0 else None)
+    if paper_band is not None:
+        lo, hi = paper_band
+        for s in (-1, 1):
+            if lo > 0:
+                ax.axhspan(s * lo, s * hi, color="0.6", alpha=0.25,
+                           label=f"paper: peak |tau| between {lo:g} and {hi:g} N.m" if s > 0 else None)
+            else:
+                ax.axhline(s * hi, color="0.4", ls=":", lw=1.0,
+                           label=f"paper: |tau| below {hi:g} N.m" if s > 0 else None)
     ax.set_xlabel("t (s)"); ax.set_ylabel("torque (N.m)"); ax.set_title(title)
-    ax.grid(alpha=0.3); ax.legend(fontsize=8, ncol=4)
+    ax.grid(alpha=0.3); ax.legend(fontsize=7, ncol=3)
     return _save(fig, path)
 
 
-def plot_torque_speed(r, path, title, tau_peak=127.0, w_corner_rpm=275.0, w_max_rpm=550.0):
-    """Fig. 19: applied torque against motor speed, with the torque-speed envelope."""
+def plot_torque_speed(r, path, title, tau_peak=127.0, envelope=None, w_corner_rpm=275.0, w_max_rpm=550.0,
+                      thresholds=(80.0, 275.0)):
+    """Fig. 19: |applied torque| against |speed| of each motor in its own panel (on a symmetric
+    motion the four coincide), with the plant's envelope (``envelope(|w| rad/s) -> N.m``, default
+    the linear one) and the claim's thresholds (torque N.m, speed rpm) dashed."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(6.5, 5))
-    rpm = r.w * 60 / (2 * np.pi)
+    fig, axes = plt.subplots(4, 1, figsize=(6.5, 9), sharex=True)
+    rpm = np.abs(r.w) * 60 / (2 * np.pi)
     step = max(1, r.steps // 20000)
-    for i in range(4):
-        ax.plot(rpm[::step, i], r.tau_applied[::step, i], ".", ms=1.5, label=f"motor {i + 1}")
-    w = np.linspace(0, w_max_rpm, 200)
-    env = np.where(w <= w_corner_rpm, tau_peak, tau_peak * (w_max_rpm - w) / (w_max_rpm - w_corner_rpm))
-    for sw in (-1, 1):
-        ax.plot(sw * w, sw * env, "k-", lw=1.2)
-        ax.plot(sw * w, -sw * np.full_like(w, tau_peak), "k:", lw=0.8)
-    ax.set_xlabel("motor speed (rpm)"); ax.set_ylabel("applied torque (N.m)")
-    ax.set_title(title); ax.grid(alpha=0.3); ax.legend(fontsize=8, markerscale=6)
+    w = np.linspace(0, 600, 301)
+    if envelope is None:
+        env = np.clip(np.where(w <= w_corner_rpm, tau_peak, tau_peak * (w_max_rpm - w) / (w_max_rpm - w_corner_rpm)),
+                      0, tau_peak)
+    else:
+        env = envelope(w * 2 * np.pi / 60)
+    for i, ax in enumerate(axes):
+        ax.plot(rpm[::step, i], np.abs(r.tau_applied[::step, i]), ".", ms=1.5, color=f"C{i}", label=f"motor {i + 1}")
+        ax.plot(w, env, "k-", lw=1.2, label="envelope (this plant)")
+        ax.axhline(thresholds[0], color="0.4", ls="--", lw=0.9, label=f"claim: peak >= {thresholds[0]:g} N.m (Fig. 17)")
+        ax.axvline(thresholds[1], color="0.4", ls=":", lw=0.9, label=f"claim: speed >= {thresholds[1]:g} rpm")
+        ax.set_ylabel(f"|tau_{i + 1}| (N.m)"); ax.set_ylim(0, 150); ax.set_xlim(0, 600); ax.grid(alpha=0.3)
+        ax.legend(fontsize=6, markerscale=6, loc="upper right")
+    axes[0].set_title(title, fontsize=10)
+    axes[-1].set_xlabel("|motor speed| (rpm)")
     return _save(fig, path)
 
 
@@ -90,25 +142,34 @@ def plot_acceleration(r, path, title, zoom=None, a_desired=None):
     ax.plot(r.t[sel], a_meas[sel], lw=0.8, label="plate z (second difference of x)")
     if a_desired is not None:
         ax.plot(r.t[sel], a_desired[:r.steps][sel] / 9.81, "--", lw=0.8, label="desired z")
+    for s in (-1, 1):
+        ax.axhline(s * 1000 / 9.81, color="0.4", ls=":", lw=0.9, label="paper: peaks of 1000 m/s^2" if s > 0 else None)
     ax.set_xlabel("t (s)"); ax.set_ylabel("acceleration (G)"); ax.set_title(title)
     ax.grid(alpha=0.3); ax.legend(fontsize=8)
     return _save(fig, path)
 
 
-def plot_estimates(runs, path, title, true_values=None):
-    """Figs. 30-33: Mtot_hat and Itot_hat over time for several runs {label: RunResult}."""
+def plot_estimates(runs, path, title, true_Mtot=None, paper_Mtot=None, first_stop=None):
+    """Figs. 30-33: Mtot_hat and Itot_hat over time for several runs {label: RunResult}, with the
+    plant's true Mtot, the value the paper's estimate converges near, and ``first_stop`` =
+    (t_s, label): the first stop point the estimate claim is graded at."""
     plt = _plt()
-    fig, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    fig, axes = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
     for label, r in runs.items():
         axes[0].plot(r.t, r.signals["Mtot_hat"], lw=1, label=label)
         axes[1].plot(r.t, r.signals["Itot_hat"], lw=1, label=label)
-    for v in (true_values or {}).get("Mtot", []):
-        axes[0].axhline(v, color="k", ls=":", lw=0.8)
+    if true_Mtot is not None:
+        axes[0].axhline(true_Mtot, color="k", ls=":", lw=1.0, label=f"true Mtot of the plant ({true_Mtot:.3f} kg)")
+    if paper_Mtot is not None:
+        axes[0].axhline(paper_Mtot, color="0.5", ls="--", lw=1.0, label=f"paper: converges near {paper_Mtot:g} kg")
+    if first_stop is not None:
+        for ax in axes:
+            ax.axvline(first_stop[0], color="0.5", ls="-.", lw=0.8, label=f"first stop point, {first_stop[1]}")
     axes[0].set_ylabel("Mtot_hat (kg)"); axes[1].set_ylabel("Itot_hat (kg m^2)")
     axes[1].set_xlabel("t (s)"); axes[0].set_title(title)
     for ax in axes:
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=8)
+        ax.legend(fontsize=7)
     return _save(fig, path)
 
 
@@ -117,7 +178,7 @@ def plot_payload_schedule(runs, path, title):
     plt = _plt()
     fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
     for label, r in runs.items():
-        axes[0].plot(r.t, 1e3 * np.linalg.norm(r.error, axis=1), lw=0.8, label=label)
+        axes[0].plot(r.t, 1e3 * np.linalg.norm(measured_error(r), axis=1), lw=0.8, label=label)
         if "Mtot_hat" in r.signals:
             axes[2].plot(r.t, r.signals["Mtot_hat"], lw=1, label=f"{label}: Mtot_hat")
     any_r = next(iter(runs.values()))
@@ -125,7 +186,7 @@ def plot_payload_schedule(runs, path, title):
     mt = any_r.metadata.get("plant_Mtot_kg")
     if mt is not None:
         axes[2].plot(any_r.t, mt + any_r.payload, "k:", lw=1, label="true Mtot")
-    axes[0].set_ylabel("|e| (mm)"); axes[1].set_ylabel("payload (kg)"); axes[2].set_ylabel("Mtot (kg)")
+    axes[0].set_ylabel("|e| measured (mm)"); axes[1].set_ylabel("payload (kg)"); axes[2].set_ylabel("Mtot (kg)")
     axes[2].set_xlabel("t (s)"); axes[0].set_title(title)
     for ax in axes:
         ax.grid(alpha=0.3)
@@ -141,4 +202,52 @@ def plot_internal_torque(series, path, title):
         ax.plot(d["t"], d["tau_internal"], lw=1.2, label=label)
     ax.set_xlabel("t (s)"); ax.set_ylabel("internal torque (N.m)"); ax.set_title(title)
     ax.grid(alpha=0.3); ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def plot_rmse_vs_paper(results, paper, path):
+    """Our RMSE (measured and true position, and the compared plant's) beside the paper's, per paper cell."""
+    plt = _plt()
+    plants = [(results["plant"]["argument"], results["cells"])]
+    if results.get("compared_with"):
+        plants.append((results["compared_with"]["plant"]["argument"], results["compared_with"]["cells"]))
+    keys = [(c["experiment"], c["controller"]) for c in results["cells"] if c.get("paper", {}).get("rmse_mm")]
+    fig, ax = plt.subplots(figsize=(9, 4.8))
+    x = np.arange(len(keys))
+    series = [("paper (robot)", [paper[e]["results"][c]["rmse_mm"] for e, c in keys], "0.3")]
+    for name, cells in plants:
+        by = {(c["experiment"], c["controller"]): c for c in cells}
+        for metric, tag in (("rmse_mm_measured", "measured"), ("rmse_mm", "true position")):
+            series.append((f"{name}, {tag}", [(by.get(k) or {}).get("metrics", {}).get(metric, np.nan) for k in keys], None))
+    wd = 0.8 / len(series)
+    for n, (label, vals, color) in enumerate(series):
+        ax.bar(x + (n - (len(series) - 1) / 2) * wd, vals, wd, label=label, color=color)
+    ax.set_yscale("log"); ax.set_ylabel("RMSE (mm)")
+    ax.set_xticks(x); ax.set_xticklabels([f"{e}\n{c.replace('dual_space_', '')}" for e, c in keys], fontsize=6)
+    ax.set_title("RMSE of the paper's cells: the robot beside our plants"); ax.grid(alpha=0.3, axis="y")
+    ax.legend(fontsize=7)
+    return _save(fig, path)
+
+
+def plot_robustness(rob, path):
+    """One panel per cell: the distribution over the plausible plants, the nominal plant and the paper."""
+    plt = _plt()
+    items = [(k, c) for k, c in rob["cells"].items() if c.get("paper") is not None]
+    n = max(1, len(items))
+    cols = 3
+    rows = int(np.ceil(n / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 2.8 * rows), squeeze=False)
+    for ax, (key, c) in zip(axes.flat, items):
+        v = np.array([np.nan if x is None else x for x in c["values"]], float)
+        v = v[np.isfinite(v)]
+        if v.size:
+            ax.hist(v, bins=min(30, max(5, v.size // 4)), color="C0", alpha=0.7, label=f"{v.size} plants")
+        if c.get("nominal") is not None:
+            ax.axvline(c["nominal"], color="C1", lw=1.5, label=f"nominal plant {c['nominal']:.3g}")
+        ax.axvline(c["paper"], color="k", ls="--", lw=1.5, label=f"paper {c['paper']:.3g}")
+        ax.set_title(key.replace("dual_space_", ""), fontsize=8)
+        ax.set_xlabel(c["quantity"], fontsize=7); ax.legend(fontsize=6); ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(items):]:
+        ax.axis("off")
+    fig.suptitle(f"Over {rob['samples']} plausible plants (prior: docs/robustness.md)", fontsize=10)
     return _save(fig, path)

@@ -1,12 +1,17 @@
-"""Two (or more) plants beside the paper: one markdown table of RMSEs per experiment cell.
+"""Two (or more) plants beside the paper: markdown tables of RMSEs and claims per plant.
 
 ``compare_plants(results_by_plant, paper)`` takes the results of :func:`r4cosim.reproduce.reproduce`
 (or of ``results.json``) for each plant, keyed by the plant's name (``{"simplified": res_s,
 "highfidelity": res_h}``), and the paper's numbers (``paper_results.json`` as loaded by
-:func:`r4cosim.reproduce.paper_results`, or its ``experiments`` list, or a dict by experiment id).
+:func:`r4cosim.paper.paper_results`, or its ``experiments`` list, or a dict by experiment id).
 It returns markdown: the paper's cells first (experiment, controller, paper RMSE, one RMSE column
 per plant, then the ratio of each plant's RMSE to the paper's), then our extra cells, then the
-claims (reproduced or not) side by side. Nothing here runs a simulation.
+claims side by side, each with its direction and magnitude grade. The RMSE is the one of the
+robot's own measurement (``rmse_mm_measured``: forward kinematics of the encoders with the
+nominal geometry) when the results have it, as the paper's are; else the true position's.
+Nothing here runs a simulation.
+
+``claims_table(claims, robustness=None)`` gives one plant's claims table (the report's).
 
 Command line: ``python -m r4cosim.plants_report NAME=results.json [NAME=results.json ...]``.
 """
@@ -17,7 +22,7 @@ import json
 import math
 import sys
 
-__all__ = ["compare_plants", "main"]
+__all__ = ["compare_plants", "claims_table", "grade_text", "main"]
 
 
 def _paper_by_id(paper) -> dict:
@@ -36,14 +41,50 @@ def _fmt(x, nd=3) -> str:
     return f"{x:.{nd}g}"
 
 
+def _rmse(m):
+    r = m.get("rmse_mm_measured")
+    return m.get("rmse_mm") if r is None else r
+
+
 def _cells(results) -> dict:
-    """(experiment, controller) -> rmse_mm (None if the run did not complete)."""
+    """(experiment, controller) -> graded RMSE (None if the run did not complete)."""
     out = {}
     for c in results.get("cells", []):
         m = c.get("metrics") or {}
-        r = m.get("rmse_mm") if c.get("completed", True) else None
-        out[(c["experiment"], c["controller"])] = r
+        out[(c["experiment"], c["controller"])] = _rmse(m) if c.get("completed", True) else None
     return out
+
+
+def grade_text(c) -> tuple[str, str]:
+    """(direction, magnitude) of one claim as short text: 'yes' / 'no' / 'not evaluated', and
+    'ours / paper = ratio x (within 2x)' or '-'."""
+    rep = c.get("direction", c.get("reproduced"))
+    if not c.get("evaluated", True):
+        d = "not evaluated"
+    else:
+        d = "-" if rep is None else ("yes" if rep else "no")
+    m = c.get("magnitude")
+    if not m:
+        return d, "-"
+    case = f" ({m['case']}, the farther case)" if m.get("case") else ""
+    return d, (f"{_fmt(m['ours'])} / {_fmt(m['paper'])} = {_fmt(m['ratio'])} x, "
+               f"{'within' if m['within_2x'] else 'NOT within'} 2x{case}")
+
+
+def claims_table(claims, robustness=None) -> list[str]:
+    """Markdown lines: claim, direction, magnitude (and the robustness fraction when given)."""
+    rc = (robustness or {}).get("claims", {})
+    head = "| claim | direction | magnitude (ours / paper) |" + (" holds on plausible plants (95 % CI) |" if rc else "")
+    L = [head, "|---|---|---|" + ("---|" if rc else "")]
+    for c in claims:
+        d, m = grade_text(c)
+        row = f"| {c['claim']} | {d} | {m} |"
+        if rc:
+            r = rc.get(c["id"])
+            row += (f" {100 * r['fraction_holds']:.0f} % [{100 * r['ci95'][0]:.0f}, {100 * r['ci95'][1]:.0f}] of "
+                    f"{r['samples']} |" if r else " not studied |")
+        L.append(row)
+    return L
 
 
 def compare_plants(results_by_plant: dict, paper) -> str:
@@ -71,7 +112,7 @@ def compare_plants(results_by_plant: dict, paper) -> str:
 
     head = ["experiment", "controller", "paper RMSE (mm)"] + [f"{n} RMSE (mm)" for n in names] + \
            [f"{n} / paper" for n in names]
-    L = ["## Plants beside the paper (RMSE, eqs. 45-46)", "",
+    L = ["## Plants beside the paper (RMSE of the measured position, eqs. 45-46)", "",
          "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for exp, ctrl in paper_keys:
         p = paper_rmse(exp, ctrl)
@@ -96,17 +137,14 @@ def compare_plants(results_by_plant: dict, paper) -> str:
     claims = {}
     for n in names:
         for c in results_by_plant[n].get("claims", []) or []:
-            claims.setdefault(c.get("claim") or c.get("text") or c.get("id"), {})[n] = c.get("reproduced")
+            claims.setdefault(c.get("claim") or c.get("text") or c.get("id"), {})[n] = c
     if claims:
-        head3 = ["claim"] + names
+        head3 = ["claim"] + [f"{n}: direction" for n in names] + [f"{n}: magnitude" for n in names]
         L += ["", "### The paper's claims on each plant", "",
               "| " + " | ".join(head3) + " |", "|" + "---|" * len(head3)]
         for text, by in claims.items():
-            cells = []
-            for n in names:
-                v = by.get(n)
-                cells.append("-" if v is None else ("yes" if v is True else ("no" if v is False else str(v))))
-            L.append("| " + " | ".join([str(text)] + cells) + " |")
+            g = {n: grade_text(by[n]) if n in by else ("-", "-") for n in names}
+            L.append("| " + " | ".join([str(text)] + [g[n][0] for n in names] + [g[n][1] for n in names]) + " |")
     return "\n".join(L) + "\n"
 
 
@@ -127,7 +165,7 @@ def main(argv=None) -> int:
         except (OSError, ValueError) as e:
             print(f"error: cannot read {path}: {e}", file=sys.stderr)
             return 1
-    from r4cosim.reproduce import paper_results
+    from r4cosim.paper import paper_results
     sys.stdout.write(compare_plants(res, paper_results()))
     return 0
 

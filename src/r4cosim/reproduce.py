@@ -2,62 +2,85 @@
 
 Writes into the output folder:
 
-* ``results.json``: ``{"cells": [...]}``, one cell per (experiment, controller) with the ids of
-  paper_results.json where the paper has the cell, plus cells of our own;
-* ``report.md``: per paper table our numbers beside the paper's, each qualitative claim of the
-  paper marked reproduced or not with the measured ratio, and what limits the errors;
+* ``results.json``: ``{"cells": [...], "claims": [...]}``, one cell per (experiment, controller)
+  with the ids of paper_results.json where the paper has the cell, plus cells of our own; each
+  cell's metrics on the plate's true position and on the robot's own measurement (``*_measured``:
+  forward kinematics of the encoders with the nominal geometry, as the paper's errors were);
+  each claim graded on direction and, where the paper gives a number, on magnitude
+  (:mod:`r4cosim.claims`); with ``robustness=N``, a ``robustness`` section over N plants drawn
+  from the prior of :mod:`r4cosim.prior` (:mod:`r4cosim.robustness`);
+* ``report.md``: per paper table our numbers beside the paper's, the claims with both grades,
+  what limits the errors;
 * ``fig*.png``: tracking errors, torques, torque-speed with the envelope, the 100 G acceleration,
-  the adaptive estimates and the payload-schedule case.
+  the adaptive estimates, the payload-schedule case, our RMSEs beside the paper's, and the
+  robustness distributions; the paper's numbers are drawn beside ours wherever it gives one.
 """
 
 import json
 import os
 import sys
 import time
-from importlib import resources
+from collections import namedtuple
 
 import numpy as np
 
+from r4cosim.claims import evaluate_claims
 from r4cosim.host import trajectories as trj
-from r4cosim.host.errors import ConfigError
+from r4cosim.host.errors import ConfigError, R4Error
 from r4cosim.host.plant import resolve_plant
 from r4cosim.host.run import run, _jsonable, parse_param_values
+from r4cosim.paper import paper_results
+from r4cosim.plants_report import compare_plants, claims_table
 
-__all__ = ["reproduce", "CELLS", "paper_results"]
+__all__ = ["reproduce", "CELLS", "Cell", "run_cell", "run_cells", "paper_results", "internal_torque_demo",
+           "plant_start_values"]
 
 FF625 = {"Kffc": 0.625}
 FF825 = {"Kffc": 0.825}
+#: Table III's gains times 4: the "what if" of the report (never a graded cell)
+PID_X4 = {"Kp": 4 * 8000.0, "Ki": 4 * 600.0, "Kd": 4 * 40.0}
 
-# (experiment id, controller id, trajectory, t_move, payload kg, controller, gains, extra)
-# The first block is the paper's own cells (ids of paper_results.json); the rest are ours.
+#: one experiment cell. ``graded``: a claim reads it (the robustness study runs only these);
+#: ``what_if``: not the paper's configuration, shown labelled as such
+Cell = namedtuple("Cell", "experiment controller trajectory t_move payload_kg law gains schedule_kg graded what_if",
+                  defaults=(None, True, False))
+
 CELLS = [
-    ("spiral-20g", "cartesian_pid", "spiral", None, 0.0, "pid", {}, {}),
-    ("spiral-20g", "dual_space_ff", "spiral", None, 0.0, "ff", FF625, {}),
-    ("vertical-100g", "dual_space_ff", "vertical", None, 0.0, "ff", FF625, {}),
-    ("pnp-30g-noload", "dual_space_ff_Kffc_0.625", "pick_and_place", 0.08, 0.0, "ff", FF625, {}),
-    ("pnp-30g-noload", "dual_space_ff_Kffc_0.825", "pick_and_place", 0.08, 0.0, "ff", FF825, {}),
-    ("pnp-30g-noload", "dual_space_adaptive", "pick_and_place", 0.08, 0.0, "adaptive", {}, {}),
-    ("pnp-20g-load200g", "dual_space_ff_Kffc_0.625", "pick_and_place", 0.1, 0.2, "ff", FF625, {}),
-    ("pnp-20g-load200g", "dual_space_ff_Kffc_0.825", "pick_and_place", 0.1, 0.2, "ff", FF825, {}),
-    ("pnp-20g-load200g", "dual_space_adaptive", "pick_and_place", 0.1, 0.2, "adaptive", {}, {}),
+    # the paper's own cells (ids of paper_results.json)
+    Cell("spiral-20g", "cartesian_pid", "spiral", None, 0.0, "pid", {}),
+    Cell("spiral-20g", "dual_space_ff", "spiral", None, 0.0, "ff", FF625),
+    Cell("vertical-100g", "dual_space_ff", "vertical", None, 0.0, "ff", FF625),
+    Cell("pnp-30g-noload", "dual_space_ff_Kffc_0.625", "pick_and_place", 0.08, 0.0, "ff", FF625),
+    Cell("pnp-30g-noload", "dual_space_ff_Kffc_0.825", "pick_and_place", 0.08, 0.0, "ff", FF825),
+    Cell("pnp-30g-noload", "dual_space_adaptive", "pick_and_place", 0.08, 0.0, "adaptive", {}),
+    Cell("pnp-20g-load200g", "dual_space_ff_Kffc_0.625", "pick_and_place", 0.1, 0.2, "ff", FF625),
+    Cell("pnp-20g-load200g", "dual_space_ff_Kffc_0.825", "pick_and_place", 0.1, 0.2, "ff", FF825),
+    Cell("pnp-20g-load200g", "dual_space_adaptive", "pick_and_place", 0.1, 0.2, "adaptive", {}),
+    # ours: the estimate claims from initial estimates that are not the identified values
+    # (r4cosim.claims.THETA0): Itot_hat(0) = 0.009, and Mtot_hat(0) at its lower bound 0.525
+    Cell("pnp-30g-noload", "dual_space_adaptive_Itot0_0.009", "pick_and_place", 0.08, 0.0, "adaptive",
+         {"theta0": (0.725, 0.009)}),
+    Cell("pnp-20g-load200g", "dual_space_adaptive_Itot0_0.009", "pick_and_place", 0.1, 0.2, "adaptive",
+         {"theta0": (0.725, 0.009)}),
+    Cell("pnp-30g-noload", "dual_space_adaptive_Mtot0_0.525", "pick_and_place", 0.08, 0.0, "adaptive",
+         {"theta0": (0.525, 0.012)}),
+    Cell("pnp-20g-load200g", "dual_space_adaptive_Mtot0_0.525", "pick_and_place", 0.1, 0.2, "adaptive",
+         {"theta0": (0.525, 0.012)}),
     # ours: the adaptive estimates of Figs. 30-33 at the other move times
-    ("pnp-8g-load200g", "dual_space_adaptive", "pick_and_place", 0.15, 0.2, "adaptive", {}, {}),
-    ("pnp-12.5g-load200g", "dual_space_adaptive", "pick_and_place", 0.125, 0.2, "adaptive", {}, {}),
-    ("pnp-12.5g-noload", "dual_space_adaptive", "pick_and_place", 0.125, 0.0, "adaptive", {}, {}),
-    ("pnp-20g-noload", "dual_space_adaptive", "pick_and_place", 0.1, 0.0, "adaptive", {}, {}),
-    # ours: Itot_hat(0) = 0.009 instead of the plant's own 0.012 (R4_PAPER.md 4.3)
-    ("pnp-30g-noload", "dual_space_adaptive_Itot0_0.009", "pick_and_place", 0.08, 0.0, "adaptive",
-     {"theta0": (0.725, 0.009)}, {}),
-    ("pnp-20g-load200g", "dual_space_adaptive_Itot0_0.009", "pick_and_place", 0.1, 0.2, "adaptive",
-     {"theta0": (0.725, 0.009)}, {}),
+    Cell("pnp-8g-load200g", "dual_space_adaptive", "pick_and_place", 0.15, 0.2, "adaptive", {}),
+    Cell("pnp-12.5g-load200g", "dual_space_adaptive", "pick_and_place", 0.125, 0.2, "adaptive", {}),
+    Cell("pnp-12.5g-noload", "dual_space_adaptive", "pick_and_place", 0.125, 0.0, "adaptive", {}),
+    Cell("pnp-20g-noload", "dual_space_adaptive", "pick_and_place", 0.1, 0.0, "adaptive", {}),
     # ours: the payload attached at each pick point and released at each place point
-    ("pnp-20g-schedule200g", "dual_space_ff_Kffc_0.625", "pick_and_place", 0.1, 0.0, "ff", FF625, {"schedule": 0.2}),
-    ("pnp-20g-schedule200g", "dual_space_ff_Kffc_0.825", "pick_and_place", 0.1, 0.0, "ff", FF825, {"schedule": 0.2}),
-    ("pnp-20g-schedule200g", "dual_space_adaptive", "pick_and_place", 0.1, 0.0, "adaptive", {}, {"schedule": 0.2}),
-    # ours: feedforward evaluated at mid-step (an addition, not the paper's form)
-    ("spiral-20g", "dual_space_ff_midstep", "spiral", None, 0.0, "ff", {**FF625, "midstep": 1.0}, {}),
-    ("pnp-30g-noload", "dual_space_ff_Kffc_0.625_midstep", "pick_and_place", 0.08, 0.0, "ff",
-     {**FF625, "midstep": 1.0}, {}),
+    Cell("pnp-20g-schedule200g", "dual_space_ff_Kffc_0.625", "pick_and_place", 0.1, 0.0, "ff", FF625, 0.2),
+    Cell("pnp-20g-schedule200g", "dual_space_ff_Kffc_0.825", "pick_and_place", 0.1, 0.0, "ff", FF825, 0.2),
+    Cell("pnp-20g-schedule200g", "dual_space_adaptive", "pick_and_place", 0.1, 0.0, "adaptive", {}, 0.2),
+    # ours, not graded: feedforward evaluated at mid-step (an addition, not the paper's form)
+    Cell("spiral-20g", "dual_space_ff_midstep", "spiral", None, 0.0, "ff", {**FF625, "midstep": 1.0}, None, False),
+    Cell("pnp-30g-noload", "dual_space_ff_Kffc_0.625_midstep", "pick_and_place", 0.08, 0.0, "ff",
+         {**FF625, "midstep": 1.0}, None, False),
+    # what if: Table III's gains x4 (not the paper's gains; see the report)
+    Cell("spiral-20g", "cartesian_pid_gains_x4_what_if", "spiral", None, 0.0, "pid", PID_X4, None, False, True),
 ]
 
 
@@ -89,23 +112,78 @@ def internal_torque_demo(hold_s=SEC2C_HOLD_S, X=SEC2C_HOLD_X, plant=SEC2C_PLANT,
     return out
 
 
-def paper_results():
-    with resources.files("r4cosim").joinpath("data/paper_results.json").open("r", encoding="utf-8") as f:
-        return json.load(f)
+def _internal_torque_claim(demo, error=None):
+    base = {"id": "sec2c_internal_torque", "magnitude": None, "threshold": "joint-space PID's internal torque "
+            "grows by more than 10 x the Cartesian PID's largest over the hold", "graded_on": "commanded torque",
+            "paper": None}
+    if demo is None:
+        return {**base, "claim": "Sec. II-C: joint-space PID internal torque grows", "evaluated": False,
+                "direction": None, "reproduced": False, "measured": None, "note": f"not evaluated: {error}"}
+    j, c = demo["joint-pid"]["tau_internal"], demo["pid"]["tau_internal"]
+    growth = float(abs(j[-1] - j[0]))
+    cart = float(np.max(np.abs(c)))
+    ok = demo["joint-pid"]["run"].completed and demo["pid"]["run"].completed
+    return {**base, "claim": "Sec. II-C / Fig. 4: with the built geometry off the model, the joint-space PID's "
+                             "integrals fight (internal torque grows); the Cartesian PID's do not",
+            "evaluated": ok, "direction": (growth > 10 * cart) if ok else None, "reproduced": ok and growth > 10 * cart,
+            "measured": {"joint_pid_internal_torque_start_Nm": float(j[0]),
+                         "joint_pid_internal_torque_end_Nm": float(j[-1]),
+                         "joint_pid_growth_Nm_per_s": growth / SEC2C_HOLD_S, "cartesian_pid_max_internal_torque_Nm": cart},
+            "note": f"plate held at {SEC2C_HOLD_X} m for {SEC2C_HOLD_S} s on the high-fidelity plant with only its "
+                    "geometry errors on; internal torque = tau along the null vector of Jm^T"}
 
 
-def _plant_masses(path, params):
-    """The plant's true Mtot (kg, no payload) and Itot from its parameters, when it has them."""
+# ------------------------------------------------------------------------------ the plant
+
+def plant_start_values(path, params=None):
+    """The FMU's parameter values (name -> float): its start values updated by ``params``."""
     from fmpy import read_model_description
     md = read_model_description(path, validate=False)
-    start = {v.name: v.start for v in md.modelVariables if v.causality == "parameter"}
-    start.update({k: v for k, v in params.items()})
+    out = {}
+    for v in md.modelVariables:
+        if v.causality in ("parameter", "calculatedParameter") and v.start is not None:
+            try:
+                out[v.name] = float(v.start)
+            except (TypeError, ValueError):
+                pass
+    for k, v in (params or {}).items():
+        try:
+            out[k] = float(v)
+        except (TypeError, ValueError):
+            pass
+    return out
+
+
+def _plant_masses(start):
+    """The plant's Mtot (kg, no payload; eq. 1's lumped M_plate + 2 M_forearm) and Itot, if it has them."""
     try:
-        Mtot = float(start["M_plate"]) + 2.0 * float(start["M_forearm"])
-        Itot = float(start["I_act"]) + float(start["I_arm"])
-        return Mtot, Itot
-    except (KeyError, TypeError, ValueError):
+        return start["M_plate"] + 2.0 * start["M_forearm"], start["I_act"] + start["I_arm"]
+    except KeyError:
         return None, None
+
+
+def _envelope(start):
+    """Motoring torque available at speed |w| (rad/s) on this plant: the drive's voltage line
+    min(tau_peak, Kt (U_bus - Kt |w|) / R) where the plant has a drive model, else the linear
+    envelope from w_corner to w_max (127 N.m to 275 rpm, 0 at 550 rpm by default)."""
+    tp = start.get("tau_peak", 127.0)
+    if all(k in start for k in ("Kt", "U_bus", "R_winding")) and start.get("drive_on", 1.0) != 0:
+        Kt, U, R = start["Kt"], start["U_bus"], start["R_winding"]
+        return lambda aw: np.clip(Kt * (U - Kt * aw) / R, 0.0, tp)
+    wc, wm = start.get("w_corner", 275 * np.pi / 30), start.get("w_max", 550 * np.pi / 30)
+    return lambda aw: np.clip(tp * (wm - aw) / (wm - wc), 0.0, tp)
+
+
+def _envelope_use(r, avail, tau_peak):
+    """Largest |tau_applied| / available torque at the same speed, per motor (1 = on the envelope);
+    braking torque is limited by the peak torque only."""
+    w, tau = r.w, r.tau_applied
+    if w.size == 0 or not np.all(np.isfinite(w)):
+        return None
+    a = np.where(tau * w > 0, avail(np.abs(w)), tau_peak)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        use = np.where(a > 1e-9, np.abs(tau) / a, np.where(np.abs(tau) > 1e-9, np.inf, 0.0))
+    return [float(v) for v in use.max(axis=0)]
 
 
 def _model_name(path):
@@ -113,18 +191,87 @@ def _model_name(path):
     return read_model_description(path, validate=False).modelName
 
 
+# ------------------------------------------------------------------------------ running cells
+
 def _value_at(r, name, t):
     i = int(np.clip(np.searchsorted(r.t, t), 0, r.steps - 1))
     return float(r.signals[name][i])
 
 
+def run_cell(cell, path, params=None, start=None):
+    """Run one :class:`Cell` on the FMU at ``path`` with plant parameters ``params``.
+
+    Returns ``(cell_dict, RunResult or None)``: the JSON-ready cell of results.json (metrics on
+    the true and on the measured position, the envelope use, the estimates at the first stop);
+    a run that cannot start is a cell with ``completed`` False and the error as its status."""
+    params = dict(params or {})
+    start = plant_start_values(path, params) if start is None else start
+    Mtot0, Itot0 = _plant_masses(start)
+    d = {"experiment": cell.experiment, "controller": cell.controller, "payload_kg": cell.payload_kg,
+         "true_Mtot_kg": None if Mtot0 is None else Mtot0 + cell.payload_kg, "true_Itot_kg_m2": Itot0}
+    if cell.schedule_kg is not None:
+        d["payload_schedule_kg"] = cell.schedule_kg
+    if cell.what_if:
+        d["what_if"] = True
+    try:
+        r = run(cell.trajectory, cell.law, plant=path, payload_kg=cell.payload_kg, t_move=cell.t_move,
+                gains=cell.gains, params=params, payload_schedule_kg=cell.schedule_kg)
+    except (R4Error, ValueError) as e:
+        d.update({"completed": False, "status": f"{type(e).__name__}: {e}", "metrics": {}})
+        return d, None
+    r.metadata["plant_Mtot_kg"] = Mtot0
+    m = dict(r.metrics)
+    if "Mtot_hat" in r.signals and cell.t_move is not None and r.completed:
+        t1 = r.metadata["trajectory"]["window_s"][0] + cell.t_move      # the first stop point
+        m["theta_hat_end_of_first_move"] = [_value_at(r, "Mtot_hat", t1), _value_at(r, "Itot_hat", t1)]
+    if r.completed:
+        m["envelope_use"] = _envelope_use(r, _envelope(start), start.get("tau_peak", 127.0))
+    d.update({"trajectory": r.metadata["trajectory"], "controller_gains": r.metadata["controller"]["gains"],
+              "completed": r.completed, "status": r.status, "metrics": m,
+              "realtime_factor": r.summary()["realtime_factor"]})
+    return d, r
+
+
+def run_cells(path, params=None, cells=CELLS, progress=False, label="", keep_runs=True):
+    """Every cell of ``cells`` on one plant: ``(cell_dicts, runs, Mtot0, Itot0, elapsed_s)``;
+    ``runs`` maps (experiment, controller) to the RunResult (empty when ``keep_runs`` is False)."""
+    params = dict(params or {})
+    start = plant_start_values(path, params)
+    Mtot0, Itot0 = _plant_masses(start)
+    paper = {e["id"]: e for e in paper_results()["experiments"]}
+    t0 = time.perf_counter()
+    runs, out = {}, []
+    tty = sys.stderr.isatty()
+    for n, cell in enumerate(cells, start=1):
+        if progress:
+            # one line per run when stderr is a file or a pipe, an updating line on a terminal
+            print(f"{chr(13) if tty else ''}{label}[{n:2d}/{len(cells)}] {cell.experiment} / {cell.controller}".ljust(78),
+                  end="" if tty else "\n", file=sys.stderr, flush=True)
+        d, r = run_cell(cell, path, params, start)
+        pc = paper.get(cell.experiment, {}).get("results", {}).get(cell.controller)
+        d["paper_cell"] = pc is not None
+        if pc is not None:
+            d["paper"] = pc
+        out.append(d)
+        if keep_runs and r is not None:
+            runs[(cell.experiment, cell.controller)] = r
+    if progress and tty:
+        print("\r" + " " * 78 + "\r", end="", file=sys.stderr, flush=True)
+    return out, runs, Mtot0, Itot0, time.perf_counter() - t0
+
+
+# ------------------------------------------------------------------------------ the job
+
 def reproduce(plant="simplified", out="r4_results", params=None, progress=True, figures=True,
-              compare_with="simplified"):
+              compare_with="simplified", robustness=0, seed=0, workers=None):
     """Run every cell of :data:`CELLS` on ``plant``; write results.json, report.md and figures.
 
     Returns the results dict. ``params`` are plant parameters (NAME=VALUE) for every run. When
     ``plant`` is another plant than ``compare_with`` (default: the simplified plant), the cells
     also run on ``compare_with`` (no figures) and the report puts both plants beside the paper.
+    ``robustness`` = N > 0 also runs the graded cells on N plants drawn from the prior
+    (:mod:`r4cosim.prior`, seeded by ``seed``) on a local Dask cluster of ``workers`` processes
+    (default: one per core) and adds the fraction of plants on which each claim holds.
     """
     t_wall = time.perf_counter()
     os.makedirs(out, exist_ok=True)
@@ -132,47 +279,22 @@ def reproduce(plant="simplified", out="r4_results", params=None, progress=True, 
         raise ConfigError(f"output folder '{out}' cannot be written: choose another --out")
     pvals = parse_param_values(params)
     path = resolve_plant(plant)
-    paper = {e["id"]: e for e in paper_results()["experiments"]}
-    cells, runs, Mtot0, Itot0, elapsed = _run_cells(path, pvals, progress)
-    other = None
-    if compare_with and compare_with != plant:
-        opath = resolve_plant(compare_with)
-        if _model_name(opath) != _model_name(path):
-            ocells, oruns, oM, oI, _ = _run_cells(opath, {}, progress, label=f"({compare_with}) ")
-            other = {"plant": {"argument": compare_with, "path": opath, "Mtot_kg": oM, "Itot_kg_m2": oI},
-                     "cells": ocells, "claims": evaluate_claims(ocells, oruns, oM, oI)}
-    claims = evaluate_claims(cells, runs, Mtot0, Itot0)
-    demo = None
+    study = None
+    if robustness:
+        from r4cosim.robustness import RobustnessStudy
+        study = RobustnessStudy(path, robustness, seed=seed, workers=workers, base_params=pvals, progress=progress)
+        study.submit()            # the workers draw plants while this process runs the nominal cells
     try:
-        demo = internal_torque_demo()
-    except Exception as e:  # noqa: BLE001 - a plant without the geometry parameters: say so, go on
-        claims.append({"id": "sec2c_internal_torque", "claim": "Sec. II-C: joint-space PID internal torque grows",
-                       "evaluated": False, "reproduced": False, "check": None, "measured": None, "paper": None,
-                       "note": f"not evaluated: {e}"})
-    if demo is not None:
-        j, c = demo["joint-pid"]["tau_internal"], demo["pid"]["tau_internal"]
-        growth = float(abs(j[-1] - j[0]))
-        cart = float(np.max(np.abs(c)))
-        ok = demo["joint-pid"]["run"].completed and demo["pid"]["run"].completed
-        claims.append({"id": "sec2c_internal_torque",
-                       "claim": "Sec. II-C / Fig. 4: with the built geometry off the model, the joint-space PID's "
-                                "integrals fight (internal torque grows); the Cartesian PID's do not",
-                       "evaluated": ok, "reproduced": ok and growth > 10 * cart, "check": None,
-                       "measured": {"joint_pid_internal_torque_start_Nm": float(j[0]),
-                                    "joint_pid_internal_torque_end_Nm": float(j[-1]),
-                                    "joint_pid_growth_Nm_per_s": growth / SEC2C_HOLD_S,
-                                    "cartesian_pid_max_internal_torque_Nm": cart},
-                       "paper": None,
-                       "note": f"plate held at {SEC2C_HOLD_X} m for {SEC2C_HOLD_S} s on the high-fidelity plant with "
-                               "only its geometry errors on; internal torque = tau along the null vector of Jm^T"})
-    results = {"plant": {"argument": plant, "path": path, "Mtot_kg": Mtot0, "Itot_kg_m2": Itot0,
-                         "parameters_set": pvals},
-               "cells": cells, "claims": claims, "elapsed_s": elapsed}
-    if other is not None:
-        results["compared_with"] = other
+        results, runs, demo = _nominal(plant, path, pvals, compare_with, progress)
+        if study is not None:
+            results["robustness"] = study.collect(nominal=results)
+    finally:
+        if study is not None:
+            study.close()
+    paper = {e["id"]: e for e in paper_results()["experiments"]}
     with open(os.path.join(out, "results.json"), "w", encoding="utf-8") as f:
         json.dump(_jsonable(results), f, indent=1)
-    figs = write_figures(runs, out) if figures else []
+    figs = write_figures(runs, out, results, paper) if figures else []
     if figures and demo is not None:
         from r4cosim import figures as F
         figs.append(F.plot_internal_torque({"joint-space PID": demo["joint-pid"], "Cartesian PID": demo["pid"]},
@@ -185,41 +307,32 @@ def reproduce(plant="simplified", out="r4_results", params=None, progress=True, 
     return results
 
 
-def _run_cells(path, pvals, progress, label=""):
-    """Every cell of CELLS on one plant: (cells, runs, Mtot0, Itot0, elapsed_s)."""
-    Mtot0, Itot0 = _plant_masses(path, pvals)
-    paper = {e["id"]: e for e in paper_results()["experiments"]}
-    t0 = time.perf_counter()
-    runs, cells = {}, []
-    tty = sys.stderr.isatty()
-    for n, (exp, cid, traj, tm, payload, ctrl, gains, extra) in enumerate(CELLS, start=1):
-        if progress:
-            # one line per run when stderr is a file or a pipe, an updating line on a terminal
-            print(f"{chr(13) if tty else ''}{label}[{n:2d}/{len(CELLS)}] {exp} / {cid}".ljust(78),
-                  end="" if tty else "\n", file=sys.stderr, flush=True)
-        r = run(traj, ctrl, plant=path, payload_kg=payload, t_move=tm, gains=gains, params=dict(pvals),
-                payload_schedule_kg=extra.get("schedule"))
-        r.metadata["plant_Mtot_kg"] = Mtot0
-        runs[(exp, cid)] = r
-        m = dict(r.metrics)
-        if "Mtot_hat" in r.signals and tm is not None and r.completed:
-            t1 = r.metadata["trajectory"]["window_s"][0] + tm      # the first stop point
-            m["theta_hat_end_of_first_move"] = [_value_at(r, "Mtot_hat", t1), _value_at(r, "Itot_hat", t1)]
-        cell = {"experiment": exp, "controller": cid, "paper_cell": exp in paper and cid in paper[exp]["results"],
-                "trajectory": r.metadata["trajectory"], "payload_kg": payload,
-                "controller_gains": r.metadata["controller"]["gains"],
-                "completed": r.completed, "status": r.status, "metrics": m,
-                "true_Mtot_kg": None if Mtot0 is None else Mtot0 + payload, "true_Itot_kg_m2": Itot0,
-                "realtime_factor": r.summary()["realtime_factor"]}
-        if extra.get("schedule") is not None:
-            cell["payload_schedule_kg"] = extra["schedule"]
-        if cell["paper_cell"]:
-            cell["paper"] = paper[exp]["results"][cid]
-        cells.append(cell)
-    if progress and tty:
-        print("\r" + " " * 78 + "\r", end="", file=sys.stderr, flush=True)
-    return cells, runs, Mtot0, Itot0, time.perf_counter() - t0
+def _nominal(plant, path, pvals, compare_with, progress):
+    cells, runs, Mtot0, Itot0, elapsed = run_cells(path, pvals, progress=progress)
+    other = None
+    if compare_with and compare_with != plant:
+        opath = resolve_plant(compare_with)
+        if _model_name(opath) != _model_name(path):
+            ocells, _, oM, oI, _ = run_cells(opath, {}, progress=progress, label=f"({compare_with}) ", keep_runs=False)
+            other = {"plant": {"argument": compare_with, "path": opath, "Mtot_kg": oM, "Itot_kg_m2": oI},
+                     "cells": ocells, "claims": evaluate_claims(ocells, oM, oI)}
+    demo, err = None, None
+    try:
+        demo = internal_torque_demo()
+    except Exception as e:  # noqa: BLE001 - a plant without the geometry parameters: say so, go on
+        err = e
+    claims = evaluate_claims(cells, Mtot0, Itot0, internal_torque=_internal_torque_claim(demo, err))
+    results = {"plant": {"argument": plant, "path": path, "Mtot_kg": Mtot0, "Itot_kg_m2": Itot0,
+                         "parameters_set": pvals},
+               "graded_on": "rmse_mm_measured: forward kinematics of the recorded encoder angles with the nominal "
+                            "geometry, as the robot measured (Sec. V-A); the true-position metrics are beside them",
+               "cells": cells, "claims": claims, "elapsed_s": elapsed}
+    if other is not None:
+        results["compared_with"] = other
+    return results, runs, demo
 
+
+# ------------------------------------------------------------------------------ the report
 
 def _cell(cells, exp, cid):
     for c in cells:
@@ -228,114 +341,11 @@ def _cell(cells, exp, cid):
     raise KeyError((exp, cid))
 
 
-def _rmse(cells, exp, cid):
-    return _cell(cells, exp, cid)["metrics"].get("rmse_mm", float("nan"))
-
-
-def _envelope_use(r, tau_peak=127.0, w_corner=28.797932657906436, w_max=57.59586531581287):
-    """Largest |tau_applied| / available torque at the same speed (1 = on the envelope)."""
-    w, tau = r.w, r.tau_applied
-    if not np.all(np.isfinite(w)):
-        return None
-    motoring = tau * w > 0
-    aw = np.abs(w)
-    avail = np.where(motoring, np.clip(tau_peak * (w_max - aw) / (w_max - w_corner), 0.0, tau_peak), tau_peak)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        use = np.where(avail > 1e-9, np.abs(tau) / avail, np.where(np.abs(tau) > 1e-9, np.inf, 0.0))
-    return [float(v) for v in use.max(axis=0)]
-
-
-def evaluate_claims(cells, runs, Mtot0, Itot0):
-    """Each qualitative claim of R4_PAPER.md section 7, measured.
-
-    ``reproduced`` tests the direction the paper states (this plant's errors are not the
-    robot's); ``check`` is the product's stricter acceptance threshold where the issue sets one.
-    A claim that involves a run that did not complete is not evaluated.
-    """
-    C = []
-    done = {(c["experiment"], c["controller"]): c["completed"] for c in cells}
-
-    def claim(cid, text, used, ok, measured, paper=None, check=None, note=""):
-        failed = [f"{e} / {k}" for e, k in used if not done.get((e, k), False)]
-        C.append({"id": cid, "claim": text, "evaluated": not failed, "reproduced": bool(ok) and not failed,
-                  "check": None if check is None else {"rule": check[0], "passed": bool(check[1]) and not failed},
-                  "measured": measured, "paper": paper,
-                  "note": note if not failed else f"not evaluated: incomplete run(s) {', '.join(failed)}"})
-
-    S, N, L = "spiral-20g", "pnp-30g-noload", "pnp-20g-load200g"
-    pid, ff = _rmse(cells, S, "cartesian_pid"), _rmse(cells, S, "dual_space_ff")
-    p2p = lambda c: _cell(cells, S, c)["metrics"]["peak_to_peak_xy_mm"]  # noqa: E731
-    claim("spiral_ff_beats_pid", "FF beats the Cartesian PID on the spiral (paper: by 64 % in RMSE, 60 % in peak-to-peak)",
-          [(S, "cartesian_pid"), (S, "dual_space_ff")], ff < pid,
-          {"ff_over_pid": ff / pid, "improvement_rmse": 1 - ff / pid,
-           "improvement_peak_to_peak": 1 - p2p("dual_space_ff") / p2p("cartesian_pid")},
-          {"improvement_rmse": 0.64, "improvement_peak_to_peak": 0.60}, ("FF RMSE <= 0.5 x PID", ff <= 0.5 * pid))
-    a, b = _rmse(cells, N, "dual_space_ff_Kffc_0.625"), _rmse(cells, N, "dual_space_ff_Kffc_0.825")
-    claim("noload_mistuned_ff_degrades", "No load, 30 G: FF with Kffc 0.825 (not retuned) is worse than with 0.625",
-          [(N, "dual_space_ff_Kffc_0.625"), (N, "dual_space_ff_Kffc_0.825")], b > a,
-          {"ratio_0.825_over_0.625": b / a}, {"ratio": 2.4 / 2.1}, ("ratio >= 1.25", b >= 1.25 * a))
-    c, d = _rmse(cells, L, "dual_space_ff_Kffc_0.625"), _rmse(cells, L, "dual_space_ff_Kffc_0.825")
-    claim("load_mistuned_ff_degrades", "200 g, 20 G: FF with Kffc 0.625 (not retuned) is worse than with 0.825",
-          [(L, "dual_space_ff_Kffc_0.625"), (L, "dual_space_ff_Kffc_0.825")], c > d,
-          {"ratio_0.625_over_0.825": c / d}, {"ratio": 2.14 / 1.7}, ("ratio >= 1.25", c >= 1.25 * d))
-    ad0, ad1 = _rmse(cells, N, "dual_space_adaptive"), _rmse(cells, L, "dual_space_adaptive")
-    claim("adaptive_keeps_performance", "Adaptive, one configuration for both cases, beats the FF that was not retuned",
-          [(N, "dual_space_adaptive"), (L, "dual_space_adaptive"), (N, "dual_space_ff_Kffc_0.825"),
-           (L, "dual_space_ff_Kffc_0.625")], ad0 < b and ad1 < c,
-          {"noload_adaptive_over_mistuned": ad0 / b, "load_adaptive_over_mistuned": ad1 / c},
-          {"noload": 1.4 / 2.4, "load": 1.33 / 2.14}, ("both ratios <= 0.5", ad0 <= 0.5 * b and ad1 <= 0.5 * c))
-    claim("adaptive_beats_best_ff", "The adaptive controller beats the best-tuned FF in both load cases",
-          [(N, "dual_space_adaptive"), (L, "dual_space_adaptive"), (N, "dual_space_ff_Kffc_0.625"),
-           (L, "dual_space_ff_Kffc_0.825")], ad0 < a and ad1 < d,
-          {"noload_adaptive_over_best": ad0 / a, "load_adaptive_over_best": ad1 / d},
-          {"noload": 1.4 / 2.1, "load": 1.33 / 1.7},
-          note="not expected on the simplified plant, where the best-tuned FF has an exact model; "
-               "the higher-fidelity plant is where it can hold")
-    if Mtot0 is not None:
-        mh0 = _cell(cells, N, "dual_space_adaptive")["metrics"].get("theta_hat_end_of_first_move", [np.nan])[0]
-        mh1 = _cell(cells, L, "dual_space_adaptive")["metrics"].get("theta_hat_end_of_first_move", [np.nan])[0]
-        e0, e1 = abs(mh0 - Mtot0) / Mtot0, abs(mh1 - (Mtot0 + 0.2)) / (Mtot0 + 0.2)
-        claim("mtot_converges_first_move", "With load, Mtot_hat has converged (within 5 %) before the first stop point",
-              [(N, "dual_space_adaptive"), (L, "dual_space_adaptive")], e1 <= 0.05,
-              {"load_Mtot_hat": mh1, "true_load": Mtot0 + 0.2, "rel_err_load": e1,
-               "noload_Mtot_hat": mh0, "true_noload": Mtot0, "rel_err_noload": e0},
-              {"load": 0.825, "noload": 0.625}, ("both within 5 %", e0 <= 0.05 and e1 <= 0.05),
-              note="the plant's Mtot here is M_plate + 2 M_forearm (+ payload), the lumped mass of eq. 1")
-    ranges, settled_I, used = {}, {}, []
-    for exp in ("pnp-30g-noload", "pnp-20g-load200g", "pnp-8g-load200g", "pnp-12.5g-load200g", "pnp-12.5g-noload",
-                "pnp-20g-noload"):
-        m = _cell(cells, exp, "dual_space_adaptive")["metrics"]
-        used.append((exp, "dual_space_adaptive"))
-        ranges[exp] = m.get("theta_hat_range", {}).get("Itot_hat")
-        settled_I[exp] = m.get("theta_hat_settled", [np.nan, np.nan])[1]
-    vals = [v for v in settled_I.values() if np.isfinite(v)]
-    spread = (max(vals) - min(vals)) if vals else float("nan")
-    claim("itot_barely_reacts", "Itot_hat barely reacts to the payload", used, spread < 0.1 * 0.012,
-          {"settled_spread": spread, "Itot_hat_ranges": ranges},
-          note="Itot_hat(0) = 0.012 equals the simplified plant's Itot, so this holds by construction there "
-               "(see the Itot0 = 0.009 cells); the projection keeps Itot_hat in [0.006, 0.018] +- delta by design")
-    V = "vertical-100g"
-    v = _cell(cells, V, "dual_space_ff")["metrics"]
-    use = _envelope_use(runs[(V, "dual_space_ff")])
-    frac = v["tau_peak_fraction"]
-    share = (max(frac) - min(frac)) / max(frac) if max(frac) > 0 else float("nan")
-    claim("100g_motors_share_load", "At 100 G all four motors share the load and approach their torque-speed limits",
-          [(V, "dual_space_ff")], use is not None and min(use) >= 0.5 and share < 0.2,
-          {"envelope_use": use, "tau_peak_fraction": frac, "speed_peak_rpm": v.get("speed_peak_rpm"),
-           "clipped_steps": v["clipped_steps"]},
-          note="envelope_use = max |tau| / torque available at the same speed; on a symmetric plant the four "
-               "motors share a vertical motion equally by construction")
-    pk_cells = [(c["experiment"], c["controller"]) for c in cells if c["experiment"].startswith("pnp")]
-    pk = max(max(c["metrics"].get("tau_peak_fraction", [np.nan])) for c in cells if c["experiment"].startswith("pnp"))
-    claim("pnp_below_half_peak", "In the pick-and-place runs no motor reaches 50 % of its peak torque",
-          pk_cells, pk < 0.5, {"max_tau_peak_fraction": pk}, {"below": 0.5})
-    P = "pnp-20g-schedule200g"
-    s625, s825 = _rmse(cells, P, "dual_space_ff_Kffc_0.625"), _rmse(cells, P, "dual_space_ff_Kffc_0.825")
-    sad = _rmse(cells, P, "dual_space_adaptive")
-    claim("schedule_adaptive_wins", "Payload schedule (ours): the adaptive controller beats FF with either fixed Kffc",
-          [(P, "dual_space_ff_Kffc_0.625"), (P, "dual_space_ff_Kffc_0.825"), (P, "dual_space_adaptive")],
-          sad < min(s625, s825), {"adaptive_over_ff625": sad / s625, "adaptive_over_ff825": sad / s825})
-    return C
+def _m(cells, exp, cid, key="rmse_mm_measured"):
+    try:
+        return _cell(cells, exp, cid)["metrics"].get(key, float("nan"))
+    except KeyError:
+        return float("nan")
 
 
 def _fmt(x, nd=3):
@@ -344,18 +354,22 @@ def _fmt(x, nd=3):
     if isinstance(x, (list, tuple)):
         return "[" + ", ".join(_fmt(v, nd) for v in x) + "]"
     if isinstance(x, float):
+        if not np.isfinite(x):
+            return "-"
         return f"{x:.{nd}g}" if abs(x) < 1e-2 and x != 0 else f"{x:.{nd}f}"
     return str(x)
 
 
 TABLES = [
-    ("Table VI: spiral, 20 G", "spiral-20g", ["cartesian_pid", "dual_space_ff", "dual_space_ff_midstep"]),
+    ("Table VI: spiral, 20 G", "spiral-20g", ["cartesian_pid", "dual_space_ff", "dual_space_ff_midstep",
+                                             "cartesian_pid_gains_x4_what_if"]),
     ("Sec. V-C: 100 G vertical", "vertical-100g", ["dual_space_ff"]),
     ("Tables VII and IX: pick-and-place, no load, 30 G (t_move 0.08 s)", "pnp-30g-noload",
      ["dual_space_ff_Kffc_0.625", "dual_space_ff_Kffc_0.825", "dual_space_adaptive", "dual_space_adaptive_Itot0_0.009",
-      "dual_space_ff_Kffc_0.625_midstep"]),
+      "dual_space_adaptive_Mtot0_0.525", "dual_space_ff_Kffc_0.625_midstep"]),
     ("Tables VII and VIII: pick-and-place, 200 g, 20 G (t_move 0.1 s)", "pnp-20g-load200g",
-     ["dual_space_ff_Kffc_0.625", "dual_space_ff_Kffc_0.825", "dual_space_adaptive", "dual_space_adaptive_Itot0_0.009"]),
+     ["dual_space_ff_Kffc_0.625", "dual_space_ff_Kffc_0.825", "dual_space_adaptive", "dual_space_adaptive_Itot0_0.009",
+      "dual_space_adaptive_Mtot0_0.525"]),
     ("Ours: payload attached at each pick, released at each place (t_move 0.1 s, 200 g)", "pnp-20g-schedule200g",
      ["dual_space_ff_Kffc_0.625", "dual_space_ff_Kffc_0.825", "dual_space_adaptive"]),
 ]
@@ -366,85 +380,103 @@ def render_report(results, paper, figs):
     L = ["# r4 reproduce: the paper's experiments on our plant", "",
          f"Plant: `{results['plant']['path']}` (argument `{results['plant']['argument']}`), "
          f"Mtot = {_fmt(results['plant']['Mtot_kg'])} kg without payload, Itot = {_fmt(results['plant']['Itot_kg_m2'])} kg m^2.",
-         f"{len(cells)} runs in {results['elapsed_s']:.1f} s. Errors are e = Xd - X of the plate's true position, "
-         "RMSE by eqs. 45-46 over the experiment window (spiral and vertical [3, 18] s, pick-and-place the moves).",
-         "Paper numbers are the real robot's (paper_results.json).", ""]
-    L += ["## Summary of the paper's claims", "",
-          "*reproduced*: the direction the paper states holds on this plant; *check*: the product's stricter "
-          "threshold on this plant, where one is set.", "",
-          "| claim | reproduced | check | measured | paper |", "|---|---|---|---|---|"]
-    for c in results["claims"]:
-        rep = "yes" if c["reproduced"] else ("not evaluated" if not c["evaluated"] else "no")
-        chk = "-" if c["check"] is None else f"{c['check']['rule']}: {'pass' if c['check']['passed'] else 'FAIL'}"
-        L.append(f"| {c['claim']} | {rep} | {chk} | {_fmt_dict(c['measured'])} | {_fmt_dict(c['paper'])} |")
+         f"{len(cells)} runs in {results['elapsed_s']:.1f} s. Errors e = Xd - X, RMSE by eqs. 45-46 over the experiment "
+         "window (spiral and vertical [3, 18] s, pick-and-place the moves). Two positions: *measured*, the forward "
+         "kinematics of the recorded encoder angles with the nominal geometry (what the robot itself reports, and what "
+         "the paper's numbers are: Sec. V-A), and *true*, the plate's position in the plant. The claims are graded on "
+         "the measured one. Paper numbers are the real robot's (the package's `data/paper_results.json`).", ""]
+    L += ["## The paper's claims", "",
+          "*direction*: the effect the paper states holds on this plant (qualitative claims against the threshold "
+          "listed below the table, taken from the paper's text and figures); *magnitude*: where the paper gives a "
+          "number, ours / paper and whether that is within a factor of 2.", ""]
+    rob = results.get("robustness")
+    L += claims_table(results["claims"], rob)
     L.append("")
     for c in results["claims"]:
-        if c["note"]:
-            L.append(f"- *{c['id']}*: {c['note']}.")
+        bits = []
+        if c.get("threshold"):
+            bits.append(f"threshold: {c['threshold']}")
+        if c.get("initial_estimates"):
+            bits.append(f"initial estimates theta_hat(0) = {', '.join(_fmt(t, 4) for t in c['initial_estimates'])}")
+        if c.get("direction_true_position") is not None and c.get("direction_true_position") != c.get("direction"):
+            bits.append("on the true position the direction is the opposite")
+        if c.get("note"):
+            bits.append(c["note"])
+        if bits:
+            L.append(f"- *{c['id']}*: " + "; ".join(bits) + ".")
     L.append("")
     for title, exp, cids in TABLES:
-        L += [f"## {title}", "", "| controller | RMSE ours (mm) | RMSE paper (mm) | x-y peaks ours (mm) | x-y peaks paper | "
-              "z peaks ours (mm) | z peaks paper | peak torque (% of 127 N.m) | Mtot_hat end of 1st move / settled |",
-              "|---|---|---|---|---|---|---|---|---|"]
+        L += [f"## {title}", "", "| controller | RMSE measured (mm) | RMSE true (mm) | RMSE paper (mm) | x-y peaks measured (mm) | "
+              "x-y peaks paper | z peaks measured (mm) | z peaks paper | peak torque (% of 127 N.m) | "
+              "Mtot_hat end of 1st move / settled |", "|---|---|---|---|---|---|---|---|---|---|"]
         for cid in cids:
             try:
                 c = _cell(cells, exp, cid)
             except KeyError:
                 continue
             m = c["metrics"]
+            if not c["completed"] or "rmse_mm" not in m:
+                L.append(f"| {cid} | did not complete: {c['status']} |  |  |  |  |  |  |  |  |")
+                continue
             p = c.get("paper", {})
-            th = m.get("theta_hat_end_of_first_move")
-            ths = m.get("theta_hat_settled")
+            th, ths = m.get("theta_hat_end_of_first_move"), m.get("theta_hat_settled")
             est = f"{th[0]:.3f} / {ths[0]:.3f}" if th and ths else "-"
-            L.append(f"| {cid} | {m['rmse_mm']:.4g} | {_fmt(p.get('rmse_mm'))} | {_fmt(m['peaks_xy_mm'])} | "
-                     f"{_fmt(p.get('peaks_xy_mm'))} | {_fmt(m['peaks_mm']['z'])} | {_fmt(p.get('peaks_z_mm'))} | "
-                     f"{100 * max(m['tau_peak_fraction']):.0f} | {est} |")
+            label = f"**what if: gains x4** (Kp, Ki, Kd = {PID_X4['Kp']:g}, {PID_X4['Ki']:g}, {PID_X4['Kd']:g}; " \
+                    f"not the paper's gains)" if c.get("what_if") else cid
+            L.append(f"| {label} | {m['rmse_mm_measured']:.4g} | {m['rmse_mm']:.4g} | {_fmt(p.get('rmse_mm'))} | "
+                     f"{_fmt(m['peaks_xy_mm_measured'])} | {_fmt(p.get('peaks_xy_mm'))} | {_fmt(m['peaks_mm_measured']['z'])} | "
+                     f"{_fmt(p.get('peaks_z_mm'))} | {100 * max(m['tau_peak_fraction']):.0f} | {est} |")
         L.append("")
+        if exp == "spiral-20g":
+            L += ["The *what if* row multiplies Table III's three gains by 4. The paper's gains are kept as printed "
+                  "(read as SI) in every graded cell; the row only shows what a four times stiffer loop would give. "
+                  "Why the robot's PID error is about a quarter of ours is not known: the paper does not say in which "
+                  "units its gains act. One hypothesis, untested, is a gain scale in the robot's implementation "
+                  "(for instance a force applied per motor rather than through pinv(Jm)); nothing in the paper "
+                  "confirms it.", ""]
     v = _cell(cells, "vertical-100g", "dual_space_ff")["metrics"]
-    L += ["## 100 G: torques and speeds", "",
-          f"Peak torque per motor {_fmt(v['tau_peak_Nm'])} N.m, peak speed {_fmt(v.get('speed_peak_rpm'))} rpm "
-          f"(envelope: 127 N.m to 275 rpm, zero at 550 rpm), clipped steps {v['clipped_steps']}. "
-          f"Paper: z error in [-3.31, 3.88] mm; ours {_fmt(v['peaks_mm']['z'])} mm.", ""]
-    L += ["## Adaptive estimates at every move time (Figs. 30-33)", "",
-          "| experiment | Mtot_hat end of first move | settled Mtot_hat | true Mtot | Itot_hat range | RMSE (mm) |",
-          "|---|---|---|---|---|---|"]
+    if v:
+        L += ["## 100 G: torques and speeds", "",
+              f"Peak torque per motor {_fmt(v['tau_peak_Nm'])} N.m, peak speed {_fmt(v.get('speed_peak_rpm'))} rpm, "
+              f"envelope use {_fmt(v.get('envelope_use'))} (1 = on this plant's torque-speed envelope), clipped steps "
+              f"{v['clipped_steps']}. The paper's Fig. 17 axis (+-100 N.m, 20 N.m ticks) puts the robot's peaks between "
+              f"80 and 100 N.m. Paper: z error in [-3.31, 3.88] mm; ours (measured) {_fmt(v['peaks_mm_measured']['z'])} mm.", ""]
+    L += ["## Adaptive estimates (Figs. 30-33)", "",
+          "| experiment | start theta_hat(0) | Mtot_hat end of first move | settled Mtot_hat | true Mtot | settled Itot_hat | "
+          "Itot_hat range | RMSE measured (mm) |", "|---|---|---|---|---|---|---|---|"]
     for c in cells:
-        if c["controller"] == "dual_space_adaptive" and c["experiment"].startswith("pnp"):
+        if "adaptive" in c["controller"] and c["experiment"].startswith("pnp") and c["completed"]:
             m = c["metrics"]
             L.append(f"| {c['experiment']}{' (schedule)' if c.get('payload_schedule_kg') else ''} | "
-                     f"{m['theta_hat_end_of_first_move'][0]:.4f} | {m['theta_hat_settled'][0]:.4f} | "
-                     f"{_fmt(c['true_Mtot_kg'])} | {_fmt(m['theta_hat_range']['Itot_hat'], 4)} | {m['rmse_mm']:.4g} |")
+                     f"{_fmt(c['controller_gains'].get('theta0'), 4)} | {m['theta_hat_end_of_first_move'][0]:.4f} | "
+                     f"{m['theta_hat_settled'][0]:.4f} | {_fmt(c['true_Mtot_kg'])} | {m['theta_hat_settled'][1]:.5f} | "
+                     f"{_fmt(m['theta_hat_range']['Itot_hat'], 4)} | {m['rmse_mm_measured']:.4g} |")
     if "compared_with" in results:
-        from r4cosim.plants_report import compare_plants
         o = results["compared_with"]
         L += ["", compare_plants({results["plant"]["argument"]: results, o["plant"]["argument"]: o}, paper)]
-    L += ["", "## What limits the errors on this plant", "",
-          _limits_text(cells, results["plant"]), "", "## Figures", ""]
+    if rob:
+        from r4cosim.robustness import render_robustness
+        L += ["", render_robustness(rob)]
+    L += ["", "## What limits the errors on this plant", "", _limits_text(cells, results["plant"]), "", "## Figures", ""]
     L += [f"- `{os.path.basename(f)}`" for f in figs]
-    L.append("")
+    L += ["", "How the paper's ambiguities were decided, and why: `docs/interpretation.md` of r4cosim; the prior of the "
+          "robustness study: `docs/robustness.md`.", ""]
     return "\n".join(L)
 
 
-def _fmt_dict(d):
-    if not d:
-        return "-"
-    return "; ".join(f"{k} {_fmt(v)}" for k, v in d.items() if not isinstance(v, dict))
-
-
 def _limits_text(cells, plant):
-    ff = _rmse(cells, "spiral-20g", "dual_space_ff")
-    mid = _rmse(cells, "spiral-20g", "dual_space_ff_midstep")
-    a = _rmse(cells, "pnp-30g-noload", "dual_space_ff_Kffc_0.625")
-    amid = _rmse(cells, "pnp-30g-noload", "dual_space_ff_Kffc_0.625_midstep")
+    ff, mid = _m(cells, "spiral-20g", "dual_space_ff"), _m(cells, "spiral-20g", "dual_space_ff_midstep")
+    a, amid = _m(cells, "pnp-30g-noload", "dual_space_ff_Kffc_0.625"), _m(cells, "pnp-30g-noload", "dual_space_ff_Kffc_0.625_midstep")
+    pid, x4 = _m(cells, "spiral-20g", "cartesian_pid"), _m(cells, "spiral-20g", "cartesian_pid_gains_x4_what_if")
+    pid_text = (f"The Cartesian PID with Table III's gains read as SI gives {pid:.3g} mm on the spiral against the robot's "
+                f"3.6 mm; with the gains x4 (what if) {x4:.3g} mm. No effect of our plants closes that gap, so we report "
+                f"it and keep the gains as printed.")
     if _model_name(plant["path"]) != "R4Simplified":   # the exact-model argument holds for eq. 1 only
         return (f"On this plant the feedforward's model (eq. 1 with Kffc, Kffa) is no longer exact: the errors come from "
                 f"what eq. 1 leaves out (for our high-fidelity plant: gravity, the forearms' rod inertia, joint "
-                f"friction, the built geometry's errors, the drive's lag and back-EMF, encoder quantization; its "
-                f"README has each effect's share). The zero-order hold's part is what the mid-step option removes: "
-                f"spiral FF {ff:.4g} -> {mid:.4g} mm, 30 G pick-and-place {a:.4g} -> {amid:.4g} mm. The Cartesian PID "
-                f"with Table III's gains read as SI stays about four times the robot's spiral error on every plant we "
-                f"have; fmu/models/R4HighFidelity/README.md gives the evidence that the robot's gains act about four "
-                f"times stiffer than the SI reading (a gain scale), not an effect of the plant.")
+                f"friction, the built geometry's errors, the drive's lag and back-EMF, encoder quantization). The "
+                f"zero-order hold's part is what the mid-step option removes: spiral FF {ff:.4g} -> {mid:.4g} mm, 30 G "
+                f"pick-and-place {a:.4g} -> {amid:.4g} mm. " + pid_text)
     return (f"With Kffc equal to the plant's Mtot the feedforward has an exact model of the simplified plant (eq. 1 "
             f"is the plant), so its residual error comes from the discrete implementation only: the torque is held "
             f"over each 0.1 ms period (zero-order hold) while the desired acceleration changes, and the derivative is a "
@@ -452,56 +484,77 @@ def _limits_text(cells, plant):
             f"spiral RMSE from {ff:.4g} mm to {mid:.4g} mm and the 30 G pick-and-place from {a:.4g} mm to {amid:.4g} mm: "
             f"the hold is most of the residual. The real robot's FF errors are 10 to 50 times larger because of what "
             f"this plant leaves out (friction, forearm inertia, gravity, geometric errors, drive dynamics, encoder "
-            f"quantization): the higher-fidelity plant is where absolute errors become comparable. The Cartesian PID, "
-            f"with Table III's gains read as SI, gives about four times the robot's spiral error on this plant "
-            f"(R4_PAPER.md 5c).")
+            f"quantization): the higher-fidelity plant is where absolute errors become comparable. " + pid_text)
 
 
-def write_figures(runs, out):
+def write_figures(runs, out, results=None, paper=None):
     from r4cosim import figures as F
+    paper = paper or {e["id"]: e for e in paper_results()["experiments"]}
+    pc = lambda e, c: paper.get(e, {}).get("results", {}).get(c, {})  # noqa: E731
     g = lambda e, c: runs[(e, c)]  # noqa: E731
     p = lambda name: os.path.join(out, name)  # noqa: E731
     figs = []
-    sp_pid, sp_ff = g("spiral-20g", "cartesian_pid"), g("spiral-20g", "dual_space_ff")
+    S, V, n0, n1 = "spiral-20g", "vertical-100g", "pnp-30g-noload", "pnp-20g-load200g"
+    sp_pid, sp_ff = g(S, "cartesian_pid"), g(S, "dual_space_ff")
     figs.append(F.plot_errors({"Cartesian PID": sp_pid, "dual-space FF": sp_ff}, p("fig13_spiral_errors.png"),
-                              "Spiral 20 G: tracking errors (Fig. 13)"))
-    figs.append(F.plot_errors({"dual-space FF": sp_ff, "FF at mid-step (ours)": g("spiral-20g", "dual_space_ff_midstep")},
+                              "Spiral 20 G: tracking errors near the crest (Fig. 13)", zoom=(10.46, 10.64),
+                              paper={"Cartesian PID": pc(S, "cartesian_pid"), "dual-space FF": pc(S, "dual_space_ff")},
+                              separate=True, axes=(0, 1)))
+    figs.append(F.plot_errors({"dual-space FF": sp_ff, "FF at mid-step (ours)": g(S, "dual_space_ff_midstep")},
                               p("fig13b_spiral_ff_errors_crest.png"), "Spiral: FF errors near the crest", zoom=(10.4, 10.6)))
-    figs.append(F.plot_torques(sp_ff, p("fig14_spiral_torques.png"), "Spiral 20 G, FF: torques (Fig. 14)", zoom=(10.3, 10.7)))
-    vert = g("vertical-100g", "dual_space_ff")
-    figs.append(F.plot_torques(vert, p("fig17_vertical_torques.png"), "100 G vertical, FF: torques (Fig. 17)", zoom=(10.4, 10.6)))
-    figs.append(F.plot_torque_speed(vert, p("fig19_torque_speed.png"), "100 G: torque against speed, with the envelope (Fig. 19)"))
-    tv = trj.vertical()
+    figs.append(F.plot_torques(sp_ff, p("fig14_spiral_torques.png"), "Spiral 20 G, FF: torques (Fig. 14)", zoom=(10.46, 10.6)))
+    vert = g(V, "dual_space_ff")
+    figs.append(F.plot_torques(vert, p("fig17_vertical_torques.png"), "100 G vertical, FF: torques (Fig. 17)",
+                               zoom=(10.34, 10.43), paper_band=(80.0, 100.0)))
+    figs.append(F.plot_torque_speed(vert, p("fig19_torque_speed.png"), "100 G: torque against speed, with the envelope (Fig. 19)",
+                                    envelope=_envelope(plant_start_values(vert.metadata["plant"]["path"],
+                                                                          vert.metadata["plant"]["parameters_set"]))))
     figs.append(F.plot_acceleration(vert, p("fig20_vertical_acceleration.png"), "100 G: plate acceleration (Fig. 20)",
-                                    zoom=(10.4, 10.6), a_desired=tv.Xd_ddot[:, 2]))
-    n0, n1 = "pnp-30g-noload", "pnp-20g-load200g"
+                                    zoom=(10.4, 10.6), a_desired=trj.vertical().Xd_ddot[:, 2]))
     figs.append(F.plot_errors({"FF Kffc 0.625": g(n0, "dual_space_ff_Kffc_0.625"), "FF Kffc 0.825": g(n0, "dual_space_ff_Kffc_0.825")},
-                              p("fig21_pnp_noload_ff_errors.png"), "P&P no load, 30 G: FF errors (Fig. 21)"))
+                              p("fig21_pnp_noload_ff_errors.png"), "P&P no load, 30 G: FF errors (Fig. 21)",
+                              paper={"FF Kffc 0.625": pc(n0, "dual_space_ff_Kffc_0.625"),
+                                     "FF Kffc 0.825": pc(n0, "dual_space_ff_Kffc_0.825")}))
     figs.append(F.plot_errors({"FF Kffc 0.625": g(n1, "dual_space_ff_Kffc_0.625"), "FF Kffc 0.825": g(n1, "dual_space_ff_Kffc_0.825")},
-                              p("fig22_pnp_load_ff_errors.png"), "P&P 200 g, 20 G: FF errors (Fig. 22)"))
+                              p("fig22_pnp_load_ff_errors.png"), "P&P 200 g, 20 G: FF errors (Fig. 22)",
+                              paper={"FF Kffc 0.625": pc(n1, "dual_space_ff_Kffc_0.625"),
+                                     "FF Kffc 0.825": pc(n1, "dual_space_ff_Kffc_0.825")}))
+    half = (0.0, 0.5 * 127.0)
     figs.append(F.plot_torques(g(n1, "dual_space_ff_Kffc_0.825"), p("fig23_pnp_load_ff_torques.png"),
-                               "P&P 200 g, 20 G, FF Kffc 0.825: torques (Fig. 23)"))
+                               "P&P 200 g, 20 G, FF Kffc 0.825: torques (Fig. 23)", paper_band=half))
     figs.append(F.plot_errors({"FF Kffc 0.825": g(n1, "dual_space_ff_Kffc_0.825"), "adaptive": g(n1, "dual_space_adaptive")},
-                              p("fig25_pnp_load_adaptive_errors.png"), "P&P 200 g, 20 G: adaptive vs best FF (Fig. 25)"))
+                              p("fig25_pnp_load_adaptive_errors.png"), "P&P 200 g, 20 G: adaptive vs best FF (Fig. 25)",
+                              paper={"FF Kffc 0.825": pc(n1, "dual_space_ff_Kffc_0.825"),
+                                     "adaptive": pc(n1, "dual_space_adaptive")}))
     figs.append(F.plot_torques(g(n1, "dual_space_adaptive"), p("fig26_pnp_load_adaptive_torques.png"),
-                               "P&P 200 g, 20 G, adaptive: torques (Fig. 26)"))
+                               "P&P 200 g, 20 G, adaptive: torques (Fig. 26)", paper_band=half))
     figs.append(F.plot_errors({"FF Kffc 0.825 (mistuned)": g(n0, "dual_space_ff_Kffc_0.825"), "adaptive": g(n0, "dual_space_adaptive")},
-                              p("fig28_pnp_noload_adaptive_errors.png"), "P&P no load, 30 G: adaptive vs FF (Fig. 28)"))
+                              p("fig28_pnp_noload_adaptive_errors.png"), "P&P no load, 30 G: adaptive vs FF (Fig. 28)",
+                              paper={"FF Kffc 0.825 (mistuned)": pc(n0, "dual_space_ff_Kffc_0.825"),
+                                     "adaptive": pc(n0, "dual_space_adaptive")}))
     figs.append(F.plot_torques(g(n0, "dual_space_adaptive"), p("fig29_pnp_noload_adaptive_torques.png"),
-                               "P&P no load, 30 G, adaptive: torques (Fig. 29)"))
+                               "P&P no load, 30 G, adaptive: torques (Fig. 29)", paper_band=half))
     mt = sp_pid.metadata.get("plant_Mtot_kg")
     figs.append(F.plot_estimates({"8 G": g("pnp-8g-load200g", "dual_space_adaptive"),
                                   "12.5 G": g("pnp-12.5g-load200g", "dual_space_adaptive"),
-                                  "20 G": g(n1, "dual_space_adaptive")},
+                                  "20 G": g(n1, "dual_space_adaptive"),
+                                  "20 G from Itot_hat(0) 0.009": g(n1, "dual_space_adaptive_Itot0_0.009"),
+                                  "20 G from Mtot_hat(0) 0.525": g(n1, "dual_space_adaptive_Mtot0_0.525")},
                                  p("fig30_31_estimates_load200g.png"), "Adaptive estimates with 200 g (Figs. 30-31)",
-                                 {"Mtot": [mt + 0.2] if mt else []}))
+                                 true_Mtot=None if mt is None else mt + 0.2, paper_Mtot=0.825, first_stop=(trj.PNP_HOLD_S + 0.1, "20 G")))
     figs.append(F.plot_estimates({"12.5 G": g("pnp-12.5g-noload", "dual_space_adaptive"),
                                   "20 G": g("pnp-20g-noload", "dual_space_adaptive"),
-                                  "30 G": g(n0, "dual_space_adaptive")},
+                                  "30 G": g(n0, "dual_space_adaptive"),
+                                  "30 G from Itot_hat(0) 0.009": g(n0, "dual_space_adaptive_Itot0_0.009"),
+                                  "30 G from Mtot_hat(0) 0.525": g(n0, "dual_space_adaptive_Mtot0_0.525")},
                                  p("fig32_33_estimates_noload.png"), "Adaptive estimates without payload (Figs. 32-33)",
-                                 {"Mtot": [mt] if mt else []}))
+                                 true_Mtot=mt, paper_Mtot=0.625, first_stop=(trj.PNP_HOLD_S + 0.08, "30 G")))
     s = "pnp-20g-schedule200g"
     figs.append(F.plot_payload_schedule({"FF 0.625": g(s, "dual_space_ff_Kffc_0.625"), "FF 0.825": g(s, "dual_space_ff_Kffc_0.825"),
                                          "adaptive": g(s, "dual_space_adaptive")},
                                         p("fig_payload_schedule.png"), "Payload attached at picks, released at places (ours)"))
+    if results is not None:
+        figs.append(F.plot_rmse_vs_paper(results, paper, p("fig_rmse_vs_paper.png")))
+        if results.get("robustness"):
+            figs.append(F.plot_robustness(results["robustness"], p("fig_robustness_rmse.png")))
     return figs
