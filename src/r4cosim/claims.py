@@ -58,7 +58,8 @@ THRESHOLDS = {
         "peak speed at least 275 rpm (half of 550 rpm). Torque: Fig. 17's axis spans +-100 N.m with 20 N.m ticks, so "
         "the robot's torques peaked between 80 and 100 N.m, and 'similar maximum amplitude' means within one tick. "
         "Speed: the paper names 550 rpm as the limit approached and Fig. 19's axis runs to 600 rpm; half of it is our "
-        "reading of 'approach' (the speed is set by the trajectory's kinematics, not by the controller)",
+        "reading of 'approach' (the speed follows mostly from the trajectory: 287 rpm for an exact track on Table I's "
+        "geometry, less when the z error shrinks the motion's 50 mm amplitude)",
     "pnp_below_half_peak":
         "every motor below 63.5 N.m (50 % of 127 N.m) in every pick-and-place run: the paper's own bound (Sec. V-D, "
         "Fig. 23, whose axis spans +-50 N.m)",
