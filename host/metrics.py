@@ -41,16 +41,15 @@ def measured_positions(q, geo, X_guess):
 
 def _error_metrics(e, suffix=""):
     """RMSE (eq. 46), per-axis RMS and peaks of an (N, 3) error in m, keys ending in ``suffix``."""
-    e_mm = 1e3 * e
-    per_axis = 1e3 * np.sqrt(np.mean(e ** 2, axis=0))
-    peaks = {ax: [float(e_mm[:, j].min()), float(e_mm[:, j].max())] for j, ax in enumerate("xyz")}
-    exy = e_mm[:, :2]
-    return {f"rmse_mm{suffix}": rmse_mm(e),
-            f"rmse_axis_mm{suffix}": {ax: float(per_axis[j]) for j, ax in enumerate("xyz")},
+    ms = np.mean(e ** 2, axis=0)                 # one pass per reduction over the (N, 3) rows
+    lo, hi = 1e3 * e.min(axis=0), 1e3 * e.max(axis=0)
+    peaks = {ax: [float(lo[j]), float(hi[j])] for j, ax in enumerate("xyz")}
+    return {f"rmse_mm{suffix}": float(1e3 * np.sqrt(np.sum(ms))),
+            f"rmse_axis_mm{suffix}": {ax: float(1e3 * np.sqrt(ms[j])) for j, ax in enumerate("xyz")},
             f"peaks_mm{suffix}": peaks,
-            f"peaks_xy_mm{suffix}": [float(exy.min()), float(exy.max())],
+            f"peaks_xy_mm{suffix}": [float(lo[:2].min()), float(hi[:2].max())],
             f"peak_to_peak_mm{suffix}": {ax: peaks[ax][1] - peaks[ax][0] for ax in "xyz"},
-            f"peak_to_peak_xy_mm{suffix}": float(exy.max() - exy.min())}
+            f"peak_to_peak_xy_mm{suffix}": float(hi[:2].max() - lo[:2].min())}
 
 
 def _window(t, window):

@@ -87,3 +87,47 @@ def test_claims_recorded(results):
     assert claims["spiral_ff_beats_pid"]["reproduced"]
     # on the simplified plant the best-tuned FF has an exact model: the adaptive cannot beat it
     assert not claims["adaptive_beats_best_ff"]["reproduced"]
+    withmag = [c for c in claims.values() if c["magnitude"] is not None]
+    assert len(withmag) >= 5
+    for c in withmag:
+        m = c["magnitude"]
+        assert m["ratio"] == pytest.approx(m["ours"] / m["paper"]) and m["within_2x"] == (0.5 <= m["ratio"] <= 2.0)
+    # the mistuned FF's loss: ours from the cells' measured RMSE, against the paper's 2.4 / 2.1
+    m = claims["noload_mistuned_ff_degrades"]["magnitude"]
+    e = "pnp-30g-noload"
+    ours = (cell(res, e, "dual_space_ff_Kffc_0.825")["metrics"]["rmse_mm_measured"]
+            / cell(res, e, "dual_space_ff_Kffc_0.625")["metrics"]["rmse_mm_measured"])
+    assert m["ours"] == pytest.approx(ours) and m["paper"] == pytest.approx(2.4 / 2.1) and not m["within_2x"]
+
+
+def test_estimate_claim_from_every_start(results):
+    """The Mtot claim recomputed from the cells: within 5 % at the first stop with 200 g, from
+    each initial estimate; the claim holds only if every start does."""
+    res, _ = results
+    c = next(c for c in res["claims"] if c["id"] == "mtot_converges_first_move")
+    starts = {(0.725, 0.012): "dual_space_adaptive", (0.725, 0.009): "dual_space_adaptive_Itot0_0.009",
+              (0.525, 0.012): "dual_space_adaptive_Mtot0_0.525"}
+    assert sorted(map(tuple, c["initial_estimates"])) == sorted(starts)
+    errs = []
+    for th, cid in starts.items():
+        x = cell(res, "pnp-20g-load200g", cid)
+        assert tuple(x["controller_gains"]["theta0"]) == th
+        errs.append(abs(x["metrics"]["theta_hat_end_of_first_move"][0] - 0.825) / 0.825)
+    assert c["direction"] == all(e <= 0.05 for e in errs)
+
+
+def test_measured_equals_true_on_the_simplified_plant(results):
+    """No geometry error, no encoder offset: forward kinematics of q is the plate's position."""
+    res, _ = results
+    for c in res["cells"]:
+        m = c["metrics"]
+        assert m["rmse_mm_measured"] == pytest.approx(m["rmse_mm"], rel=1e-6, abs=1e-9), c["controller"]
+        assert m["measured_minus_true_rms_mm"] < 1e-6
+
+
+def test_report_stands_alone(results):
+    _, out = results
+    text = (out / "report.md").read_text()
+    for bad in ("R4_PAPER", "shared/", "../"):
+        assert bad not in text
+    assert "what if: gains x4" in text and "hypothesis" in text

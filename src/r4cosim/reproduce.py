@@ -21,6 +21,7 @@ import os
 import sys
 import time
 from collections import namedtuple
+from functools import lru_cache
 
 import numpy as np
 
@@ -175,9 +176,11 @@ def _envelope(start):
 
 
 def _envelope_use(r, avail, tau_peak):
-    """Largest |tau_applied| / available torque at the same speed, per motor (1 = on the envelope);
-    braking torque is limited by the peak torque only."""
-    w, tau = r.w, r.tau_applied
+    """Largest |tau_applied| / available torque at the same speed over the metric window, per motor
+    (1 = on the envelope); braking torque is limited by the peak torque only."""
+    w0, w1 = r.metrics.get("window_s", (r.t[0], r.t[-1])) if r.steps else (0.0, 0.0)
+    sel = (r.t >= w0 - 1e-12) & (r.t <= w1 + 1e-12)
+    w, tau = r.w[sel], r.tau_applied[sel]
     if w.size == 0 or not np.all(np.isfinite(w)):
         return None
     a = np.where(tau * w > 0, avail(np.abs(w)), tau_peak)
@@ -198,6 +201,13 @@ def _value_at(r, name, t):
     return float(r.signals[name][i])
 
 
+@lru_cache(maxsize=16)
+def _trajectory(name, t_move, schedule_kg):
+    """The cell's trajectory, built once per process (runs do not modify it; a robustness worker runs
+    the same ones on every plant)."""
+    return trj.build(name, t_move=t_move, payload_schedule_kg=schedule_kg)
+
+
 def run_cell(cell, path, params=None, start=None):
     """Run one :class:`Cell` on the FMU at ``path`` with plant parameters ``params``.
 
@@ -214,8 +224,8 @@ def run_cell(cell, path, params=None, start=None):
     if cell.what_if:
         d["what_if"] = True
     try:
-        r = run(cell.trajectory, cell.law, plant=path, payload_kg=cell.payload_kg, t_move=cell.t_move,
-                gains=cell.gains, params=params, payload_schedule_kg=cell.schedule_kg)
+        r = run(_trajectory(cell.trajectory, cell.t_move, cell.schedule_kg), cell.law, plant=path,
+                payload_kg=cell.payload_kg, gains=cell.gains, params=params, payload_schedule_kg=cell.schedule_kg)
     except (R4Error, ValueError) as e:
         d.update({"completed": False, "status": f"{type(e).__name__}: {e}", "metrics": {}})
         return d, None

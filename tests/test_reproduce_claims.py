@@ -1,0 +1,201 @@
+"""Claims graded on direction and magnitude, the prior, the robustness aggregation, the measured
+position: each checked against an independent computation (no full experiment runs here)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from r4cosim import prior as P
+from r4cosim.claims import THETA0, evaluate_claims, magnitude
+from r4cosim.robustness import summarize, wilson
+
+
+# ------------------------------------------------------------------ synthetic cells
+
+def _cell(exp, cid, rmse, **metrics):
+    m = {"rmse_mm": rmse, "rmse_mm_measured": rmse, "peak_to_peak_xy_mm_measured": 2 * rmse,
+         "tau_peak_fraction": [0.3] * 4}
+    m.update(metrics)
+    return {"experiment": exp, "controller": cid, "completed": True, "metrics": m}
+
+
+def _cells(a=2.0, b=2.4, c=2.2, d=1.7, ad0=1.4, ad1=1.3, mtot_first=(0.82, 0.80, 0.81), itot=(0.0120, 0.0121)):
+    N, L = "pnp-30g-noload", "pnp-20g-load200g"
+    cells = [_cell("spiral-20g", "cartesian_pid", 3.6), _cell("spiral-20g", "dual_space_ff", 1.3),
+             _cell(N, "dual_space_ff_Kffc_0.625", a), _cell(N, "dual_space_ff_Kffc_0.825", b),
+             _cell(L, "dual_space_ff_Kffc_0.625", c), _cell(L, "dual_space_ff_Kffc_0.825", d),
+             _cell("vertical-100g", "dual_space_ff", 1.0, peak_to_peak_mm_measured={"z": 5.0},
+                   peaks_mm_measured={"z": [-2.5, 2.5]}, tau_peak_Nm=[85.0] * 4, speed_peak_rpm=[280.0] * 4)]
+    for (th, cid), m1 in zip(THETA0, mtot_first):
+        cells.append(_cell(N, cid, ad0 if cid == "dual_space_adaptive" else 1.5,
+                           theta_hat_end_of_first_move=[0.63, 0.012], theta_hat_settled=[0.625, itot[0]]))
+        cells.append(_cell(L, cid, ad1 if cid == "dual_space_adaptive" else 1.5,
+                           theta_hat_end_of_first_move=[m1, 0.012], theta_hat_settled=[0.825, itot[1]]))
+    for exp in ("pnp-20g-noload", "pnp-12.5g-noload"):
+        cells.append(_cell(exp, "dual_space_adaptive", 1.5, theta_hat_settled=[0.625, itot[0]]))
+    for exp in ("pnp-12.5g-load200g",):
+        cells.append(_cell(exp, "dual_space_adaptive", 1.5, theta_hat_settled=[0.825, itot[1]]))
+    return cells
+
+
+def _claims(cells, Mtot0=0.625):
+    return {c["id"]: c for c in evaluate_claims(cells, Mtot0, 0.012)}
+
+
+def test_magnitude_ratio_and_factor_two():
+    m = magnitude("q", 3.0, 1.5)
+    assert m["ratio"] == 2.0 and m["within_2x"]
+    assert magnitude("q", 0.75, 1.5)["within_2x"] and not magnitude("q", 0.74, 1.5)["within_2x"]
+    assert not magnitude("q", 3.01, 1.5)["within_2x"]
+    assert magnitude("q", float("nan"), 1.5) is None
+
+
+def test_directions_and_magnitudes_follow_the_numbers():
+    C = _claims(_cells())
+    assert C["spiral_ff_beats_pid"]["direction"]
+    assert C["spiral_ff_beats_pid"]["magnitude"]["ratio"] == pytest.approx(1.0)   # 1.3/3.6 against 1.3/3.6
+    assert C["noload_mistuned_ff_degrades"]["magnitude"]["ours"] == pytest.approx(2.4 / 2.0)
+    assert C["noload_mistuned_ff_degrades"]["magnitude"]["paper"] == pytest.approx(2.4 / 2.1)
+    # adaptive against best FF: no load 1.4/2.0 = 0.7 (paper 0.667), load 1.3/1.7 (paper 0.782);
+    # the top level is the case farther from the paper in log ratio
+    m = C["adaptive_beats_best_ff"]["magnitude"]
+    r0, r1 = (1.4 / 2.0) / (1.4 / 2.1), (1.3 / 1.7) / (1.33 / 1.7)
+    assert m["case"] == ("noload" if abs(math.log(r0)) > abs(math.log(r1)) else "load")
+    assert set(m["cases"]) == {"noload", "load"} and m["within_2x"]
+    flipped = _claims(_cells(a=2.5, b=2.0))                  # tuned FF worse than the mistuned one
+    assert not flipped["noload_mistuned_ff_degrades"]["direction"]
+    assert _claims(_cells(ad1=1.8))["adaptive_beats_best_ff"]["direction"] is False
+
+
+def test_estimate_claims_hold_only_from_every_start():
+    starts = [list(t) for t, _ in THETA0]
+    C = _claims(_cells(mtot_first=(0.82, 0.80, 0.81)))       # all within 5 % of 0.825
+    assert C["mtot_converges_first_move"]["direction"]
+    assert C["mtot_converges_first_move"]["initial_estimates"] == starts
+    assert any(abs(t[1] - 0.012) > 1e-4 for t in C["itot_barely_reacts"]["initial_estimates"])
+    C = _claims(_cells(mtot_first=(0.82, 0.77, 0.81)))       # one start 6.7 % low
+    assert not C["mtot_converges_first_move"]["direction"]
+    assert C["mtot_converges_first_move"]["magnitude"]["ours"] == pytest.approx(0.77)
+    assert _claims(_cells(itot=(0.0120, 0.0133)))["itot_barely_reacts"]["direction"] is False
+    assert _claims(_cells(itot=(0.0120, 0.0131)))["itot_barely_reacts"]["direction"] is True
+
+
+def test_thresholds_of_the_100g_claim():
+    cells = _cells()
+    C = _claims(cells)
+    assert C["100g_motors_share_load"]["direction"] and C["vertical_100g_tracks"]["direction"]
+    v = next(c for c in cells if c["experiment"] == "vertical-100g")
+    v["metrics"]["tau_peak_Nm"] = [79.0, 85.0, 85.0, 85.0]
+    assert not _claims(cells)["100g_motors_share_load"]["direction"]
+    v["metrics"]["tau_peak_Nm"] = [85.0] * 4
+    v["metrics"]["speed_peak_rpm"] = [270.0] * 4
+    assert not _claims(cells)["100g_motors_share_load"]["direction"]
+    v["metrics"]["peak_to_peak_mm_measured"] = {"z": 7.3}
+    assert not _claims(cells)["vertical_100g_tracks"]["direction"]
+
+
+def test_incomplete_run_is_not_evaluated():
+    cells = _cells()
+    cells[1]["completed"] = False
+    c = _claims(cells)["spiral_ff_beats_pid"]
+    assert not c["evaluated"] and c["direction"] is None and c["magnitude"] is None and not c["reproduced"]
+
+
+def test_graded_on_the_measured_position():
+    cells = _cells()
+    # on the true position the tuned FF wins, on the measured one it loses: the grade follows the measured
+    n = [c for c in cells if c["controller"] == "dual_space_ff_Kffc_0.825" and c["experiment"] == "pnp-30g-noload"][0]
+    n["metrics"]["rmse_mm_measured"] = 1.9
+    c = _claims(cells)["noload_mistuned_ff_degrades"]
+    assert c["direction"] is False and c["direction_true_position"] is True
+
+
+# ------------------------------------------------------------------ Wilson interval, aggregation
+
+@pytest.mark.parametrize("k,n", [(0, 20), (7, 20), (20, 20), (59, 100)])
+def test_wilson_against_its_formula(k, n):
+    z = 1.959963984540054
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    assert wilson(k, n) == pytest.approx([centre - half, centre + half], abs=1e-9)
+
+
+def test_summarize_counts_and_sensitivity():
+    draws = P.draw(10, seed=3)
+    res = []
+    for i, d in enumerate(draws):
+        # the adaptive beats the best FF exactly on the plants with the lower Coulomb friction
+        ad0 = 1.4 if d["tau_c"] < np.median([x["tau_c"] for x in draws]) else 2.5
+        cells = _cells(ad0=ad0)
+        if i == 0:
+            cells[0]["completed"] = False                       # one spiral run stopped
+        res.append({"index": i, "cells": cells, "Mtot0": 0.625, "Itot0": 0.012})
+    s = summarize(draws, res)
+    c = s["claims"]["adaptive_beats_best_ff"]
+    assert c["holds"] == 5 and c["samples"] == 10 and c["fraction_holds"] == 0.5
+    assert c["ci95"] == pytest.approx(wilson(5, 10))
+    assert c["sensitive_to"][0]["parameter"] == "tau_c" and c["sensitive_to"][0]["spearman_rho"] < -0.8
+    sp = s["claims"]["spiral_ff_beats_pid"]
+    assert sp["holds"] == 9 and sp["not_evaluated"] == 1        # not evaluated counts as not holding
+    cell = s["cells"]["spiral-20g / cartesian_pid"]
+    assert cell["paper"] == 3.6 and cell["completed"] == 9 and cell["values"][0] is None
+    assert len(s["draws"]) == 10 and set(s["prior"]) == {u.name for u in P.PRIOR}
+
+
+# ------------------------------------------------------------------ the prior
+
+def test_prior_draws_in_range_reproducible_and_medians():
+    a, b = P.draw(200, seed=7), P.draw(200, seed=7)
+    assert a == b
+    for u in P.PRIOR:
+        v = np.array([d[u.name] for d in a])
+        assert v.min() >= u.lo and v.max() <= u.hi
+        expect = math.sqrt(u.lo * u.hi) if u.dist == "loguniform" else 0.5 * (u.lo + u.hi)
+        assert u.median == pytest.approx(expect, rel=1e-12, abs=1e-15)
+    p = P.plant_parameters(P.medians())
+    assert p["M_plate"] + 2 * p["M_forearm"] == pytest.approx(0.625)
+    assert p["I_arm"] + 0.003 == pytest.approx(0.012)
+
+
+def test_highfidelity_defaults_are_the_prior_medians():
+    """The plant's defaults (its modelDescription) are the prior's medians; the per-leg geometry
+    and encoder errors are the exception (a representative draw inside the tolerance band)."""
+    from fmpy import read_model_description
+    from r4cosim.host.plant import resolve_plant
+    start = {v.name: float(v.start) for v in read_model_description(resolve_plant("highfidelity")).modelVariables
+             if v.causality == "parameter" and v.start is not None}
+    med = P.plant_parameters(P.medians())
+    for name, v in med.items():
+        if name.startswith(("dl_arm", "dL_forearm", "dq0", "drb")):
+            u = next(x for x in P.PRIOR if x.name == name)
+            assert u.lo <= start[name] <= u.hi, name
+        else:
+            assert start[name] == pytest.approx(v, rel=1e-12), name
+
+
+# ------------------------------------------------------------------ the measured position
+
+def test_measured_positions_against_least_squares():
+    """Forward kinematics of encoder angles, checked by scipy's least squares on the four
+    forearm constraints |B_i - A_i|^2 = L^2 (independent of the Gauss-Newton in the package);
+    with offset encoders the four are inconsistent, so it is a least-squares answer."""
+    from scipy.optimize import least_squares
+    from r4cosim.controllers.kinematics import GEOMETRY_NOMINAL, inverse_kinematics
+    from r4cosim.host.metrics import measured_positions
+    rng = np.random.default_rng(0)
+    X = np.column_stack([rng.uniform(-0.1, 0.1, 20), rng.uniform(-0.1, 0.1, 20), rng.uniform(-0.58, -0.52, 20)])
+    q = np.array([inverse_kinematics(x) for x in X]) + rng.normal(0, 5e-4, (20, 4))   # encoder-zero-like offsets
+    rb, rtp, l, L = GEOMETRY_NOMINAL
+    a = np.arange(4) * np.pi / 2
+    u = np.column_stack([np.cos(a), np.sin(a), np.zeros(4)])
+
+    def resid(x, qq):
+        A = rb * u + l * (np.cos(qq)[:, None] * u - np.sin(qq)[:, None] * np.array([0, 0, 1.0]))
+        return np.sum((x + rtp * u - A) ** 2, axis=1) - L * L     # the package's least-squares objective
+
+    got = measured_positions(q, GEOMETRY_NOMINAL, X)
+    for k in range(20):
+        ref = least_squares(resid, X[k], args=(q[k],), xtol=1e-15, ftol=1e-15, gtol=1e-15).x
+        assert np.allclose(got[k], ref, atol=1e-10)
