@@ -49,7 +49,8 @@ def _paper_lines(ax, pc, j, color, label):
     if not v:
         return
     for k, y in enumerate(v):
-        ax.axhline(y, color=color, ls="--", lw=0.9, label=f"paper {label}: {key[6:8]} peaks {v}" if k == 0 else None)
+        ax.axhline(y, color=color, ls="--", lw=0.9,
+                   label=f"paper {label}: {'z' if j == 2 else 'x-y'} peaks {v} mm" if k == 0 else None)
 
 
 def plot_errors(runs, path, title, zoom=None, paper=None, separate=False, axes=(0, 1, 2)):
