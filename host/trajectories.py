@@ -1,4 +1,4 @@
-"""The paper's desired trajectories (decisions in docs/interpretation.md, "The trajectories"), with analytic derivatives.
+"""The paper's desired trajectories (the choices: docs/interpretation.md), with analytic derivatives.
 
 Every trajectory is sampled on the host's grid t_k = k h and returns a :class:`Trajectory`
 holding Xd, Xd_dot, Xd_ddot (m, m/s, m/s^2) as (N, 3) arrays, plus the metric window and, for
