@@ -133,38 +133,34 @@ def evaluate_claims(cells, Mtot0, Itot0=None, internal_torque=None):
           magnitude("FF / PID RMSE", ff / pid, _P["spiral"][0] / _P["spiral"][1]),
           note="Table III's gains as printed (SI); see the report's 'what if: gains x4' row",
           direction_true=rt(S, "dual_space_ff") < rt(S, "cartesian_pid"))
-    a, b = r(N, "dual_space_ff_Kffc_0.625"), r(N, "dual_space_ff_Kffc_0.825")
-    claim("noload_mistuned_ff_degrades", "No load, 30 G: FF with Kffc 0.825 (not retuned) is worse than with 0.625",
-          [(N, "dual_space_ff_Kffc_0.625"), (N, "dual_space_ff_Kffc_0.825")], b > a,
-          {"ratio_0.825_over_0.625": b / a}, {"ratio": _P["noload"][1] / _P["noload"][0]},
-          magnitude("RMSE Kffc 0.825 / 0.625", b / a, _P["noload"][1] / _P["noload"][0]),
-          direction_true=rt(N, "dual_space_ff_Kffc_0.825") > rt(N, "dual_space_ff_Kffc_0.625"))
-    c, d = r(L, "dual_space_ff_Kffc_0.625"), r(L, "dual_space_ff_Kffc_0.825")
-    claim("load_mistuned_ff_degrades", "200 g, 20 G: FF with Kffc 0.625 (not retuned) is worse than with 0.825",
-          [(L, "dual_space_ff_Kffc_0.625"), (L, "dual_space_ff_Kffc_0.825")], c > d,
-          {"ratio_0.625_over_0.825": c / d}, {"ratio": _P["load"][0] / _P["load"][1]},
-          magnitude("RMSE Kffc 0.625 / 0.825", c / d, _P["load"][0] / _P["load"][1]),
-          direction_true=rt(L, "dual_space_ff_Kffc_0.625") > rt(L, "dual_space_ff_Kffc_0.825"))
-    ad0, ad1 = r(N, "dual_space_adaptive"), r(L, "dual_space_adaptive")
-    claim("adaptive_keeps_performance", "Adaptive, one configuration for both cases, beats the FF that was not retuned",
-          [(N, "dual_space_adaptive"), (L, "dual_space_adaptive"), (N, "dual_space_ff_Kffc_0.825"),
-           (L, "dual_space_ff_Kffc_0.625")], ad0 < b and ad1 < c,
-          {"noload_adaptive_over_mistuned": ad0 / b, "load_adaptive_over_mistuned": ad1 / c},
-          {"noload": _P["noload"][2] / _P["noload"][1], "load": _P["load"][2] / _P["load"][0]},
-          _worst({"noload": magnitude("RMSE adaptive / mistuned FF", ad0 / b, _P["noload"][2] / _P["noload"][1]),
-                  "load": magnitude("RMSE adaptive / mistuned FF", ad1 / c, _P["load"][2] / _P["load"][0])}),
-          direction_true=rt(N, "dual_space_adaptive") < rt(N, "dual_space_ff_Kffc_0.825")
-          and rt(L, "dual_space_adaptive") < rt(L, "dual_space_ff_Kffc_0.625"))
-    claim("adaptive_beats_best_ff", "The adaptive controller beats the best-tuned FF in both load cases",
-          [(N, "dual_space_adaptive"), (L, "dual_space_adaptive"), (N, "dual_space_ff_Kffc_0.625"),
-           (L, "dual_space_ff_Kffc_0.825")], ad0 < a and ad1 < d,
-          {"noload_adaptive_over_best": ad0 / a, "load_adaptive_over_best": ad1 / d},
-          {"noload": _P["noload"][2] / _P["noload"][0], "load": _P["load"][2] / _P["load"][1]},
-          _worst({"noload": magnitude("RMSE adaptive / best FF", ad0 / a, _P["noload"][2] / _P["noload"][0]),
-                  "load": magnitude("RMSE adaptive / best FF", ad1 / d, _P["load"][2] / _P["load"][1])}),
-          note="not expected on the simplified plant, where the best-tuned FF has an exact model",
-          direction_true=rt(N, "dual_space_adaptive") < rt(N, "dual_space_ff_Kffc_0.625")
-          and rt(L, "dual_space_adaptive") < rt(L, "dual_space_ff_Kffc_0.825"))
+    # the not-retuned FF against the tuned one, on the same trajectory (Table VII)
+    for cid, text, exp, worse, better, paper in (
+            ("noload_mistuned_ff_degrades", "No load, 30 G: FF with Kffc 0.825 (not retuned) is worse than with 0.625",
+             N, "0.825", "0.625", _P["noload"][1] / _P["noload"][0]),
+            ("load_mistuned_ff_degrades", "200 g, 20 G: FF with Kffc 0.625 (not retuned) is worse than with 0.825",
+             L, "0.625", "0.825", _P["load"][0] / _P["load"][1])):
+        w, b = f"dual_space_ff_Kffc_{worse}", f"dual_space_ff_Kffc_{better}"
+        claim(cid, text, [(exp, b), (exp, w)], r(exp, w) > r(exp, b),
+              {f"ratio_{worse}_over_{better}": r(exp, w) / r(exp, b)}, {"ratio": paper},
+              magnitude(f"RMSE Kffc {worse} / {better}", r(exp, w) / r(exp, b), paper),
+              direction_true=rt(exp, w) > rt(exp, b))
+    # the adaptive controller against the not-retuned and the best-tuned FF, both load cases (Tables VIII-IX)
+    AD = "dual_space_adaptive"
+    mistuned = {N: "dual_space_ff_Kffc_0.825", L: "dual_space_ff_Kffc_0.625"}
+    best = {N: "dual_space_ff_Kffc_0.625", L: "dual_space_ff_Kffc_0.825"}
+    for cid, text, ff_of, tag, paper, note in (
+            ("adaptive_keeps_performance", "Adaptive, one configuration for both cases, beats the FF that was not retuned",
+             mistuned, "mistuned", {N: _P["noload"][2] / _P["noload"][1], L: _P["load"][2] / _P["load"][0]}, ""),
+            ("adaptive_beats_best_ff", "The adaptive controller beats the best-tuned FF in both load cases",
+             best, "best", {N: _P["noload"][2] / _P["noload"][0], L: _P["load"][2] / _P["load"][1]},
+             "not expected on the simplified plant, where the best-tuned FF has an exact model")):
+        cases = {"noload": N, "load": L}
+        ours = {k: r(e, AD) / r(e, ff_of[e]) for k, e in cases.items()}
+        claim(cid, text, [(e, AD) for e in cases.values()] + [(e, ff_of[e]) for e in cases.values()],
+              all(v < 1 for v in ours.values()), {f"{k}_adaptive_over_{tag}": v for k, v in ours.items()},
+              {k: paper[e] for k, e in cases.items()},
+              _worst({k: magnitude(f"RMSE adaptive / {tag} FF", ours[k], paper[e]) for k, e in cases.items()}),
+              note=note, direction_true=all(rt(e, AD) < rt(e, ff_of[e]) for e in cases.values()))
     _estimate_claims(claim, cx, Mtot0)
     _torque_claims(claim, cx, cells)
     P = "pnp-20g-schedule200g"
