@@ -13,6 +13,8 @@ hold), the FMU stepping from t_k to t_k+1. With ``delay`` = d > 0 the torque app
 [t_k, t_k+1] is tau_{k-d} (zero before), as on a target PC whose computation takes a period.
 """
 
+import functools
+
 import numpy as np
 from numba import njit
 from numba.extending import overload
@@ -239,8 +241,10 @@ def _now_ns(clock, ts):
     return ts[0] * 1e9 + ts[1]
 
 
+@functools.lru_cache(maxsize=1)
 def monotonic_clock():
-    """libc's clock_gettime as a ctypes function the loop can call (for paced runs)."""
+    """libc's clock_gettime as a ctypes function the loop can call (for paced runs); looked up once
+    per process (find_library runs ldconfig in a subprocess, a fork of this process per run)."""
     import ctypes
     import ctypes.util
     libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
