@@ -294,27 +294,36 @@ def reproduce(plant="simplified", out="r4_results", params=None, progress=True, 
         from r4cosim.robustness import RobustnessStudy
         study = RobustnessStudy(path, robustness, seed=seed, workers=workers, base_params=pvals, progress=progress)
         study.submit()            # the workers draw plants while this process runs the nominal cells
+    paper = {e["id"]: e for e in paper_results()["experiments"]}
     try:
         results, runs, demo = _nominal(plant, path, pvals, compare_with, progress)
+        # the nominal figures while the workers are still drawing plants
+        figs = write_figures(runs, out, results, paper) if figures else []
+        if figures and demo is not None:
+            from r4cosim import figures as F
+            figs.append(F.plot_internal_torque({"joint-space PID": demo["joint-pid"], "Cartesian PID": demo["pid"]},
+                                               os.path.join(out, "fig04_internal_torque.png"),
+                                               "Sec. II-C: internal torque with the built geometry off the model"))
         if study is not None:
+            _write(out, results, paper, figs)     # kept if the study is interrupted
             results["robustness"] = study.collect(nominal=results)
+            if figures:
+                from r4cosim import figures as F
+                figs.append(F.plot_robustness(results["robustness"], os.path.join(out, "fig_robustness_rmse.png")))
     finally:
         if study is not None:
             study.close()
-    paper = {e["id"]: e for e in paper_results()["experiments"]}
-    with open(os.path.join(out, "results.json"), "w", encoding="utf-8") as f:
-        json.dump(_jsonable(results), f, indent=1)
-    figs = write_figures(runs, out, results, paper) if figures else []
-    if figures and demo is not None:
-        from r4cosim import figures as F
-        figs.append(F.plot_internal_torque({"joint-space PID": demo["joint-pid"], "Cartesian PID": demo["pid"]},
-                                           os.path.join(out, "fig04_internal_torque.png"),
-                                           "Sec. II-C: internal torque with the built geometry off the model"))
-    with open(os.path.join(out, "report.md"), "w", encoding="utf-8") as f:
-        f.write(render_report(results, paper, figs))
+    _write(out, results, paper, figs)
     results["figures"] = figs
     results["wall_time_s"] = time.perf_counter() - t_wall
     return results
+
+
+def _write(out, results, paper, figs):
+    with open(os.path.join(out, "results.json"), "w", encoding="utf-8") as f:
+        json.dump(_jsonable(results), f, indent=1)
+    with open(os.path.join(out, "report.md"), "w", encoding="utf-8") as f:
+        f.write(render_report(results, paper, figs))
 
 
 def _nominal(plant, path, pvals, compare_with, progress):
@@ -565,6 +574,4 @@ def write_figures(runs, out, results=None, paper=None):
                                         p("fig_payload_schedule.png"), "Payload attached at picks, released at places (ours)"))
     if results is not None:
         figs.append(F.plot_rmse_vs_paper(results, paper, p("fig_rmse_vs_paper.png")))
-        if results.get("robustness"):
-            figs.append(F.plot_robustness(results["robustness"], p("fig_robustness_rmse.png")))
     return figs
