@@ -102,7 +102,12 @@ class RobustnessStudy:
             raise ConfigError("--robustness runs on Dask: pip install 'dask[distributed]' (or --workers 0)") from None
         for name in ("distributed", "distributed.worker", "distributed.scheduler", "distributed.nanny", "tornado"):
             logging.getLogger(name).setLevel(logging.ERROR)
-        with warnings.catch_warnings(), dask.config.set(_DASK_CONFIG):
+        # Dask's nanny sets MALLOC_TRIM_THRESHOLD_ in its workers, which also fixes glibc's mmap
+        # threshold: every recording array of a run is then mapped and faulted in afresh (measured:
+        # 0.3 s of system time per plant, about 10 % of its cost); our workers keep glibc's default
+        env = {k: v for k, v in (dask.config.get("distributed.nanny.pre-spawn-environ", {}) or {}).items()
+               if k != "MALLOC_TRIM_THRESHOLD_"}
+        with warnings.catch_warnings(), dask.config.set({**_DASK_CONFIG, "distributed.nanny.pre-spawn-environ": env}):
             warnings.simplefilter("ignore")
             self._cluster = distributed.LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
                                                      dashboard_address=None, silence_logs=logging.ERROR)
