@@ -99,6 +99,9 @@ class RunResult:
         s = {
             "rmse_mm": m.get("rmse_mm", float("nan")),
             "peaks_mm": m.get("peaks_mm", {}),
+            # the robot's own measurement: forward kinematics of the encoders, nominal geometry
+            "rmse_mm_measured": m.get("rmse_mm_measured", float("nan")),
+            "peaks_mm_measured": m.get("peaks_mm_measured", {}),
             "tau_peak_Nm": m.get("tau_peak_Nm", []),
             "clipped_steps": m.get("clipped_steps", 0),
             "steps": self.steps,
@@ -908,7 +911,8 @@ def _finalize(spec, rec, end, child, stop, wall, step_timeout_s, time_limit_s):
     try:
         crest = (10.4, 10.6) if spec.traj.name in ("spiral", "vertical") else None
         result.metrics = compute_metrics(t, result.Xd, result.X, result.tau_cmd, result.tau_applied, result.w,
-                                         result.clipped, spec.traj.window, crest)
+                                         result.clipped, spec.traj.window, crest,
+                                         q=result.q, geo=spec.ctrl.geometry)
         if "latency" in A:
             result.metrics["realtime_latency"] = latency_stats(A["latency"][:k], h)
         if hasattr(spec.ctrl, "finalize_metrics"):

@@ -112,6 +112,12 @@ def _build_parser(argv=None):
     rp.add_argument("--compare", default="simplified", metavar="PLANT",
                     help="also run the cells on this plant and put both beside the paper (default simplified; "
                          "'none' to skip; nothing is added when --plant is that plant)")
+    rp.add_argument("--robustness", type=int, default=0, metavar="N",
+                    help="also run the graded cells on N plants drawn from the prior of plausible plants "
+                         "(docs/robustness.md; --plant highfidelity) and report each claim's fraction of plants")
+    rp.add_argument("--seed", type=int, default=0, help="seed of the robustness draws (default 0)")
+    rp.add_argument("--workers", type=int, default=None, metavar="N",
+                    help="Dask worker processes for --robustness (default: one per core; 0: in this process)")
     rp.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
     first = next((a for a in argv or () if not a.startswith("-")), None)
@@ -197,6 +203,9 @@ def format_summary(s):
         f"window      {m.get('window_s')} s",
         f"RMSE        {s['rmse_mm']:.4f} mm   per axis {m.get('rmse_axis_mm')}",
         "peaks       " + "  ".join(f"{ax} [{v[0]:+.3f}, {v[1]:+.3f}] mm" for ax, v in s["peaks_mm"].items()),
+        f"measured    RMSE {s.get('rmse_mm_measured', float('nan')):.4f} mm  peaks "
+        + "  ".join(f"{ax} [{v[0]:+.3f}, {v[1]:+.3f}] mm" for ax, v in (s.get("peaks_mm_measured") or {}).items())
+        + "  (forward kinematics of the encoders, nominal geometry, as the robot measures)",
         "torque      peak " + ", ".join(f"{v:.1f}" for v in s["tau_peak_Nm"]) + " N.m "
         f"({max(m.get('tau_peak_fraction', [0])) * 100:.0f} % of 127 N.m), clipped steps {s['clipped_steps']}",
         f"speed       {s['steps']} steps, {s['sim_time_s']:.3f} s simulated in {s['wall_time_s']:.3f} s "
@@ -204,7 +213,7 @@ def format_summary(s):
     ]
     if not m.get("samples"):
         # nothing to measure: say why instead of printing nan and empty lists
-        lines[5:8] = [f"metrics     {m.get('note', 'no sample in the metric window')}"]
+        lines[5:9] = [f"metrics     {m.get('note', 'no sample in the metric window')}"]
     if "crest_rmse_mm" in m:
         lines.insert(6, f"crest       RMSE {m['crest_rmse_mm']:.4f} mm over {m['crest_window_s']} s")
     if "realtime_latency" in s:
@@ -229,15 +238,22 @@ def _cmd_reproduce(args):
     # refuse a bad --out or plant in one line before any experiment runs
     _check_out(args.out)
     Plant.open(resolve_plant(args.plant)).close()
+    if args.robustness < 0:
+        raise _UsageError(f"--robustness needs a number of plants >= 1 (0: none), got {args.robustness}")
     res = reproduce(plant=args.plant, out=args.out, params=args.param, progress=not args.quiet,
-                    figures=not args.no_figures, compare_with=None if args.compare == "none" else args.compare)
+                    figures=not args.no_figures, compare_with=None if args.compare == "none" else args.compare,
+                    robustness=args.robustness, seed=args.seed, workers=args.workers)
     print(f"wrote {os.path.join(args.out, 'results.json')}, {os.path.join(args.out, 'report.md')} and "
           f"{len(res.get('figures', []))} figures in {res['wall_time_s']:.1f} s "
           f"({len(res['cells'])} runs on {args.plant} in {res['elapsed_s']:.1f} s)")
+    from r4cosim.plants_report import grade_text
+    rob = (res.get("robustness") or {}).get("claims", {})
     for c in res["claims"]:
         verdict = "reproduced" if c["reproduced"] else ("not evaluated" if not c["evaluated"] else "NOT reproduced")
-        check = "" if c["check"] is None else f"  (check {c['check']['rule']}: {'pass' if c['check']['passed'] else 'FAIL'})"
-        print(f"  [{verdict:>14}] {c['claim']}{check}")
+        mag = grade_text(c)[1]
+        r = rob.get(c["id"])
+        frac = f"; on {100 * r['fraction_holds']:.0f} % of {r['samples']} plausible plants" if r else ""
+        print(f"  [{verdict:>14}] {c['claim']}" + ("" if mag == "-" else f"  (magnitude {mag})") + frac)
     return 0
 
 
