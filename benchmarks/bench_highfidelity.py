@@ -5,7 +5,7 @@
 1. Cost of one 0.1 ms fmi2DoStep of each FMU through ctypes (the C driver of
    benchmarks/bench_dostep.py loads R4Simplified.so by name only).
 2. Real-time factor of closed-loop runs through the host (compiled loop): the adaptive
-   pick-and-place (30 G, 0.74 s, what ../shared/acceptance/highfidelity-swap checks) and the
+   pick-and-place (30 G, 0.74 s, the run a plant-swap check makes) and the
    20 s spiral with the Cartesian PID, on both plants; best of N repeats (first call warms up
    numba and the FMU build).
 Not part of the test suite.

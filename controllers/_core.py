@@ -43,7 +43,7 @@ def measure(q, geo, X_est, Jm, H):
 
 @njit(cache=True, nogil=True)
 def joint_reference(ref, geo, qd, qdd_d):
-    """qd = IK(Xd) and qdd_d = Jm(Xd) Xdd_d + Jm_dot(Xd, Xd_dot) Xd_dot (R4_PAPER.md 4.2).
+    """qd = IK(Xd) and qdd_d = Jm(Xd) Xdd_d + Jm_dot(Xd, Xd_dot) Xd_dot (eq. 8's joint-space term; docs/interpretation.md).
 
     Returns 0, or 2 if Xd is out of reach.
     """

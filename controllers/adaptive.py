@@ -10,7 +10,7 @@
       theta_i' = gamma_i (1 + (b_i - theta_i)/delta) phi_i     if theta_i >= b_i and phi_i >= 0
       theta_i' = gamma_i (1 + (theta_i - a_i)/delta) phi_i     if theta_i <= a_i and phi_i <= 0
 
-Interpretations (R4_PAPER.md 4.3 and 5b): the PD acts on the Cartesian error, as eq. 12 and
+Interpretations (docs/interpretation.md, The controllers): the PD acts on the Cartesian error, as eq. 12 and
 Theorem 1 have it; no integral term (Table V); the law is integrated by explicit Euler once per
 period after the torque is computed; |ec| is the Euclidean norm in m. Explicit Euler can step
 past the continuous projection's band, so after each step theta_hat is clamped to

@@ -7,7 +7,7 @@ Kffa (kg m^2) the articular feedforward gain: 0.625 tuned for no load, 0.825 for
 
 Option ``midstep`` = 1 (not the paper's form, never on by default): evaluate Xdd_d and qdd_d
 at t_k + h/2 (the mean of samples k and k+1), which removes most of the zero-order hold's
-lag on the simplified plant (R4_PAPER.md 5b). Reported as an addition when used.
+lag on the simplified plant (docs/interpretation.md). Reported as an addition when used.
 """
 
 import numpy as np

@@ -8,7 +8,7 @@ plate position zeroes all four errors, so the integral terms wind up against eac
 internal torque (the part of tau in the null space of Jm^T, which moves nothing) grows. The
 Cartesian PID maps errors through H first, so its torque has no such component.
 Default gains: Table III's divided by 12.4, the x-y entry of Jm^T Jm at home, which gives the
-Cartesian PID's x-y stiffness there (R4_PAPER.md 4.4).
+Cartesian PID's x-y stiffness there (docs/interpretation.md, The controllers).
 """
 
 import numpy as np

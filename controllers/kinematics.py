@@ -1,4 +1,4 @@
-"""R4 kinematics in Python (R4_PAPER.md section 1), the controllers' model of the robot.
+"""R4 kinematics in Python (Tables I-II and the architecture of docs/interpretation.md, The robot), the controllers' model of the robot.
 
 The same geometry lives in C inside the plant FMU (``fmu/src/r4_kinematics.c``); the tests
 check that the two agree. Conventions (the project's interpretation, the paper gives none):

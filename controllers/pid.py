@@ -1,7 +1,7 @@
 """Cartesian PID (eq. 3, Fig. 5): F = Kp ec + Ki int(ec) dt + Kd d(ec)/dt, tau = H^T F.
 
 ec = H (qd - q) is the small-error map of eq. 2 with qd = IK(Xd) and H = pinv(Jm) at the
-measured configuration (R4_PAPER.md 5b). Gains of Table III, read as SI (N/m, N/(m s), N s/m).
+measured configuration (docs/interpretation.md). Gains of Table III, read as SI (N/m, N/(m s), N s/m).
 """
 
 import numpy as np

@@ -1,5 +1,5 @@
 """Plain numpy versions of the kinematics and of the three laws, written straight from the
-equations of R4_PAPER.md, vectorized over the four legs, with no compilation.
+paper's equations (as restated in docs/interpretation.md), vectorized over the four legs, with no compilation.
 
 They are what a user writes first (np.linalg.pinv every period), so they serve twice: as an
 independent reference that the tests compare the compiled kinematics and laws with, sample by

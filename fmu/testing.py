@@ -17,7 +17,7 @@ def _names(base, n):
     return [f"{base}[{i}]" for i in range(1, n + 1)]
 
 
-#: the contract's array variables by element (PLANT_CONTRACT.md), for tests that address them
+#: the contract's array variables by element (the plant contract, README), for tests that address them
 TAU, Q, W, TA = _names("tau", 4), _names("q", 4), _names("w", 4), _names("tau_applied", 4)
 X, V, A, XS = _names("x", 3), _names("v", 3), _names("a", 3), _names("x_start", 3)
 

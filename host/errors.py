@@ -13,7 +13,7 @@ class PlantError(R4Error):
 
 
 class ContractError(PlantError):
-    """An FMU that does not offer the variables of shared/spec/PLANT_CONTRACT.md."""
+    """An FMU that does not offer the variables of the plant contract (README, The plant contract)."""
 
 
 class ConfigError(R4Error):

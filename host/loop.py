@@ -15,7 +15,7 @@ step: the heartbeat a parent process watches, and the number of whole rows in th
 whatever happens to the process. :func:`bind` types the arguments once per run, so that each
 chunk costs a few microseconds instead of the dispatcher's half millisecond.
 
-Timing convention (R4_PAPER.md 5b): at t_k = k h the loop reads the plant's outputs y(t_k),
+Timing convention (docs/interpretation.md): at t_k = k h the loop reads the plant's outputs y(t_k),
 the controller computes tau_k from q(t_k), and tau_k is held over [t_k, t_k+1] (zero-order
 hold), the FMU stepping from t_k to t_k+1. With ``delay`` = d > 0 the torque applied over
 [t_k, t_k+1] is tau_{k-d} (zero before), as on a target PC whose computation takes a period.

@@ -2,7 +2,7 @@
 
 This module is the host's only FMI glue. fmpy does the unzipping, the XML parsing and the
 instantiation (``read_model_description``, ``extract``, ``FMU2Slave``); what we add is the
-contract of shared/spec/PLANT_CONTRACT.md, a logger that keeps the FMU's messages so that an
+plant contract (README, The plant contract), a logger that keeps the FMU's messages so that an
 error can be reported with the FMU's own words, and plain ctypes prototypes of the four
 functions the 10 kHz loop calls (pointers as ``void*`` so that compiled and Python code can
 both pass numpy buffers).

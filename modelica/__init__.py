@@ -1,11 +1,11 @@
 """Modelica version of the R4 plant (package ``R4`` in the folder ``R4/``).
 
-``R4.SimplifiedPlant`` has the variable names of the C FMU ``R4Simplified`` (PLANT_CONTRACT.md).
+``R4.SimplifiedPlant`` has the variable names of the C FMU ``R4Simplified`` (the README's plant contract).
 This module keeps the tool-specific glue: where the package lives, and how to simulate a model
 that uses it with rumoca (the Modelica compiler on PyPI, optional dependency ``r4cosim[modelica]``).
 ``export_fmu.mos`` (beside this file) exports the same model as an FMU with OpenModelica.
 
-rumoca 0.10.2 facts that shape this module (TOOL_NOTES.md):
+rumoca 0.10.2 facts that shape this module (measured when it was written):
 - it has no ``inputs=`` option for simulate(): drive the plant's inputs from a small wrapper model
   whose equations give them as functions of ``time`` (see :func:`wrapper_source`);
 - it bundles no Modelica Standard Library: the R4 package is self-contained;

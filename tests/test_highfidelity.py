@@ -63,7 +63,7 @@ def _u(i):
 
 
 def leg(x, i, rb=RB, rtp=RTP, l=L_ARM, L=L_FORE):
-    """Closed-form IK of leg i (0-based) written from R4_PAPER.md Sec. 1: q, d = B - A, r = dA/dq, J row."""
+    """Closed-form IK of leg i (0-based) written from the paper's geometry (Table I and the architecture): q, d = B - A, r = dA/dq, J row."""
     u = _u(i)
     P = np.asarray(x, float) + (rtp - rb) * u
     E, F = P @ u, -P[2]

@@ -43,7 +43,7 @@ def test_home_configuration():
     q = kin.inverse_kinematics([0, 0, -0.55])
     assert_allclose(q, q[0])
     JtJ = kin.jacobian([0, 0, -0.55]).T @ kin.jacobian([0, 0, -0.55])
-    # R4_PAPER.md 4.4 quotes diag(12.4, 12.4, 75.3)
+    # diag(12.4, 12.4, 75.3): the x-y value sets the joint PID's gains (docs/interpretation.md)
     assert_allclose(np.diag(JtJ), [12.4, 12.4, 75.3], rtol=5e-3)
     assert_allclose(JtJ - np.diag(np.diag(JtJ)), 0, atol=1e-9)
 

@@ -3,7 +3,7 @@
 1. the Modelica package R4 (``R4.SimplifiedPlant``), simulated by rumoca;
 2. the C FMU ``R4Simplified``, stepped with fmpy;
 3. an independent scipy ``solve_ivp`` integration of the same equations, written here from
-   R4_PAPER.md / PLANT_CONTRACT.md (not from either implementation).
+   the paper's equations and the plant contract (not from either implementation).
 
 All three are driven by the same torques, tau_i(t) = tau0_i + A_i sin(2 pi f_i t + phi_i), in three
 scenarios (small sinusoids for 0.2 s; large constant torques that run into the torque-speed
@@ -85,7 +85,7 @@ TOL = 1e-6  # m, required agreement of plate positions
 # local errors at the envelope's corner (one step), ~1e-10 m.
 FMU_H = 1e-5
 
-# ---- geometry and parameters (R4_PAPER.md, identified set; names as in the FMU) ----------------
+# ---- geometry and parameters (the paper's identified set; names as in the FMU) ----------------
 RB, RTP, L_ARM, L_FORE = 0.135, 0.05, 0.2, 0.53
 M_PLATE, M_FOREARM, I_ACT, I_ARM = 0.495, 0.065, 0.003, 0.009
 TAU_PEAK, W_CORNER, W_MAX = 127.0, 275 * 2 * np.pi / 60, 550 * 2 * np.pi / 60

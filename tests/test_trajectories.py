@@ -1,4 +1,4 @@
-"""The paper's trajectories: peak accelerations of R4_PAPER.md section 5, analytic derivatives."""
+"""The paper's trajectories: peak accelerations computed from the paper's trajectory definitions, analytic derivatives."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-/* r4_kinematics.h: closed-form kinematics of the R4 robot (R4_PAPER.md Sec. 1), shared by plants.
+/* r4_kinematics.h: closed-form kinematics of the R4 robot (docs/interpretation.md, The robot), shared by plants.
  *
  * Leg i (0-based here, 1-based in names and messages) lies in the vertical plane at
  * alpha_i = i pi/2: u_i = (cos alpha_i, sin alpha_i, 0), base joint A0_i = rb u_i,

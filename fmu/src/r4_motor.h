@@ -1,4 +1,4 @@
-/* r4_motor.h: the motors' torque-speed envelope (R4_PAPER.md Sec. 3 and 5b), shared by plants.
+/* r4_motor.h: the motors' torque-speed envelope (docs/interpretation.md, The robot), shared by plants.
  *
  * Interpretation of the paper: when the torque drives the motor faster (tau * w > 0) the
  * available torque is tau_peak up to |w| = w_corner, falls linearly to 0 at w_max and is 0

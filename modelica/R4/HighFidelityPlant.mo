@@ -1,6 +1,6 @@
 within R4;
 model HighFidelityPlant "Higher-fidelity R4 dynamics: gravity, rod forearms, joint friction, built geometry, drive lag with back-EMF, encoder quantization; interface of the R4HighFidelity FMU"
-  // ---- interface (PLANT_CONTRACT.md) ----
+  // ---- interface (the plant contract of the README) ----
   input R4.Torque tau[4] "Commanded motor torques";
   input R4.Mass m_payload "Payload carried by the plate";
   output R4.Angle q[4] "Arm angles as the encoders read them: true angle + dq0, quantized";

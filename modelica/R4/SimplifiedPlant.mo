@@ -1,6 +1,6 @@
 within R4;
 model SimplifiedPlant "Simplified R4 dynamics (paper eq. 1) with the motor torque-speed envelope; interface of the R4Simplified FMU"
-  // ---- interface (PLANT_CONTRACT.md) ----
+  // ---- interface (the plant contract of the README) ----
   input R4.Torque tau[4] "Commanded motor torques";
   input R4.Mass m_payload "Payload carried by the plate";
   output R4.Angle q[4] "Arm angles (encoders), downward from horizontal";
@@ -11,7 +11,7 @@ model SimplifiedPlant "Simplified R4 dynamics (paper eq. 1) with the motor torqu
   output R4.Torque tau_applied[4] "Torque after the torque-speed envelope";
   output R4.Torque tau_stop[4] "Torque of each arm's mechanical stops on the arm (0 inside [q_stop_min, q_stop_max])";
 
-  // ---- parameters (the `identified` set of R4_PAPER.md) ----
+  // ---- parameters (the `identified` set, docs/interpretation.md) ----
   parameter R4.Length x_start[3] = {0, 0, -0.55} "Initial plate position (plate at rest)";
   parameter R4.Length rb = 0.135 "Base radius";
   parameter R4.Length rtp = 0.05 "Traveling-plate radius";

@@ -12,7 +12,7 @@ package R4 "R4 parallel robot (Sartori Natal, Chemori, Pierrot, IEEE TCST 2015):
   type MomentOfInertia = Real(final quantity = "MomentOfInertia", final unit = "kg.m2", min = 0);
 
   annotation(Documentation(info = "<html>
-<p>Conventions (PLANT_CONTRACT.md, R4_PAPER.md sections 1-3): four identical Delta-type legs,
+<p>Conventions (the README's plant contract; docs/interpretation.md): four identical Delta-type legs,
 arm i in the vertical plane at alpha_i = (i-1) pi/2 about z, u_i = (cos alpha_i, sin alpha_i, 0);
 base joint A0_i = rb u_i; elbow A_i = A0_i + l (cos q_i u_i - sin q_i e_z) (q_i measured downward
 from horizontal); plate joint B_i = X + rtp u_i; constraint |B_i - A_i| = L.

@@ -10,7 +10,7 @@ protected
   Real tau_avail(unit = "N.m") "Available torque in the direction of tau";
   Real wa(unit = "rad/s") "|w|";
 algorithm
-  // Interpretation of R4_PAPER.md section 3: motoring (tau*w > 0): tau_peak up to w_corner,
+  // Interpretation (docs/interpretation.md): motoring (tau*w > 0): tau_peak up to w_corner,
   // then falling linearly to 0 at w_max, 0 above; braking or at rest: tau_peak only.
   // A function: its branches generate no events (as in the C FMU, evaluated at every stage).
   wa := abs(w);

@@ -1,7 +1,7 @@
 /* R4Simplified.c: the physics of the R4 simplified plant, nothing else (the FMI side is in
  * src/fmi2_glue.c).
  *
- * States: plate position X and velocity V. Dynamics (R4_PAPER.md eq. 1):
+ * States: plate position X and velocity V. Dynamics (the paper's eq. 1):
  *     Xdd = (Mtot I3 + Itot Jm^T Jm)^-1 Jm^T (tau_applied - Itot Jm_dot Xdot)
  *     Mtot = M_plate + 2 M_forearm + m_payload (half of each of the 4 forearms at the plate),
  *     Itot = I_act + I_arm.

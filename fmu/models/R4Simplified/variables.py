@@ -4,7 +4,7 @@ generated C header ``R4Simplified_vars.h`` (value references and start values).
 Value references are grouped by role (inputs 1-5, outputs 10-40, derivatives 50-55,
 parameters 100-160); read them from modelDescription.xml by name, as the host does.
 
-Parameter defaults are the ``identified`` set of R4_PAPER.md Sec. 1: Mtot = M_plate +
+Parameter defaults are the ``identified`` set (docs/interpretation.md, The robot): Mtot = M_plate +
 4 M_forearm / 2 = 0.625 kg (no payload), Itot = I_act + I_arm = 0.012 kg m2. The ``cad`` set
 (Table II as printed) is M_plate = 0.2 kg, I_arm = 0.005 kg m2 (Mtot 0.33 kg, Itot 0.008 kg m2).
 """
@@ -97,7 +97,7 @@ _par = [
                                    "cad set: 0.005 kg m2 (Table II)"),
     ("tau_peak", 130, 127.0, "N.m", "motor peak torque, ETEL RTMB0140-100 (Sec. II-A)"),
     ("w_corner", 131, 275 * RPM, "rad/s", "corner speed of the envelope: 275 rpm; full peak torque "
-                                          "below it (interpretation, R4_PAPER Sec. 3)"),
+                                          "below it (interpretation, docs/interpretation.md)"),
     ("w_max", 132, 550 * RPM, "rad/s", "maximum motor speed: 550 rpm; no motoring torque above it "
                                        "(Sec. V-C)"),
 ]
