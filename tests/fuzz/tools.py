@@ -24,10 +24,11 @@ def _cc():
     return os.environ.get("CC", "cc")
 
 
-def fault_fmu(plant_fmu, dst, mode, after=500, sanitize=False):
+def fault_fmu(plant_fmu, dst, mode, after=500, sanitize=False, source="fault_shim.c"):
     """Copy ``plant_fmu`` to ``dst`` with a binary that fails as ``mode`` (nan, discard, error)
     after ``after`` steps (``overflow``: writes past the caller's array); the real binary rides
-    along as ``<id>_real.so``. ``sanitize``: compile the shim with ASan + UBSan."""
+    along as ``<id>_real.so``. ``sanitize``: compile the shim with ASan + UBSan. ``source``:
+    another C file of this folder in front of the binary (``mode`` None for one without modes)."""
     from r4cosim.fmu.build import fmi_include_dir
     dst = Path(dst)
     with zipfile.ZipFile(plant_fmu) as zi:
@@ -38,8 +39,8 @@ def fault_fmu(plant_fmu, dst, mode, after=500, sanitize=False):
             real.write_bytes(zi.read(so))
             shim = Path(tmp) / "shim.so"
             cmd = [_cc(), "-std=c99", "-O1", "-Wall", "-shared", "-fPIC", *(SANITIZE if sanitize else ()),
-                   f"-DFAULT_MODE={FAULT_MODES[mode]}",
-                   f"-DFAULT_AFTER={int(after)}", "-I", str(fmi_include_dir()), str(HERE / "fault_shim.c"),
+                   f"-DFAULT_MODE={FAULT_MODES[mode] if mode else 0}",
+                   f"-DFAULT_AFTER={int(after)}", "-I", str(fmi_include_dir()), str(HERE / source),
                    "-L", tmp, "-Wl,--no-as-needed", f"-l:{real_name}", "-Wl,-rpath,$ORIGIN", "-ldl", "-o", str(shim)]
             subprocess.run(cmd, check=True, capture_output=True, text=True)
             with zipfile.ZipFile(dst, "w", zipfile.ZIP_DEFLATED) as zo:

@@ -1,0 +1,369 @@
+"""The Dask cluster and client of a sweep.
+
+A sweep runs on a :class:`distributed.LocalCluster` of single-threaded worker processes that it
+starts (one per core, capped by cores and by the runs to do: a run is one thread of compiled
+code, so more workers than cores only share them), or on an existing cluster given by its
+scheduler's address. Connecting is bounded in time: the address is probed first (an address
+where nothing listens is refused at once; a server that is not a Dask scheduler, or does not
+answer, within ``connect_timeout``), then at least one worker must be there within the same
+time. Dask is imported only when a sweep runs: without ``dask[distributed]`` the rest of
+``r4`` works, and ``r4 sweep`` says how to install it.
+"""
+
+import asyncio
+import contextlib
+import logging
+import os
+import shutil
+import signal
+import socket
+import tempfile
+import threading
+import warnings
+
+from r4cosim.host.errors import ConfigError
+from r4cosim.sweep.worker import setup_plugin, sees_file, warm_worker, read_crash_report, \
+    crash_report_path, one_line
+
+__all__ = ["Cluster", "SharedCluster", "start_local_cluster", "prepare_workers", "cap_workers", "usable_cores",
+           "LOCAL_CLUSTER_CONFIG", "DEFAULT_CONNECT_TIMEOUT_S"]
+
+#: seconds to reach a scheduler given by address and to see one worker of it (--connect-timeout)
+DEFAULT_CONNECT_TIMEOUT_S = 30.0
+#: Dask settings of the local cluster. The statistical profiler samples the worker thread every
+#: 10 ms and, as a run holds the GIL in compiled code, costs it throughput on a busy machine.
+#: A task whose worker died is failed at once instead of being tried on 3 more workers: the
+#: sweep knows which run each worker was running, records that one as crashed and submits the
+#: others again (a plant that segfaults would otherwise take down 4 workers per point).
+LOCAL_CLUSTER_CONFIG = {"distributed.worker.profile.enabled": False,
+                        "distributed.logging.distributed": "error",
+                        "distributed.scheduler.allowed-failures": 0}
+
+
+def import_distributed():
+    try:
+        import distributed
+    except ImportError:
+        raise ConfigError("r4 sweep needs Dask: pip install 'dask[distributed]' (or r4cosim[sweep])") from None
+    return distributed
+
+
+def quiet_dask():
+    for name in ("distributed", "distributed.worker", "distributed.nanny", "distributed.core", "distributed.comm",
+                 "distributed.batched", "tornado", "bokeh"):
+        logging.getLogger(name).setLevel(logging.ERROR)
+    # "task marked as failed because 1 workers died": the sweep records that run as a failed row
+    logging.getLogger("distributed.scheduler").setLevel(logging.CRITICAL)
+
+
+def usable_cores():
+    with contextlib.suppress(AttributeError, OSError):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def cap_workers(requested, n_runs, cores=None):
+    """Workers of a local cluster: the request (default: one per core) capped by the cores and
+    the runs to do. Returns ``(n, note)``; ``note`` says why a request was lowered, else None."""
+    cores = usable_cores() if cores is None else cores
+    n = min(requested or cores, cores, max(n_runs, 1))
+    note = None
+    if requested is not None and n < requested:
+        why = (f"this machine has {cores} core(s) for it (a worker runs one single-threaded run at a time; "
+               f"more workers would only share the cores)" if n == min(cores, requested) and cores < n_runs
+               else f"the sweep has {n_runs} run(s) to do")
+        note = f"--workers {requested} lowered to {n}: {why}"
+    return n, note
+
+
+def start_local_cluster(n_workers):
+    """A LocalCluster of ``n_workers`` single-threaded worker processes and its Client, quiet.
+
+    Parameters
+    ----------
+    n_workers : int
+
+    Returns
+    -------
+    (distributed.LocalCluster, distributed.Client)
+    """
+    import dask
+    distributed = import_distributed()
+    quiet_dask()
+    with warnings.catch_warnings(), dask.config.set(LOCAL_CLUSTER_CONFIG):
+        warnings.simplefilter("ignore")
+        cluster = distributed.LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+                                           dashboard_address=None, worker_dashboard_address=None,
+                                           silence_logs=logging.ERROR)
+        try:
+            client = distributed.Client(cluster)
+        except BaseException:
+            cluster.close()
+            raise
+    return cluster, client
+
+
+def _probe(address, timeout):
+    """Ask ``address`` who it is, within ``timeout`` s; returns its identity dict.
+
+    Done here, before :class:`distributed.Client`, because the Client's own timeout does not
+    cover the handshake: an HTTP server or a silent socket given as scheduler hangs it forever."""
+    from distributed.comm import connect
+
+    async def ask():
+        comm = await connect(address, timeout=timeout)
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            comm.abort()
+
+    async def bounded():
+        return await asyncio.wait_for(ask(), timeout)
+
+    out = {}
+
+    def go():           # in a thread of its own: the caller may already run an event loop (Jupyter)
+        try:
+            out["identity"] = asyncio.run(bounded())
+        except BaseException as e:  # noqa: BLE001 - reported by the caller
+            out["error"] = e
+    t = threading.Thread(target=go, daemon=True)
+    t.start()
+    t.join(timeout + 5)
+    if t.is_alive():
+        raise TimeoutError()
+    if "error" in out:
+        raise out["error"]
+    return out["identity"]
+
+
+def _refused(address):
+    """True when nothing listens at a tcp address (fails at once instead of retrying for the timeout)."""
+    from distributed.comm import parse_address, parse_host_port
+    with contextlib.suppress(Exception):
+        scheme, loc = parse_address(address)
+        if scheme == "tcp":
+            host, port = parse_host_port(loc)
+            try:
+                socket.create_connection((host, port), timeout=2).close()
+            except ConnectionRefusedError:
+                return True
+    return False
+
+
+def connect(scheduler, timeout):
+    """A Client of the scheduler at ``scheduler`` with at least one worker, within ``timeout`` s."""
+    distributed = import_distributed()
+    quiet_dask()
+    where = f"the Dask scheduler at '{scheduler}'"
+    try:
+        if _refused(scheduler):
+            raise ConfigError(f"cannot connect to {where}: nothing listens there (connection refused); "
+                              f"start one (dask scheduler) or check --scheduler")
+        ident = _probe(scheduler, timeout)
+    except ConfigError:
+        raise
+    except (TimeoutError, asyncio.TimeoutError):
+        raise ConfigError(f"no answer from {where} within {timeout:g} s: is it a Dask scheduler "
+                          f"(tcp://HOST:8786)? (--connect-timeout sets the wait)") from None
+    except (OSError, ValueError, TypeError) as e:
+        raise ConfigError(f"cannot connect to {where}: {one_line(e)}") from None
+    except Exception as e:  # noqa: BLE001 - a server speaking something else fails in many ways
+        raise ConfigError(f"{where} does not answer as a Dask scheduler ({one_line(e)})") from None
+    kind = ident.get("type") if isinstance(ident, dict) else None
+    if kind != "Scheduler":
+        raise ConfigError(f"'{scheduler}' is not a Dask scheduler (it answers as {kind or 'something else'}): "
+                          f"give the scheduler's address to --scheduler")
+    try:
+        c = distributed.Client(scheduler, timeout=f"{timeout}s")
+    except (OSError, TimeoutError, ValueError) as e:
+        raise ConfigError(f"cannot connect to {where}: {one_line(e)}") from None
+    try:
+        c.wait_for_workers(1, timeout=timeout)
+    except (TimeoutError, asyncio.TimeoutError, distributed.TimeoutError):
+        with contextlib.suppress(Exception):
+            c.close()
+        raise ConfigError(f"{where} has no worker after {timeout:g} s: start some (dask worker {scheduler}) "
+                          f"or leave out --scheduler for a local cluster") from None
+    except BaseException:
+        with contextlib.suppress(Exception):
+            c.close()
+        raise
+    return c
+
+
+class Cluster:
+    """The client a sweep runs on, and what it may do to its workers.
+
+    Parameters
+    ----------
+    client : distributed.Client
+    close : bool
+        Close the client (and its LocalCluster, when started here) in :meth:`close`.
+    scheduler : str, optional
+        The address given, for messages.
+    local_cluster : distributed.LocalCluster, optional
+        A cluster started here, closed with :meth:`close`.
+
+    The workers of a :class:`distributed.LocalCluster` of processes (started here, or the one
+    behind a client given) are processes of this machine: they write crash reports to a folder
+    of ours, and one that is stuck in a run is killed by its pid. Other workers are restarted
+    through their nanny.
+    """
+
+    def __init__(self, client, close=False, scheduler=None, local_cluster=None):
+        self.client, self.scheduler, self.local_cluster = client, scheduler, local_cluster
+        self._close = close
+        self.local = _local_processes(client)
+        self.crash_dir = tempfile.mkdtemp(prefix="r4sweep-") if self.local else None
+        self._plugin = None
+
+    def label(self):
+        return f"the Dask scheduler at '{self.scheduler}'" if self.scheduler else "the Dask cluster"
+
+    def setup(self, plant_path):
+        """The worker setup (also for workers that join later) and the plant FMU on every worker."""
+        self._plugin = setup_workers(self.client, plant_path, self.local, self.crash_dir)
+
+    def workers(self):
+        """Addresses of the workers the scheduler has now."""
+        return set(self.client.nthreads())
+
+    def crash_report(self, address):
+        return read_crash_report(self.crash_dir, address)
+
+    def kill(self, address):
+        """Stop the worker at ``address`` however stuck it is (its nanny starts a new one).
+        Returns False when that cannot be done."""
+        pid = worker_pid(self.crash_dir, address)
+        if pid is not None and pid != os.getpid():
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+            return True
+        try:
+            res = self.client.restart_workers([address], timeout=10, raise_for_error=False)
+        except Exception:  # noqa: BLE001 - a worker without a nanny cannot be restarted
+            return False
+        return res.get(address) == "OK"
+
+    def close(self):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            if self._plugin is not None and not self._close:
+                with contextlib.suppress(Exception):
+                    self.client.unregister_worker_plugin(self._plugin.name)
+            if self._close:
+                with contextlib.suppress(Exception):
+                    self.client.close()
+                if self.local_cluster is not None:
+                    with contextlib.suppress(Exception):
+                        self.local_cluster.close()
+        if self.crash_dir is not None:
+            shutil.rmtree(self.crash_dir, ignore_errors=True)
+
+
+def _local_processes(client):
+    with contextlib.suppress(Exception):
+        from distributed import LocalCluster, Nanny
+        lc = getattr(client, "cluster", None)
+        return isinstance(lc, LocalCluster) and all(isinstance(w, Nanny) for w in lc.workers.values())
+    return False
+
+
+def worker_pid(crash_dir, address):
+    if crash_dir is None:
+        return None
+    with contextlib.suppress(OSError, ValueError, IndexError):
+        with open(crash_report_path(crash_dir, address) + ".pid", encoding="utf-8") as f:
+            return int(f.read().split()[0])
+    return None
+
+
+def setup_workers(client, plant_path, local, crash_dir=None):
+    """Register the worker setup (:func:`r4cosim.sweep.worker.setup_plugin`) and, for workers that do not see
+    the client's files, an upload of the plant FMU. Returns the setup plugin."""
+    if not local and not all(client.run(sees_file, plant_path).values()):
+        # workers that do not share this file system get their own copy (once per worker)
+        from distributed.diagnostics.plugin import UploadFile
+        client.register_plugin(UploadFile(plant_path, load=False))
+    plugin = setup_plugin(quiet_stdout=local, crash_dir=crash_dir)
+    client.register_plugin(plugin)
+    return plugin
+
+
+class SharedCluster:
+    """The cluster of one or more sweeps, opened by the first that has runs to do, closed by
+    :meth:`close` (or on leaving a ``with`` block).
+
+    Parameters
+    ----------
+    workers : int, optional
+        Worker processes of a local cluster (default one per core), capped by the cores and by
+        the runs of the first sweep that opens it (:func:`cap_workers`).
+    scheduler : str, optional
+        Address of an existing scheduler instead.
+    client : distributed.Client, optional
+        An existing client instead (neither started nor closed here).
+    connect_timeout : float
+        Seconds to reach ``scheduler`` and see one of its workers.
+    """
+
+    def __init__(self, workers=None, scheduler=None, client=None, connect_timeout=DEFAULT_CONNECT_TIMEOUT_S):
+        self.workers, self.scheduler, self.client = workers, scheduler, client
+        self.connect_timeout = connect_timeout
+        self.cluster = None
+        self.notes = []
+
+    def get(self, n_runs, say=None):
+        """The :class:`Cluster`, started or connected now if it is not yet."""
+        if self.cluster is not None:
+            return self.cluster
+        if self.client is not None:
+            self.cluster = Cluster(self.client)
+        elif self.scheduler:
+            self.cluster = Cluster(connect(self.scheduler, self.connect_timeout), close=True,
+                                   scheduler=self.scheduler)
+        else:
+            n, note = cap_workers(self.workers, n_runs)
+            if note:
+                self.notes.append(note)
+                if say is not None:
+                    say(note)
+            lc, c = start_local_cluster(n)
+            self.cluster = Cluster(c, close=True, local_cluster=lc)
+        return self.cluster
+
+    def close(self):
+        if self.cluster is not None:
+            self.cluster.close()
+            self.cluster = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def prepare_workers(client, plant_path, controller="ff", owned=False):
+    """Make the FMU available on every worker, set each one up and warm it with a short run
+    (loads the FMU and the compiled loop), for benchmarks that time runs and not start-up.
+
+    Parameters
+    ----------
+    client : distributed.Client
+    plant_path : str
+        FMU path on the client (already built).
+    controller : str
+        Controller whose compiled step to load.
+    owned : bool
+        True for a cluster of local processes (their stdout is sent to stderr).
+
+    Returns
+    -------
+    dict
+        ``{worker address: {"pid", "warm_s"}}``.
+    """
+    setup_workers(client, plant_path, owned)
+    return client.run(warm_worker, plant_path, controller)
