@@ -121,17 +121,18 @@ def test_diverging_gain_is_recorded(client, plant_fmu, tmp_path):
 
 
 def test_results_are_written_as_they_come(client, plant_fmu, tmp_path, monkeypatch):
-    monkeypatch.setattr(S, "CSV_REWRITE_INTERVAL_S", 0.0)
+    from r4cosim.sweep import writer
+    monkeypatch.setattr(writer, "CSV_REWRITE_INTERVAL_S", 0.0)
     seen = []
-    orig = S._Writer.add
+    orig = writer.ResultsFolder.add
 
-    def add(self, rec, total):
-        orig(self, rec, total)
+    def add(self, rec, final=False):
+        orig(self, rec, final)
         with open(self.paths["jsonl"], encoding="utf-8") as f:
             n_jsonl = sum(1 for _ in f)
-        seen.append((len(self.rows), n_jsonl, len(_csv_rows(self.paths["csv"]))))
+        seen.append((len(self.table), n_jsonl, len(_csv_rows(self.paths["csv"]))))
 
-    monkeypatch.setattr(S._Writer, "add", add)
+    monkeypatch.setattr(writer.ResultsFolder, "add", add)
     res = S.sweep("pick_and_place", "ff", vary=["Kffc=0.5:0.8:4"], plant=plant_fmu, client=client,
                   out=str(tmp_path), progress=False, figures=False)
     assert seen == [(k, k, k) for k in range(1, 5)]
@@ -157,13 +158,62 @@ def test_monte_carlo_histogram(client, plant_fmu, tmp_path):
     assert res["rmse_mm_stats"]["n"] == 6 and os.path.exists(res["figure"])
 
 
+def _snapshot(path):
+    return {n: open(os.path.join(path, n), "rb").read() for n in sorted(os.listdir(path))}
+
+
+def test_resume_runs_only_new_points_and_a_failed_start_changes_nothing(client, plant_fmu, tmp_path, monkeypatch):
+    out = str(tmp_path / "s")
+    kw = dict(plant=plant_fmu, out=out, progress=False, figures=False)
+    first = S.sweep("pick_and_place", "ff", vary=["Kffc=0.5:0.7:3"], client=client, **kw)
+    assert first["n_new"] == 3
+    before = _snapshot(out)
+    # a second sweep into the folder: refused without --resume; with it, a start that fails
+    # (unreachable scheduler, Ctrl-C while the cluster starts) leaves every byte as it was
+    with pytest.raises(ConfigError, match="--resume"):
+        S.sweep("pick_and_place", "ff", vary=["Kffc=0.5:0.9:5"], client=client, **kw)
+    with pytest.raises(ConfigError, match="tcp://127.0.0.1:1"):
+        S.sweep("pick_and_place", "ff", vary=["Kffc=0.5:0.9:5"], scheduler="tcp://127.0.0.1:1", resume=True, **kw)
+    with pytest.raises(ConfigError, match="controller 'ff' there, 'pid' here"):
+        S.sweep("pick_and_place", "pid", vary=["Kp=1000,2000"], client=client, resume=True, **kw)
+
+    def interrupted(self, n_runs, say=None):
+        raise KeyboardInterrupt
+    with monkeypatch.context() as m:
+        m.setattr(S.SharedCluster, "get", interrupted)
+        with pytest.raises(KeyboardInterrupt):
+            S.sweep("pick_and_place", "ff", vary=["Kffc=0.5:0.9:5"], resume=True, **kw)
+    assert _snapshot(out) == before
+    # --resume: the 2 new points run, the 3 old rows stay as they were
+    res = S.sweep("pick_and_place", "ff", vary=["Kffc=0.5,0.6,0.7,0.8,0.9"], client=client, resume=True, **kw)
+    assert res["n_new"] == 2 and res["n_skipped"] == 3 and res["n_runs"] == 5
+    assert [(r["index"], r["params"]["Kffc"]) for r in res["runs"]] == [(0, 0.5), (1, 0.6), (2, 0.7), (3, 0.8),
+                                                                       (4, 0.9)]
+    old = [json.loads(x) for x in before["runs.jsonl"].decode().splitlines()]
+    with open(os.path.join(out, "runs.jsonl"), encoding="utf-8") as f:
+        now = [json.loads(x) for x in f]
+    assert now[:3] == old and [r["params"]["Kffc"] for r in now[3:]] == [0.8, 0.9]
+    assert len(_csv_rows(os.path.join(out, "runs.csv"))) == 5
+
+
+def test_failed_points_are_kept_on_resume_unless_retried(client, plant_fmu, tmp_path):
+    kw = dict(vary={"L_forearm": [-1.0, 0.53]}, plant=plant_fmu, client=client, out=str(tmp_path), progress=False,
+              figures=False)
+    S.sweep("pick_and_place", "ff", **kw)
+    assert S.sweep("pick_and_place", "ff", resume=True, **kw)["n_new"] == 0
+    res = S.sweep("pick_and_place", "ff", resume=True, retry_failed=True, **kw)
+    assert res["n_new"] == 1 and res["n_runs"] == 2 and res["runs"][0]["failure"] == "error"
+    rows, _ = S.read_journal(res["files"]["jsonl"])
+    assert [r["params"]["L_forearm"] for r in rows] == [-1.0, 0.53, -1.0]
+
+
 # ------------------------------------------------------------------ command line
 def _r4(*args, **kw):
     return subprocess.run([sys.executable, "-m", "r4cosim.cli", *args], capture_output=True, text=True,
                           timeout=120, **kw)
 
 
-def test_cli_json_is_one_object(plant_fmu, tmp_path):
+def test_cli_json_is_one_object(plant_fmu, tmp_path, capsys):
     p = _r4("sweep", "pick_and_place", "--controller", "ff", "--vary", "Kffc=0.525:0.725:3", "--workers", "2",
             "--plant", plant_fmu, "--out", str(tmp_path / "o"), "--json")
     assert p.returncode == 0, p.stderr
@@ -173,6 +223,15 @@ def test_cli_json_is_one_object(plant_fmu, tmp_path):
     assert min(doc["runs"], key=lambda r: r["metrics"]["rmse_mm"])["params"]["Kffc"] == 0.625
     for name in ("runs.csv", "runs.json", "runs.jsonl", "rmse_vs_Kffc.png"):
         assert os.path.exists(tmp_path / "o" / name)
+    # a second sweep into the folder that cannot start: one line naming the scheduler, folder untouched
+    from r4cosim.cli import main
+    before = _snapshot(tmp_path / "o")
+    rc = main(["sweep", "pick_and_place", "--controller", "ff", "--vary", "Kffc=0.525:0.825:4", "--resume",
+               "--scheduler", "tcp://127.0.0.1:1", "--plant", plant_fmu, "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    errors = [ln for ln in err.splitlines() if ln.startswith("r4: error:")]
+    assert rc == 1 and len(errors) == 1 and "tcp://127.0.0.1:1" in errors[0] and "Traceback" not in err, err
+    assert _snapshot(tmp_path / "o") == before
 
 
 def test_cli_errors_are_one_line(plant_fmu, tmp_path):
@@ -217,3 +276,24 @@ def test_interrupted_sweep_keeps_what_finished(plant_fmu, tmp_path):
     with open(out / "runs.json", encoding="utf-8") as f:
         doc = json.load(f)
     assert doc["interrupted"] is True and len(doc["runs"]) == n
+
+
+# ------------------------------------------------------------------ plants that crash or hang
+# last in the module: these kill workers of the shared cluster (their nannies start new ones)
+def test_crashing_and_hanging_runs_are_failed_rows_and_the_sweep_goes_on(client, plant_fmu, tmp_path):
+    """A plant built from tests/fuzz/sweep_fault_shim.c: it segfaults, hangs (holding the GIL),
+    aborts or exits at chosen payloads; each is a failed row naming what happened, and the
+    other points complete."""
+    from fuzz.tools import fault_fmu
+    bad = fault_fmu(plant_fmu, tmp_path / "bad.fmu", None, source="sweep_fault_shim.c")
+    res = S.sweep("pick_and_place", "ff", vary={"payload": [0.0, 0.777, 0.555, 0.333, 0.111, 0.1]}, plant=bad,
+                  client=client, run_timeout=4, out=str(tmp_path / "o"), progress=False, figures=False)
+    by = {r["params"]["payload"]: r for r in res["runs"]}
+    assert by[0.0]["completed"] and by[0.1]["completed"]
+    assert by[0.777]["failure"] == "crash" and "Segmentation fault" in by[0.777]["error"]
+    assert by[0.333]["failure"] == "crash" and "Aborted" in by[0.333]["error"]
+    assert by[0.111]["failure"] == "crash" and "exit()" in by[0.111]["error"]
+    assert by[0.555]["failure"] == "timeout" and "4 s" in by[0.555]["error"]
+    assert 4 <= by[0.555]["wall_time_s"] < 10
+    rows, _ = S.read_journal(res["files"]["jsonl"])
+    assert len(rows) == 6 and res["n_failed"] == 4
