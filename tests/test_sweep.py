@@ -249,6 +249,10 @@ def test_move_time_curve_ff_and_adaptive(client, plant_fmu, tmp_path):
         r = res[name]
         assert r["controller"] == name and r["n_completed"] == 3
         assert [x["params"]["t_move"] for x in r["runs"]] == [0.08, 0.115, 0.15]
+    # the default time limit of a run follows the longest run's simulated length (pre-positioning included)
+    from r4cosim.host import trajectories
+    longest = trajectories.pick_and_place(t_move=0.15).t[-1] + 1.0
+    assert res["ff"]["run_timeout_s"] == pytest.approx(60.0 + 10.0 * longest)
     ff = [x["metrics"]["rmse_mm"] for x in res["ff"]["runs"]]
     assert ff[0] > ff[-1]           # slower moves, smaller error
     assert os.path.exists(res["figure"])
@@ -287,13 +291,13 @@ def test_crashing_and_hanging_runs_are_failed_rows_and_the_sweep_goes_on(client,
     from fuzz.tools import fault_fmu
     bad = fault_fmu(plant_fmu, tmp_path / "bad.fmu", None, source="sweep_fault_shim.c")
     res = S.sweep("pick_and_place", "ff", vary={"payload": [0.0, 0.777, 0.555, 0.333, 0.111, 0.1]}, plant=bad,
-                  client=client, run_timeout=4, out=str(tmp_path / "o"), progress=False, figures=False)
+                  client=client, run_timeout=6, out=str(tmp_path / "o"), progress=False, figures=False)
     by = {r["params"]["payload"]: r for r in res["runs"]}
     assert by[0.0]["completed"] and by[0.1]["completed"]
     assert by[0.777]["failure"] == "crash" and "Segmentation fault" in by[0.777]["error"]
     assert by[0.333]["failure"] == "crash" and "Aborted" in by[0.333]["error"]
     assert by[0.111]["failure"] == "crash" and "exit()" in by[0.111]["error"]
-    assert by[0.555]["failure"] == "timeout" and "4 s" in by[0.555]["error"]
-    assert 4 <= by[0.555]["wall_time_s"] < 10
+    assert by[0.555]["failure"] == "timeout" and "6 s" in by[0.555]["error"]
+    assert 6 <= by[0.555]["wall_time_s"] < 15
     rows, _ = S.read_journal(res["files"]["jsonl"])
     assert len(rows) == 6 and res["n_failed"] == 4

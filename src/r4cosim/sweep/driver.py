@@ -35,13 +35,13 @@ def default_run_timeout(simulated_s):
     return RUN_TIMEOUT_BASE_S + RUN_TIMEOUT_PER_SIM_S * float(simulated_s)
 
 
-def _simulated_s(trajectory, t_move, t_end, points, kinds):
-    """Simulated length of the longest run of the sweep (s), pre-positioning included."""
+def _simulated_s(traj, trajectory, t_end, points, kinds):
+    """Simulated length of the longest run of the sweep (s), pre-positioning included; ``traj``
+    is the trajectory of the common options (built again when t_move is swept)."""
     from r4cosim.host import trajectories as trj
     from r4cosim.host.run import PREPOSITION_MOVE_S, PREPOSITION_SETTLE_S
     if kinds.get("t_move") == "option":
-        t_move = max(p["t_move"] for p in points if "t_move" in p)
-    traj = trj.build(trajectory, 1e-4, t_move=t_move, t_end=t_end)
+        traj = trj.build(trajectory, 1e-4, t_move=max(p["t_move"] for p in points if "t_move" in p), t_end=t_end)
     return float(traj.t[-1]) + PREPOSITION_MOVE_S + PREPOSITION_SETTLE_S
 
 
@@ -54,9 +54,10 @@ def _check_base(trajectory, controller, gains, payload, t_move, t_end):
         raise ConfigError(str(e)) from None
     if not isinstance(trajectory, str):
         raise ConfigError("a sweep's trajectory is a name (spiral, pick_and_place, vertical) or a CSV path")
-    trj.build(trajectory, 1e-4, t_move=t_move, t_end=t_end)     # unknown names, bad files: refused here
+    traj = trj.build(trajectory, 1e-4, t_move=t_move, t_end=t_end)     # unknown names, bad files: refused here
     if payload is not None and (not math.isfinite(float(payload)) or float(payload) < 0):
         raise ConfigError(f"--payload must be a finite mass >= 0 kg, got {payload}")
+    return traj
 
 
 def _seconds(value, option, allow_none=True):
@@ -96,10 +97,13 @@ class _Progress:
         self.total, self.enabled = total, enabled
         self.tty = enabled and sys.stderr.isatty()
         self._last = 0.0
+        self._open = False
 
     def say(self, text):
         if self.enabled:
-            print(f"  {text}", file=sys.stderr, flush=True)
+            # after a progress line still open on a terminal, start a line of its own
+            print(("\n" if self._open else "") + f"  {text}", file=sys.stderr, flush=True)
+            self._open = False
 
     def update(self, done, failed, final=False):
         if not self.enabled:
@@ -111,6 +115,7 @@ class _Progress:
         text = f"  sweep: {done}/{self.total} done" + (f" ({failed} failed)" if failed else "")
         print(("\r" if self.tty else "") + text, end="" if (self.tty and not final) else "\n",
               file=sys.stderr, flush=True)
+        self._open = self.tty and not final
 
 
 @contextlib.contextmanager
@@ -223,7 +228,7 @@ def sweep(trajectory="pick_and_place", controller="ff", vary=None, random=None, 
     # -- what is common, checked here before any worker starts
     gains = dict(gains or {})
     params = parse_param_values(params)
-    _check_base(trajectory, controller, gains, payload, t_move, t_end)
+    traj = _check_base(trajectory, controller, gains, payload, t_move, t_end)
     plant_path = resolve_plant(plant)
     kinds = classify_names(names, controller, plant_path)
     if params:
@@ -234,7 +239,7 @@ def sweep(trajectory="pick_and_place", controller="ff", vary=None, random=None, 
     spec = {"trajectory": trajectory, "controller": controller, "plant": plant_path, "kinds": kinds,
             "gains": gains, "params": params, "payload": float(payload or 0.0), "t_move": t_move,
             "t_end": t_end, "delay": int(delay)}
-    run_timeout_s = run_timeout or default_run_timeout(_simulated_s(trajectory, t_move, t_end, pts, kinds))
+    run_timeout_s = run_timeout or default_run_timeout(_simulated_s(traj, trajectory, t_end, pts, kinds))
     # what every row of a results folder shares: --resume continues only the same
     setup = _plain({"trajectory": trajectory, "controller": controller, "plant_digest": content_digest(plant_path),
                     "names": sorted(names), "gains": gains, "params": params, "payload": spec["payload"],
@@ -248,35 +253,35 @@ def sweep(trajectory="pick_and_place", controller="ff", vary=None, random=None, 
     # -- the folder: locked and read; nothing is written before the first run finishes
     folder = ResultsFolder(out, names, setup, meta) if out is not None else None
     done = folder.open(resume, retry_failed) if folder is not None else (lambda p: False)
-    table = folder.table if folder is not None else RunTable(names)
-    taken, todo = set(), []
-    for p in pts:
-        i = table.index_for(p, taken)
-        if not done(p):
-            todo.append((i, p))
-    n_skipped = len(pts) - len(todo)
-    prog = _Progress(len(todo), progress)
-    if folder is not None and folder.skipped_lines:
-        prog.say(f"{folder.skipped_lines} unreadable line(s) of {folder.paths['jsonl']} skipped")
-    if n_skipped:
-        prog.say(f"resuming {out}: {n_skipped} of {len(pts)} point(s) there already, {len(todo)} to run")
-    new_rows, notes = [], []
-    n_workers, runs_s = None, 0.0
-    failed = 0
-
-    def record(row):
-        nonlocal failed
-        new_rows.append(row)
-        failed += not row["completed"]
-        if folder is not None:
-            folder.add(row, final=len(new_rows) == len(todo))
-        else:
-            table.add(row)
-        prog.update(len(new_rows), failed, final=len(new_rows) == len(todo))
-
     shared = client if isinstance(client, SharedCluster) else None
     source = shared or SharedCluster(workers, scheduler, client, connect_timeout)
+    new_rows, notes = [], []
     try:
+        table = folder.table if folder is not None else RunTable(names)
+        taken, todo = set(), []
+        for p in pts:
+            i = table.index_for(p, taken)
+            if not done(p):
+                todo.append((i, p))
+        n_skipped = len(pts) - len(todo)
+        prog = _Progress(len(todo), progress)
+        if folder is not None and folder.skipped_lines:
+            prog.say(f"{folder.skipped_lines} unreadable line(s) of {folder.paths['jsonl']} skipped")
+        if n_skipped:
+            prog.say(f"resuming {out}: {n_skipped} of {len(pts)} point(s) there already, {len(todo)} to run")
+        n_workers, runs_s = None, 0.0
+        failed = 0
+
+        def record(row):
+            nonlocal failed
+            new_rows.append(row)
+            failed += not row["completed"]
+            if folder is not None:
+                folder.add(row, final=len(new_rows) == len(todo))
+            else:
+                table.add(row)
+            prog.update(len(new_rows), failed, final=len(new_rows) == len(todo))
+
         with _sigterm_as_interrupt():
             if todo:
                 try:
@@ -299,7 +304,7 @@ def sweep(trajectory="pick_and_place", controller="ff", vary=None, random=None, 
         if folder is not None:
             if folder.written:
                 why = "interrupted" if isinstance(e, KeyboardInterrupt) else f"stopped: {e}"
-                prog.say(f"\n  sweep {why}: {len(new_rows)}/{len(todo)} new runs kept in {out}")
+                prog.say(f"sweep {why}: {len(new_rows)}/{len(todo)} new runs kept in {out}")
                 with contextlib.suppress(Exception):
                     folder.close({"interrupted": isinstance(e, KeyboardInterrupt),
                                   "stopped_by": None if isinstance(e, KeyboardInterrupt) else str(e)})

@@ -88,6 +88,13 @@ def setup_plugin(quiet_stdout=False, crash_dir=None):
         def setup(self, worker):
             _setup_worker(worker, quiet_stdout, crash_dir)
 
+        def teardown(self, worker):
+            global _CRASH_FILE
+            if _CRASH_FILE is not None:     # the client's crash folder goes with the sweep
+                faulthandler.disable()
+                _CRASH_FILE.close()
+                _CRASH_FILE = None
+
     return SweepWorkerSetup()
 
 
