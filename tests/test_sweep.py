@@ -294,10 +294,12 @@ def test_crashing_and_hanging_runs_are_failed_rows_and_the_sweep_goes_on(client,
                   client=client, run_timeout=6, out=str(tmp_path / "o"), progress=False, figures=False)
     by = {r["params"]["payload"]: r for r in res["runs"]}
     assert by[0.0]["completed"] and by[0.1]["completed"]
-    assert by[0.777]["failure"] == "crash" and "Segmentation fault" in by[0.777]["error"]
-    assert by[0.333]["failure"] == "crash" and "Aborted" in by[0.333]["error"]
-    assert by[0.111]["failure"] == "crash" and "exit()" in by[0.111]["error"]
-    assert by[0.555]["failure"] == "timeout" and "6 s" in by[0.555]["error"]
-    assert 6 <= by[0.555]["wall_time_s"] < 15
+    # the worker's process died (a plant in process), or the run's isolated child did (a host that
+    # isolates an FMU given by path): the row names the signal either way
+    for payload, what in ((0.777, ("Segmentation fault", "SIGSEGV")), (0.333, ("Aborted", "SIGABRT")),
+                          (0.111, ("exit()", "exit status 0"))):
+        assert by[payload]["failure"] == "crash" and any(w in by[payload]["error"] for w in what), by[payload]
+    assert by[0.555]["failure"] == "timeout" and "6 s" in by[0.555]["error"], by[0.555]
+    assert 6 <= by[0.555]["wall_time_s"] < 20
     rows, _ = S.read_journal(res["files"]["jsonl"])
     assert len(rows) == 6 and res["n_failed"] == 4

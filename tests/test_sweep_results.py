@@ -108,9 +108,13 @@ def test_two_sweeps_cannot_write_one_folder(tmp_path):
     a.close({})
     _folder(out).close({})
     # a lock file left by a sweep that was killed holds no lock: it is taken over
-    (out / writer.LOCK_NAME).write_text("r4 sweep, pid 999999 on elsewhere\n")
-    _folder(out).close({})
-    assert not (out / writer.LOCK_NAME).exists()
+    (out / writer.LOCK_NAME).write_text("pid 999999: r4 sweep on elsewhere\n")
+    (out / ".runs.csv.x1y2.r4tmp").write_text("half a table")                 # and its temporary file
+    f = _folder(out)
+    assert (out / ".runs.csv.x1y2.r4tmp").exists()          # a start that fails would leave it
+    f.add(_row(1, 0.6))
+    f.close({})
+    assert sorted(os.listdir(out)) == ["runs.csv", "runs.json", "runs.jsonl"]
 
 
 def test_a_lock_held_by_another_process(tmp_path):
@@ -156,7 +160,7 @@ def test_a_full_disk_stops_with_the_count_kept_and_no_temp_file(tmp_path, monkey
         f.add(_row(1, 0.6))
     monkeypatch.undo()
     f.close({})
-    assert not [n for n in os.listdir(out) if n.endswith(".tmp")]
+    assert not [n for n in os.listdir(out) if n.endswith(writer.TMP_SUFFIX)]
 
 
 def test_a_sweep_that_cannot_start_leaves_no_folder(plant_fmu, tmp_path):

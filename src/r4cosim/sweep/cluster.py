@@ -22,8 +22,7 @@ import threading
 import warnings
 
 from r4cosim.host.errors import ConfigError
-from r4cosim.sweep.worker import setup_plugin, sees_file, warm_worker, read_crash_report, \
-    crash_report_path, one_line
+from r4cosim.sweep.worker import setup_plugin, sees_file, warm_worker, read_crash_report, worker_pid, one_line
 
 __all__ = ["Cluster", "SharedCluster", "start_local_cluster", "prepare_workers", "cap_workers", "usable_cores",
            "LOCAL_CLUSTER_CONFIG", "DEFAULT_CONNECT_TIMEOUT_S"]
@@ -38,6 +37,10 @@ DEFAULT_CONNECT_TIMEOUT_S = 30.0
 LOCAL_CLUSTER_CONFIG = {"distributed.worker.profile.enabled": False,
                         "distributed.logging.distributed": "error",
                         "distributed.scheduler.allowed-failures": 0}
+#: Dask settings while a sweep runs. A LocalCluster closes for good the nanny of a worker that is
+#: missing ``lost-worker-timeout`` after a loss (15 s): with plants that crash again and again,
+#: the cluster would shrink to nothing. The nannies restart their workers; let them.
+SWEEP_CONFIG = {"distributed.deploy.lost-worker-timeout": "1 day"}
 
 
 def import_distributed():
@@ -216,7 +219,7 @@ class Cluster:
         self.client, self.scheduler, self.local_cluster = client, scheduler, local_cluster
         self._close = close
         self.local = _local_processes(client)
-        self.crash_dir = tempfile.mkdtemp(prefix="r4sweep-") if self.local else None
+        self.shared_dir = tempfile.mkdtemp(prefix="r4sweep-") if self.local else None
         self._plugin = None
 
     def label(self):
@@ -224,19 +227,19 @@ class Cluster:
 
     def setup(self, plant_path):
         """The worker setup (also for workers that join later) and the plant FMU on every worker."""
-        self._plugin = setup_workers(self.client, plant_path, self.local, self.crash_dir)
+        self._plugin = setup_workers(self.client, plant_path, self.local, self.shared_dir)
 
     def workers(self):
         """Addresses of the workers the scheduler has now."""
         return set(self.client.nthreads())
 
     def crash_report(self, address):
-        return read_crash_report(self.crash_dir, address)
+        return read_crash_report(self.shared_dir, address)
 
     def kill(self, address):
         """Stop the worker at ``address`` however stuck it is (its nanny starts a new one).
         Returns False when that cannot be done."""
-        pid = worker_pid(self.crash_dir, address)
+        pid = worker_pid(self.shared_dir, address)
         if pid is not None and pid != os.getpid():
             with contextlib.suppress(ProcessLookupError):
                 os.kill(pid, signal.SIGKILL)
@@ -259,8 +262,8 @@ class Cluster:
                 if self.local_cluster is not None:
                     with contextlib.suppress(Exception):
                         self.local_cluster.close()
-        if self.crash_dir is not None:
-            shutil.rmtree(self.crash_dir, ignore_errors=True)
+        if self.shared_dir is not None:
+            shutil.rmtree(self.shared_dir, ignore_errors=True)
 
 
 def _local_processes(client):
@@ -271,23 +274,14 @@ def _local_processes(client):
     return False
 
 
-def worker_pid(crash_dir, address):
-    if crash_dir is None:
-        return None
-    with contextlib.suppress(OSError, ValueError, IndexError):
-        with open(crash_report_path(crash_dir, address) + ".pid", encoding="utf-8") as f:
-            return int(f.read().split()[0])
-    return None
-
-
-def setup_workers(client, plant_path, local, crash_dir=None):
+def setup_workers(client, plant_path, local, shared_dir=None):
     """Register the worker setup (:func:`r4cosim.sweep.worker.setup_plugin`) and, for workers that do not see
     the client's files, an upload of the plant FMU. Returns the setup plugin."""
     if not local and not all(client.run(sees_file, plant_path).values()):
         # workers that do not share this file system get their own copy (once per worker)
         from distributed.diagnostics.plugin import UploadFile
         client.register_plugin(UploadFile(plant_path, load=False))
-    plugin = setup_plugin(quiet_stdout=local, crash_dir=crash_dir)
+    plugin = setup_plugin(quiet_stdout=local, shared_dir=shared_dir)
     client.register_plugin(plugin)
     return plugin
 

@@ -1,43 +1,60 @@
 """Handing the runs of a sweep to the workers, with a time limit per run.
 
 Each run is pinned to a worker, at most :data:`DEPTH` at a time per worker (one running, one
-waiting, so a worker never idles between runs). A worker runs one task at a time in submission
-order, so the client knows which run each worker is running and since when: the oldest of its
-unfinished runs, from the moment the one before it finished. That is what a time limit needs,
-since a worker stuck in compiled code (a plant's doStep that never returns holds the GIL)
-cannot answer any question, and what naming a crash needs.
+waiting, so that a worker never idles between runs). The client must know which run each
+worker is running, and since when: a worker stuck in compiled code (a plant's doStep that never
+returns holds the GIL) cannot answer any question, and a worker that dies takes only that run
+down. Workers that are processes of this machine say it themselves: a run marks its start, and
+leaves its row, in a folder of ours (:func:`r4cosim.sweep.worker.run_point`) before its task
+returns, so the row also survives a worker that dies right after (Dask keeps a task's result on
+its worker). Elsewhere the client goes by submission order (explicit priorities), and a row lost
+with its worker makes its run go again.
 
-- A run still running after ``run_timeout_s`` is recorded as a failed row (``failure``
-  ``"timeout"``); its worker is stopped (killed by pid on this machine, else restarted by its
-  nanny), and the runs that were waiting on it go to the other workers.
+- A run still running ``run_timeout_s`` after it started is recorded as a failed row
+  (``failure`` ``"timeout"``); its worker is stopped (killed by pid on this machine, else
+  restarted by its nanny), and the runs that were waiting on it go to the other workers.
 - A worker that dies during a run (a plant FMU that segfaults, aborts or exits takes its
   process down: Dask's ``KilledWorker``, or the worker leaving the cluster) makes that run a
-  failed row (``failure`` ``"crash"``) with the fatal error from the worker's crash report when
-  there is one; the runs waiting on it go elsewhere; the nanny starts a new worker, which joins.
+  failed row (``failure`` ``"crash"``), with the fatal error from the worker's crash report when
+  there is one. The runs waiting on it go elsewhere, and the nanny starts a new worker, which joins.
 - The sweep goes on while a worker is left; when none is left for ``worker_wait_s``, it stops
   with an error (every row recorded until then is kept).
 """
 
 import collections
 import contextlib
+import os
 import time
 
 from r4cosim.host.errors import R4Error
-from r4cosim.sweep.worker import run_point, one_line
+from r4cosim.sweep.cluster import SWEEP_CONFIG
+from r4cosim.sweep.worker import run_point, one_line, row_path, read_row
 
-__all__ = ["Dispatcher", "DEPTH"]
+__all__ = ["Dispatcher", "DEPTH", "failed_row"]
 
 #: runs given to a worker at a time (the one running and the next)
 DEPTH = 2
 #: how often (s) the workers' state and the time limits are looked at while waiting for results
 TICK_S = 0.25
+#: a run whose worker died this many times before it started is recorded as failed (a plant
+#: that kills its worker before the run can say it started would otherwise go round for ever)
+MAX_REQUEUES = 3
+#: a row fetched from a worker (one not of this machine) that takes longer than this (s) is
+#: taken as lost with its worker, or behind its next run stuck with the GIL: the run goes again
+RESULT_FETCH_S = 10.0
 
 
 class _Task:
-    __slots__ = ("index", "point", "future", "worker", "t_head")
+    """A run given to a worker."""
+    __slots__ = ("index", "point", "future", "worker", "row_file", "t_start")
 
-    def __init__(self, index, point, future, worker, t_head):
-        self.index, self.point, self.future, self.worker, self.t_head = index, point, future, worker, t_head
+    def __init__(self, index, point, future, worker, row_file):
+        self.index, self.point, self.future, self.worker, self.row_file = index, point, future, worker, row_file
+        self.t_start = None         # when the client saw it start (time.monotonic)
+
+    def started(self):
+        """True or False when the worker says so (this machine), None when it cannot."""
+        return None if self.row_file is None else os.path.exists(self.row_file + ".started")
 
 
 def failed_row(index, point, failure, error, wall_time_s=0.0, worker=None):
@@ -55,23 +72,31 @@ class Dispatcher:
     spec : dict
         What is common to every run (see :func:`r4cosim.sweep.worker.run_point`).
     run_timeout_s : float
-        Wall-time limit of one run.
+        Wall-time limit of one run, from its start (s).
     on_workers : list of str, optional
         Addresses of the only workers to use.
     worker_wait_s : float
         How long to wait for a worker when none is left (s).
+    limit_label : str, optional
+        The time limit as the user gave it, for the rows' messages.
     """
 
-    def __init__(self, cluster, spec, run_timeout_s, on_workers=None, worker_wait_s=30.0):
+    def __init__(self, cluster, spec, run_timeout_s, on_workers=None, worker_wait_s=30.0, limit_label=None):
         self.cluster, self.spec, self.run_timeout_s = cluster, spec, float(run_timeout_s)
+        self.limit_label = limit_label or f"--run-timeout {self.run_timeout_s:g} s"
         self.only = None if on_workers is None else set(on_workers)
         self.worker_wait_s = worker_wait_s
         self.queue = collections.deque()
-        self.slots = {}                 # worker address -> deque of _Task, oldest (running) first
-        self.by_key = {}
+        self.slots = {}                 # worker address -> deque of _Task, in submission order
+        self.by_key = {}                # the runs given out and not dealt with yet
         self.unusable = set()           # workers that could not be stopped after a timeout
         self.dying = set()              # workers killed or dead, until the scheduler drops them
+        # keys of runs that finished on their worker, set from Dask's callback thread as it
+        # happens (a worker that dies right after a run: the future no longer says "finished")
+        self.completed = set()
         self.notes = []
+        self._requeued = collections.Counter()      # index -> times its worker died under it
+        self._record = None
         self._stamp = f"{time.time_ns()}"
         self._n_submitted = 0
         self._last_refresh = -1e9
@@ -81,7 +106,13 @@ class Dispatcher:
     def run(self, todo, record):
         """Run ``todo`` (a list of ``(index, point)``), calling ``record(row)`` for each finished
         run, in the order they finish."""
+        import dask
+        with dask.config.set(SWEEP_CONFIG):
+            self._run(todo, record)
+
+    def _run(self, todo, record):
         from distributed import wait
+        self._record = record
         self.queue.extend(todo)
         while self.queue or self.by_key:
             now = time.monotonic()
@@ -96,12 +127,11 @@ class Dispatcher:
                 done, _ = wait(futures, timeout=TICK_S, return_when="FIRST_COMPLETED")
             except TimeoutError:
                 done = ()
-            for f in done:
-                self._finished(f, record)
+            self._settle(done, record)
             self._check_timeouts(record)
 
     def cancel(self):
-        """Cancel every run not finished (the sweep was interrupted)."""
+        """Cancel every run not finished (the sweep ended or was interrupted)."""
         futures = [t.future for t in self.by_key.values()]
         self.by_key.clear()
         self.slots.clear()
@@ -117,67 +147,108 @@ class Dispatcher:
             while self.queue and len(slot) < DEPTH:
                 index, point = self.queue.popleft()
                 self._n_submitted += 1
-                f = self.cluster.client.submit(run_point, index, point, self.spec, pure=False,
-                                               key=f"r4-sweep-{self._stamp}-{self._n_submitted}",
-                                               workers=[addr], allow_other_workers=False)
-                t = _Task(index, point, f, addr, time.monotonic() if not slot else None)
+                key = f"r4-sweep-{self._stamp}-{self._n_submitted}"
+                rf = row_path(self.cluster.shared_dir, key)
+                # earlier runs first on a worker (Dask runs the higher priority first)
+                f = self.cluster.client.submit(run_point, index, point, self.spec, rf, pure=False, key=key,
+                                               workers=[addr], allow_other_workers=False,
+                                               priority=-self._n_submitted)
+                t = _Task(index, point, f, addr, rf)
                 slot.append(t)
-                self.by_key[f.key] = t
+                self.by_key[key] = t
+                f.add_done_callback(self._on_done)
 
-    def _requeue_waiting(self, addr):
-        """The runs waiting behind the running one of ``addr`` go back to the queue, in order."""
-        slot = self.slots.pop(addr, collections.deque())
-        waiting = [t for t in slot if t.future.key in self.by_key]
-        for t in reversed(waiting):
-            self.by_key.pop(t.future.key, None)
+    def _on_done(self, f):
+        if f.status in ("finished", "lost"):
+            self.completed.add(f.key)
+
+    def _finished(self, task):
+        return (task.future.key in self.completed or task.future.status == "finished"
+                or (task.row_file is not None and os.path.exists(task.row_file)))
+
+    def _running(self, addr):
+        """The run the worker at ``addr`` is running, or None."""
+        for t in self.slots.get(addr, ()):
+            if t.future.key in self.by_key and not self._finished(t):
+                started = t.started()
+                if started is None or started:
+                    return t        # elsewhere: the first unfinished one, in submission order
+        return None
+
+    def _requeue(self, tasks):
+        """These runs go back to the front of the queue, in order."""
+        tasks = [t for t in tasks if self.by_key.pop(t.future.key, None) is not None]
+        for t in reversed(tasks):
             self.queue.appendleft((t.index, t.point))
-        if waiting:
+        if tasks:
             with contextlib.suppress(Exception):
-                self.cluster.client.cancel([t.future for t in waiting])
+                self.cluster.client.cancel([t.future for t in tasks])
 
-    def _advance(self, addr, task):
-        slot = self.slots.get(addr)
-        if slot is None:
-            return
-        with contextlib.suppress(ValueError):
-            slot.remove(task)
-        if slot and slot[0].t_head is None:
-            slot[0].t_head = time.monotonic()
+    def _leave(self, addr):
+        """The worker at ``addr`` is gone or stopped: its runs not dealt with go to the others."""
+        self.dying.add(addr)
+        slot = [t for t in self.slots.pop(addr, ()) if not self._finished(t) and t.future.key in self.by_key]
+        again = []
+        for t in slot:
+            self._requeued[t.index] += 1
+            if self._requeued[t.index] < MAX_REQUEUES:
+                again.append(t)
+            else:
+                self.by_key.pop(t.future.key, None)
+                self._record(failed_row(t.index, t.point, "crash", f"its worker died {MAX_REQUEUES} times while "
+                                        f"it was given to it, before it started", 0.0, addr))
+        self._requeue(again)
 
     # -- results
-    def _finished(self, f, record):
-        task = self.by_key.pop(f.key, None)
-        if task is None:            # a run already dealt with (its worker died or timed out)
-            return
-        slot = self.slots.get(task.worker)
-        running = bool(slot) and slot[0] is task
-        if f.status == "finished":
-            self._advance(task.worker, task)
-            record(f.result())
-            return
+    def _settle(self, done, record):
+        """Deal with the runs in ``done``. The runs that finished leave their worker's queue
+        first, so that the run each worker is running is known before a dead worker is blamed;
+        then the failed ones; then the rows of the finished ones are read."""
+        finished = [t for t in self.by_key.values() if self._finished(t)]
+        for t in finished:
+            self.by_key.pop(t.future.key)
+            with contextlib.suppress(KeyError, ValueError):
+                self.slots[t.worker].remove(t)
+        for f in done:
+            task = self.by_key.get(f.key)
+            if task is not None:        # not finished, and not dealt with yet (its worker died)
+                self._failed(task, f, record)
+        for t in finished:
+            row = read_row(t.row_file) if t.row_file is not None else None
+            if row is None and t.worker not in self.dying and t.future.status == "finished":
+                with contextlib.suppress(Exception):
+                    row = t.future.result(timeout=RESULT_FETCH_S)
+            if row is None:             # its row went with its worker: run it again
+                self.by_key[t.future.key] = t
+                self._requeue([t])
+            else:
+                record(row)
+
+    def _failed(self, task, f, record):
         exc = None
         with contextlib.suppress(Exception):
             exc = f.exception(timeout=1)
         if type(exc).__name__ == "KilledWorker" or (exc is None and f.status == "cancelled"):
-            if running:
-                self._crashed(task, record)
+            running = self._running(task.worker)
+            if running is not None:
+                self._crashed(running, record)
             else:
-                self._advance(task.worker, task)
-                self.queue.appendleft((task.index, task.point))
+                self._leave(task.worker)
             return
-        self._advance(task.worker, task)
+        self.by_key.pop(task.future.key, None)
+        with contextlib.suppress(KeyError, ValueError):
+            self.slots[task.worker].remove(task)
         record(failed_row(task.index, task.point, "error", one_line(exc) if exc is not None else f"task {f.status}",
                           self._elapsed(task), task.worker))
 
     def _elapsed(self, task):
-        return 0.0 if task.t_head is None else time.monotonic() - task.t_head
+        return 0.0 if task.t_start is None else time.monotonic() - task.t_start
 
     def _crashed(self, task, record):
         """The worker of ``task`` died while running it."""
         self.by_key.pop(task.future.key, None)
-        self._requeue_waiting(task.worker)
-        self.dying.add(task.worker)
         report = self.cluster.crash_report(task.worker)
+        self._leave(task.worker)
         if report:
             why = f"the worker process crashed during the run ({report})"
         elif self.cluster.local:
@@ -190,23 +261,26 @@ class Dispatcher:
     def _check_timeouts(self, record):
         now = time.monotonic()
         for addr in list(self.slots):
-            slot = self.slots[addr]
-            if not slot or slot[0].t_head is None or now - slot[0].t_head <= self.run_timeout_s:
+            task = self._running(addr)
+            if task is None:
                 continue
-            task = slot[0]
+            if task.t_start is None:
+                task.t_start = now
+                continue
+            if now - task.t_start <= self.run_timeout_s:
+                continue
             self.by_key.pop(task.future.key, None)
-            self._requeue_waiting(addr)
             with contextlib.suppress(Exception):
                 self.cluster.client.cancel([task.future])
             stopped = self.cluster.kill(addr)
-            self.dying.add(addr)
+            self._leave(addr)
             if not stopped:
                 self.unusable.add(addr)
                 self.notes.append(f"worker {addr} could not be stopped after a run timed out: left out of the sweep")
             record(failed_row(task.index, task.point, "timeout",
-                              f"timed out: no result after {self.run_timeout_s:g} s (the run's wall-time limit, "
-                              f"--run-timeout); its worker was " + ("stopped" if stopped else "left out"),
-                              now - task.t_head, addr))
+                              f"timed out: no result {now - task.t_start:.0f} s after it started (wall-time limit "
+                              f"{self.limit_label}); its worker was " + ("stopped" if stopped else "left out"),
+                              now - task.t_start, addr))
 
     # -- the workers
     def _refresh(self, record, now):
@@ -216,12 +290,12 @@ class Dispatcher:
         current = {a for a in listed if self.only is None or a in self.only} - self.unusable - self.dying
         for addr in list(self.slots):
             if addr not in current:
-                slot = self.slots[addr]
-                running = next((t for t in slot if t.future.key in self.by_key), None)
-                if running is not None and running is slot[0]:
+                # finished runs of it are _settle's; the one it was running goes down with it
+                running = self._running(addr)
+                if running is not None:
                     self._crashed(running, record)
                 else:
-                    self._requeue_waiting(addr)
+                    self._leave(addr)
         for addr in current:
             self.slots.setdefault(addr, collections.deque())
         if self.slots:

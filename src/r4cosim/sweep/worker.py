@@ -3,13 +3,14 @@
 The worker's setup is a :class:`distributed.WorkerPlugin`, so a worker that joins later (one
 restarted by its nanny after a crash, or a timeout) gets it too: its stdout goes to stderr (a
 worker of our own cluster shares our stdout, which ``--json`` keeps for its JSON), Dask's logs
-are quieted, and, when the client gives a folder for it, Python's ``faulthandler`` writes there
-what killed the process (a plant FMU that segfaults takes its process down; the report lets the
-client name the signal in the failed row).
+are quieted, and, when the client gives a folder for it (workers on its machine), the worker
+writes its pid there and Python's ``faulthandler`` what killed the process (a plant FMU that
+segfaults takes its process down; the report lets the client name the signal in the failed row).
 """
 
 import contextlib
 import faulthandler
+import json
 import logging
 import os
 import re
@@ -18,7 +19,7 @@ import time
 
 from r4cosim.host.errors import ConfigError, R4Error
 
-__all__ = ["run_point", "setup_plugin", "crash_report_path", "read_crash_report", "one_line"]
+__all__ = ["run_point", "setup_plugin", "worker_pid", "read_crash_report", "row_path", "read_row", "one_line"]
 
 _WORKER_PLANTS = {}
 _CRASH_FILE = None
@@ -54,31 +55,69 @@ def sees_file(path):
     return os.path.isfile(path)
 
 
-def crash_report_path(crash_dir, address):
-    return os.path.join(crash_dir, re.sub(r"[^A-Za-z0-9_.-]+", "_", address) + ".txt")
+# -- the folder a sweep shares with workers that are processes of its machine (a LocalCluster):
+#    each worker's pid, what killed it, and the row of each run as it finishes
+def _safe(name):
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
 
 
-def read_crash_report(crash_dir, address):
+def worker_pid(shared_dir, address):
+    """Pid of the worker at ``address`` (the last one there), or None."""
+    if shared_dir is None:
+        return None
+    with contextlib.suppress(OSError, ValueError, IndexError):
+        with open(os.path.join(shared_dir, _safe(address) + ".pid"), encoding="utf-8") as f:
+            return int(f.read().split()[0])
+    return None
+
+
+def read_crash_report(shared_dir, address):
     """The fatal error faulthandler wrote for the worker at ``address`` ("Segmentation fault",
     "Aborted", ...), or None."""
-    if crash_dir is None:
+    pid = worker_pid(shared_dir, address)
+    if pid is None:
         return None
     with contextlib.suppress(OSError):
-        with open(crash_report_path(crash_dir, address), encoding="utf-8", errors="replace") as f:
+        with open(os.path.join(shared_dir, f"{pid}.crash"), encoding="utf-8", errors="replace") as f:
             found = re.findall(r"Fatal Python error: (.+)", f.read())
         return found[-1].strip() if found else None
     return None
 
 
-def setup_plugin(quiet_stdout=False, crash_dir=None):
+def row_path(shared_dir, key):
+    return None if shared_dir is None else os.path.join(shared_dir, _safe(key) + ".row")
+
+
+def read_row(path):
+    """The row a run left in ``path`` (removed, with its start mark), or None."""
+    try:
+        with open(path, encoding="utf-8") as f:
+            row = json.load(f)
+    except (OSError, ValueError):
+        return None
+    for p in (path, path + ".started"):
+        with contextlib.suppress(OSError):
+            os.unlink(p)
+    return row
+
+
+def _write_row(path, row):
+    tmp = path + ".tmp"
+    with contextlib.suppress(OSError, TypeError, ValueError):
+        with open(tmp, "w", encoding="utf-8") as f:
+            json.dump(row, f)
+        os.replace(tmp, path)
+
+
+def setup_plugin(quiet_stdout=False, shared_dir=None):
     """The worker setup (see the module's docstring), a :class:`distributed.WorkerPlugin`.
 
     Parameters
     ----------
     quiet_stdout : bool
         Send the worker's stdout to stderr (workers that are processes of this machine).
-    crash_dir : str, optional
-        Folder on the client's file system for the workers' crash reports and pids.
+    shared_dir : str, optional
+        Folder of the client's for the workers' pids and crash reports (workers on its machine).
     """
     from distributed import WorkerPlugin     # here: importing r4cosim.sweep must not import Dask
 
@@ -86,7 +125,7 @@ def setup_plugin(quiet_stdout=False, crash_dir=None):
         name = "r4cosim-sweep-setup"
 
         def setup(self, worker):
-            _setup_worker(worker, quiet_stdout, crash_dir)
+            _setup_worker(worker, quiet_stdout, shared_dir)
 
         def teardown(self, worker):
             global _CRASH_FILE
@@ -98,20 +137,24 @@ def setup_plugin(quiet_stdout=False, crash_dir=None):
     return SweepWorkerSetup()
 
 
-def _setup_worker(worker, quiet_stdout, crash_dir):
+def _setup_worker(worker, quiet_stdout, shared_dir):
     global _CRASH_FILE
     if quiet_stdout:
         sys.stdout = sys.stderr
         with contextlib.suppress(OSError, ValueError):
             os.dup2(2, 1)
     logging.getLogger("distributed").setLevel(logging.ERROR)
-    if crash_dir is not None and os.path.isdir(crash_dir):
-        path = crash_report_path(crash_dir, worker.address)
-        with open(path + ".pid", "w", encoding="utf-8") as f:
-            f.write(f"{os.getpid()}\n")
+    if shared_dir is not None and os.path.isdir(shared_dir):
         # kept open for the life of the process: faulthandler writes to it from a signal handler
-        _CRASH_FILE = open(path, "a", encoding="utf-8")
+        _CRASH_FILE = open(os.path.join(shared_dir, f"{os.getpid()}.crash"), "a", encoding="utf-8")
+        _write_text(os.path.join(shared_dir, _safe(worker.address) + ".pid"), f"{os.getpid()}\n")
         faulthandler.enable(file=_CRASH_FILE, all_threads=False)
+
+
+def _write_text(path, text):
+    with open(path + ".tmp", "w", encoding="utf-8") as f:
+        f.write(text)
+    os.replace(path + ".tmp", path)
 
 
 def warm_worker(plant, controller, dask_worker=None):
@@ -125,7 +168,21 @@ def warm_worker(plant, controller, dask_worker=None):
     return {"pid": os.getpid(), "warm_s": time.perf_counter() - t0}
 
 
-def run_point(index, values, spec):
+#: a run's ending (``RunResult.ending["cause"]`` of a host that records it) -> the row's ``failure``
+FAILURE_OF_ENDING = {"completed": None, "plant_crashed": "crash", "plant_exited": "crash", "plant_hung": "timeout",
+                     "time_limit": "timeout"}
+
+
+def run_accepts(option):
+    """Whether :func:`r4cosim.host.run.run` takes ``option`` (a host with plant isolation and
+    time limits takes ``time_limit_s``; the sweep then lets the run stop itself, keeping its
+    partial metrics, and kills its worker only when that does not happen)."""
+    import inspect
+    from r4cosim.host.run import run
+    return option in inspect.signature(run).parameters
+
+
+def run_point(index, values, spec, row_file=None):
     """One run of a sweep (executed on a worker); never raises for a failed run.
 
     Parameters
@@ -137,7 +194,11 @@ def run_point(index, values, spec):
     spec : dict
         What is common to every point: ``trajectory``, ``controller``, ``plant`` (FMU path),
         ``kinds`` (from :func:`r4cosim.sweep.points.classify_names`), ``gains``, ``params``,
-        ``payload``, ``t_move``, ``t_end``, ``delay``.
+        ``payload``, ``t_move``, ``t_end``, ``delay``; ``time_limit_s`` when the host's
+        :func:`~r4cosim.host.run.run` takes it.
+    row_file : str, optional
+        Where to leave the row as well, before returning; ``row_file.started`` is made when the
+        run starts (see :mod:`r4cosim.sweep.dispatch`).
 
     Returns
     -------
@@ -145,7 +206,8 @@ def run_point(index, values, spec):
         ``index``, ``params`` (the point), ``metrics`` (empty unless the run completed;
         ``partial_metrics`` holds those of a run that stopped early), ``status``, ``completed``,
         ``failure`` (None; ``"stopped"`` for a run that ended early by itself, e.g. an
-        emergency stop; ``"error"`` for a run that raised, e.g. a refused value), ``error``
+        emergency stop; ``"crash"`` or ``"timeout"`` for an isolated plant that crashed, hung or
+        passed the time limit; ``"error"`` for a run that raised, e.g. a refused value), ``error``
         (None, or one line), ``wall_time_s``, ``worker``.
     """
     from r4cosim.host.run import run, _jsonable
@@ -159,20 +221,26 @@ def run_point(index, values, spec):
             opts[name] = v
         else:
             params[name] = v
+    if row_file is not None:
+        _write_text(row_file + ".started", f"{os.getpid()}\n")
+    extra = {"time_limit_s": spec["time_limit_s"]} if spec.get("time_limit_s") else {}
     rec = {"index": int(index), "params": dict(values)}
     t0 = time.perf_counter()
     try:
         res = run(spec["trajectory"], controller=spec["controller"], plant=local_plant(spec["plant"]),
                   payload_kg=opts["payload"], t_move=opts["t_move"], t_end=spec.get("t_end"), params=params,
-                  gains=gains, delay=spec.get("delay", 0), progress=False)
+                  gains=gains, delay=spec.get("delay", 0), progress=False, **extra)
         metrics = _jsonable(res.metrics)
         if res.completed:
             rec.update(metrics=metrics, status=res.status, completed=True, failure=None, error=None)
         else:
-            rec.update(metrics={}, partial_metrics=metrics, status=res.status, completed=False, failure="stopped",
-                       error=res.status)
+            cause = (getattr(res, "ending", None) or {}).get("cause")
+            rec.update(metrics={}, partial_metrics=metrics, status=res.status, completed=False,
+                       failure=FAILURE_OF_ENDING.get(cause) or "stopped", error=res.status)
     except Exception as e:  # noqa: BLE001 - a failed point is a result, not the end of the sweep
         rec.update(metrics={}, status="failed", completed=False, failure="error", error=one_line(e))
     rec["wall_time_s"] = time.perf_counter() - t0
     rec["worker"] = f"{os.uname().nodename}:{os.getpid()}"
+    if row_file is not None:
+        _write_row(row_file, rec)
     return rec

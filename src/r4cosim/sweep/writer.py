@@ -10,8 +10,9 @@ Files
 ``runs.csv``, ``runs.json``
     Tables regenerated from the journal: the last row of each point, in index order. Written
     to a temporary file in the same folder, then renamed into place.
-``r4.lock``
-    Present while a sweep writes the folder; it names that sweep's pid.
+``.r4.lock``
+    Present while a sweep writes the folder; it names that sweep's pid (the same lock as
+    ``r4 run --out``'s, so a run and a sweep cannot share a folder either).
 
 Guarantees
 ----------
@@ -34,9 +35,10 @@ Guarantees
    and running it again would mostly repeat it. ``retry_failed`` (``--retry-failed``) runs
    the failed points again; the new row supersedes the old one in the tables, and the journal
    keeps both.
-5. **Two sweeps never mix.** The lock is a kernel lock (``flock``) on ``r4.lock``: a second
+5. **Two sweeps never mix.** The lock is a kernel lock (``flock``) on ``.r4.lock``: a second
    sweep into the folder is refused naming the first one's pid, and a sweep that was killed
-   holds no lock (its stale file is taken over).
+   holds no lock (its stale file is taken over, its stale temporary files removed when the
+   next sweep writes).
 6. **A torn line is not fatal.** A last line cut by a power loss is skipped when the journal is
    read (and reported); the next row starts on a line of its own.
 7. **A full disk stops the sweep with the count of runs kept.** No temporary file is left.
@@ -59,7 +61,9 @@ __all__ = ["RunTable", "ResultsFolder", "CSV_REWRITE_INTERVAL_S", "LOCK_NAME", "
 
 #: runs.csv and runs.json are rewritten at most this often (s) while runs come in, and at the end
 CSV_REWRITE_INTERVAL_S = 0.5
-LOCK_NAME = "r4.lock"
+LOCK_NAME = ".r4.lock"
+#: temporary files end so (a killed writer's are removed by the next one, holding the lock)
+TMP_SUFFIX = ".r4tmp"
 JOURNAL, CSV_TABLE, JSON_TABLE = "runs.jsonl", "runs.csv", "runs.json"
 _UMASK = os.umask(0)
 os.umask(_UMASK)
@@ -185,7 +189,7 @@ class _FolderLock:
                 break
             os.close(fd)
         os.ftruncate(fd, 0)
-        os.write(fd, f"r4 sweep, pid {os.getpid()} on {socket.gethostname()}, since "
+        os.write(fd, f"pid {os.getpid()}: r4 sweep on {socket.gethostname()}, since "
                      f"{time.strftime('%Y-%m-%d %H:%M:%S')}\n".encode())
         self.fd = fd
 
@@ -322,6 +326,8 @@ class ResultsFolder:
 
     def write_tables(self, extra=None):
         """runs.csv and runs.json from the table, each under a temporary name, then renamed."""
+        if not self._last:
+            _remove_stale_temporaries(self.out)
         self._last = time.perf_counter()
         if extra:
             self.meta.update(extra)
@@ -371,9 +377,17 @@ def _ends_with_newline(path):
         return f.read(1) == b"\n"
 
 
+def _remove_stale_temporaries(folder):
+    # called holding the lock: a temporary file here is what a killed writer left
+    for name in os.listdir(folder):
+        if name.startswith(".") and name.endswith(TMP_SUFFIX):
+            with contextlib.suppress(OSError):
+                os.unlink(os.path.join(folder, name))
+
+
 def _atomic_write(path, text, folder, kept):
     fd, tmp = tempfile.mkstemp(dir=os.path.dirname(path) or ".", prefix="." + os.path.basename(path) + ".",
-                               suffix=".tmp")
+                               suffix=TMP_SUFFIX)
     try:
         with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
             os.fchmod(f.fileno(), 0o666 & ~_UMASK)      # mkstemp makes it private; a table is not
