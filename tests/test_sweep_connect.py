@@ -16,7 +16,7 @@ pytest.importorskip("distributed")
 from r4cosim.host.errors import ConfigError  # noqa: E402
 from r4cosim.sweep import cluster, sweep  # noqa: E402
 
-WAIT_S = 1.5
+WAIT_S = 1.0
 
 
 @pytest.fixture(scope="module")
@@ -74,7 +74,7 @@ def test_a_silent_server_times_out():
 
 def test_a_scheduler_without_workers(in_process_cluster):
     empty, _ = in_process_cluster
-    took, msg = _refused(empty, "has no worker after 1.5 s")
+    took, msg = _refused(empty, "has no worker after 1 s")
     assert "dask worker" in msg and took < WAIT_S + 5
 
 
