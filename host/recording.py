@@ -59,6 +59,35 @@ def _lock_holder(path):
         return None
 
 
+def lock_folder(path, what):
+    """Take the lock of the existing folder ``path`` for this process and return its descriptor
+    (close it, after unlinking the lock file, to release; the kernel releases it when the process
+    ends). ``what`` names the writer in the message another writer gets: runs and sweeps share
+    this lock, so they exclude each other. Raises OutputBusyError naming the holder, OSError when
+    the lock file cannot be made."""
+    lock = os.path.join(path, LOCK_NAME)
+    while True:
+        fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            holder = _lock_holder(path) or "another process"
+            raise OutputBusyError(f"output folder '{path}' is being written by another run ({holder}): "
+                                  "wait for it to end or choose another --out") from None
+        # the previous holder removes the file when it is done: retry if we locked a removed file
+        try:
+            same = os.stat(lock).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)
+    os.ftruncate(fd, 0)
+    os.write(fd, f"pid {os.getpid()}: {what}, since {time.strftime('%Y-%m-%d %H:%M:%S')}\n".encode())
+    return fd
+
+
 class OutputFolder:
     """An output folder this process writes alone (see the module docstring).
 
@@ -76,26 +105,7 @@ class OutputFolder:
         ConfigError when the folder cannot be written."""
         try:
             os.makedirs(path, exist_ok=True)
-            lock = os.path.join(path, LOCK_NAME)
-            while True:
-                fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
-                try:
-                    fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-                except BlockingIOError:
-                    os.close(fd)
-                    holder = _lock_holder(path) or "another process"
-                    raise OutputBusyError(f"output folder '{path}' is being written by another run ({holder}): "
-                                          "wait for it to end or choose another --out") from None
-                # the previous holder removes the file when it is done: retry if we locked a removed file
-                try:
-                    same = os.stat(lock).st_ino == os.fstat(fd).st_ino
-                except FileNotFoundError:
-                    same = False
-                if same:
-                    break
-                os.close(fd)
-            os.ftruncate(fd, 0)
-            os.write(fd, f"pid {os.getpid()}: {what}, since {time.strftime('%Y-%m-%d %H:%M:%S')}\n".encode())
+            fd = lock_folder(path, what)
         except OSError as e:
             raise ConfigError(f"output folder '{path}' cannot be written ({e.strerror}): choose another --out") from None
         self = cls(path, fd)

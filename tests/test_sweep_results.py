@@ -103,7 +103,7 @@ def test_points_are_matched_by_value():
 def test_two_sweeps_cannot_write_one_folder(tmp_path):
     out = tmp_path / "s"
     a = _folder(out, [_row(0, 0.5)])
-    with pytest.raises(ConfigError, match=f"another sweep .*pid {os.getpid()}"):
+    with pytest.raises(ConfigError, match=f"being written by another run .*pid {os.getpid()}: r4 sweep"):
         _folder(out)
     a.close({})
     _folder(out).close({})
@@ -120,8 +120,9 @@ def test_two_sweeps_cannot_write_one_folder(tmp_path):
 def test_a_lock_held_by_another_process(tmp_path):
     out = tmp_path / "s"
     os.makedirs(out)
-    code = ("import sys, time; from r4cosim.sweep.writer import _FolderLock; l = _FolderLock(sys.argv[1]); "
-            "l.acquire(sys.argv[1]); print('locked', flush=True); time.sleep(30)")
+    # a run's lock (the same file and lock as a sweep's: runs and sweeps exclude each other)
+    code = ("import sys, time; from r4cosim.host.recording import lock_folder; "
+            "lock_folder(sys.argv[1], 'r4 run'); print('locked', flush=True); time.sleep(30)")
     p = subprocess.Popen([sys.executable, "-c", code, str(out)], stdout=subprocess.PIPE, text=True)
     try:
         assert p.stdout.readline().strip() == "locked"

@@ -17,7 +17,6 @@ from r4cosim.host.errors import ConfigError
 from r4cosim.sweep.cluster import SharedCluster, DEFAULT_CONNECT_TIMEOUT_S
 from r4cosim.sweep.dispatch import Dispatcher
 from r4cosim.sweep.points import make_points, classify_names, plant_parameters
-from r4cosim.sweep.worker import run_accepts
 from r4cosim.sweep.writer import ResultsFolder, RunTable
 
 __all__ = ["sweep", "default_run_timeout", "DEFAULT_OUT"]
@@ -29,8 +28,8 @@ DEFAULT_OUT = "r4_sweep"
 #: machine (unzip the FMU, load the compiled loop), so it catches a hang, never a slow plant.
 RUN_TIMEOUT_BASE_S = 60.0
 RUN_TIMEOUT_PER_SIM_S = 10.0
-#: when the run stops itself at its time limit (a host whose run() takes time_limit_s), its
-#: worker is killed only if no result came this much later (a doStep that never returns, in process)
+#: a run stops itself at its time limit; its worker is killed only if no result came this much
+#: later (a doStep that never returns, in process)
 KILL_GRACE_S = 10.0
 
 
@@ -244,10 +243,10 @@ def sweep(trajectory="pick_and_place", controller="ff", vary=None, random=None, 
             "gains": gains, "params": params, "payload": float(payload or 0.0), "t_move": t_move,
             "t_end": t_end, "delay": int(delay)}
     run_timeout_s = run_timeout or default_run_timeout(_simulated_s(traj, trajectory, t_end, pts, kinds))
-    kill_after_s = run_timeout_s
-    if run_accepts("time_limit_s"):
-        spec["time_limit_s"] = run_timeout_s
-        kill_after_s += KILL_GRACE_S
+    # the run stops itself at its limit (keeping its partial metrics); its worker is killed only
+    # when that does not happen (a doStep that never returns, in process)
+    spec["time_limit_s"] = run_timeout_s
+    kill_after_s = run_timeout_s + KILL_GRACE_S
     # what every row of a results folder shares: --resume continues only the same
     setup = _plain({"trajectory": trajectory, "controller": controller, "plant_digest": content_digest(plant_path),
                     "names": sorted(names), "gains": gains, "params": params, "payload": spec["payload"],

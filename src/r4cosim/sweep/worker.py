@@ -173,15 +173,6 @@ FAILURE_OF_ENDING = {"completed": None, "plant_crashed": "crash", "plant_exited"
                      "time_limit": "timeout"}
 
 
-def run_accepts(option):
-    """Whether :func:`r4cosim.host.run.run` takes ``option`` (a host with plant isolation and
-    time limits takes ``time_limit_s``; the sweep then lets the run stop itself, keeping its
-    partial metrics, and kills its worker only when that does not happen)."""
-    import inspect
-    from r4cosim.host.run import run
-    return option in inspect.signature(run).parameters
-
-
 def run_point(index, values, spec, row_file=None):
     """One run of a sweep (executed on a worker); never raises for a failed run.
 
@@ -194,8 +185,8 @@ def run_point(index, values, spec, row_file=None):
     spec : dict
         What is common to every point: ``trajectory``, ``controller``, ``plant`` (FMU path),
         ``kinds`` (from :func:`r4cosim.sweep.points.classify_names`), ``gains``, ``params``,
-        ``payload``, ``t_move``, ``t_end``, ``delay``; ``time_limit_s`` when the host's
-        :func:`~r4cosim.host.run.run` takes it.
+        ``payload``, ``t_move``, ``t_end``, ``delay``, ``time_limit_s`` (the run's own wall-time
+        limit, see :func:`~r4cosim.host.run.run`).
     row_file : str, optional
         Where to leave the row as well, before returning; ``row_file.started`` is made when the
         run starts (see :mod:`r4cosim.sweep.dispatch`).
@@ -223,18 +214,18 @@ def run_point(index, values, spec, row_file=None):
             params[name] = v
     if row_file is not None:
         _write_text(row_file + ".started", f"{os.getpid()}\n")
-    extra = {"time_limit_s": spec["time_limit_s"]} if spec.get("time_limit_s") else {}
     rec = {"index": int(index), "params": dict(values)}
     t0 = time.perf_counter()
     try:
         res = run(spec["trajectory"], controller=spec["controller"], plant=local_plant(spec["plant"]),
                   payload_kg=opts["payload"], t_move=opts["t_move"], t_end=spec.get("t_end"), params=params,
-                  gains=gains, delay=spec.get("delay", 0), progress=False, **extra)
+                  gains=gains, delay=spec.get("delay", 0), progress=False,
+                  time_limit_s=spec.get("time_limit_s"))
         metrics = _jsonable(res.metrics)
         if res.completed:
             rec.update(metrics=metrics, status=res.status, completed=True, failure=None, error=None)
         else:
-            cause = (getattr(res, "ending", None) or {}).get("cause")
+            cause = res.ending["cause"]
             rec.update(metrics={}, partial_metrics=metrics, status=res.status, completed=False,
                        failure=FAILURE_OF_ENDING.get(cause) or "stopped", error=res.status)
     except Exception as e:  # noqa: BLE001 - a failed point is a result, not the end of the sweep

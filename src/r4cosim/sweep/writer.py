@@ -46,7 +46,6 @@ Guarantees
 
 import contextlib
 import csv
-import fcntl
 import io
 import json
 import os
@@ -55,15 +54,13 @@ import tempfile
 import time
 
 from r4cosim.host.errors import ConfigError, R4Error
+from r4cosim.host.recording import LOCK_NAME, TMP_SUFFIX, lock_folder
 from r4cosim.sweep.points import point_key
 
 __all__ = ["RunTable", "ResultsFolder", "CSV_REWRITE_INTERVAL_S", "LOCK_NAME", "read_journal"]
 
 #: runs.csv and runs.json are rewritten at most this often (s) while runs come in, and at the end
 CSV_REWRITE_INTERVAL_S = 0.5
-LOCK_NAME = ".r4.lock"
-#: temporary files end so (a killed writer's are removed by the next one, holding the lock)
-TMP_SUFFIX = ".r4tmp"
 JOURNAL, CSV_TABLE, JSON_TABLE = "runs.jsonl", "runs.csv", "runs.json"
 _UMASK = os.umask(0)
 os.umask(_UMASK)
@@ -164,34 +161,15 @@ def read_journal(path):
 
 
 class _FolderLock:
-    """``r4.lock`` with the holder's pid, under a kernel lock that dies with its process."""
+    """The folder lock runs and sweeps share (:func:`r4cosim.host.recording.lock_folder`)."""
 
     def __init__(self, folder):
+        self.folder = folder
         self.path = os.path.join(folder, LOCK_NAME)
         self.fd = None
 
-    def acquire(self, folder_label):
-        while True:
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except OSError:
-                holder = os.read(fd, 500).decode("utf-8", "replace").strip() or "pid unknown"
-                os.close(fd)
-                raise ConfigError(f"--out {folder_label} is being written by another sweep ({holder}): "
-                                  f"wait for it to end, or choose another --out") from None
-            # the holder before us unlinks the file when done: a lock on an unlinked file is no lock
-            try:
-                same = os.fstat(fd).st_ino == os.stat(self.path).st_ino
-            except FileNotFoundError:
-                same = False
-            if same:
-                break
-            os.close(fd)
-        os.ftruncate(fd, 0)
-        os.write(fd, f"pid {os.getpid()}: r4 sweep on {socket.gethostname()}, since "
-                     f"{time.strftime('%Y-%m-%d %H:%M:%S')}\n".encode())
-        self.fd = fd
+    def acquire(self):
+        self.fd = lock_folder(self.folder, f"r4 sweep on {socket.gethostname()}")
 
     def release(self):
         if self.fd is None:
@@ -269,7 +247,7 @@ class ResultsFolder:
             if not os.path.isdir(self.out):
                 os.makedirs(self.out)
                 self._created = True
-            self._lock.acquire(self.out)
+            self._lock.acquire()
         except OSError as e:
             self._remove_created()
             raise ConfigError(f"output folder '{self.out}' cannot be written ({e.strerror}): choose another --out") from None
