@@ -32,7 +32,7 @@ def _alone(effect):
 def _loop(plant, method, params, controller="pid"):
     P, info = st.linearize_plant(plant, st.HOME, params, method, return_info=True)
     lc = st.controller_model(controller, X=st.HOME, q0=info["q0"], tau0=info["tau0"])
-    return analyze_linear(st.discretize(P), lc, margins=False), info, P
+    return analyze_linear(st.discretize(P), lc, margins=False, pbh_tol=info["pbh_tol"]), info, P
 
 
 def _paired(a, b):

@@ -11,7 +11,7 @@ from r4cosim.controllers import make_controller, GainError
 from r4cosim.controllers.kinematics import inverse_kinematics, jacobian_into
 from r4cosim.host.errors import ConfigError
 from r4cosim.stability.common import H_S, HOME, auto_method, check_rest_point, parse_params, read_description, resolve
-from r4cosim.stability.hidden import hidden_modes
+from r4cosim.stability.hidden import TOL as PBH_TOL, hidden_modes
 from r4cosim.stability.linearize import discretize, linearize_plant
 from r4cosim.stability.loop import closed_loop, controller_model, delay_margin_samples, loop_transfers
 from r4cosim.stability.margins import axis_margins, disk_margin
@@ -61,19 +61,37 @@ def _pole_list(p):
     return [[float(z.real), float(z.imag)] for z in sorted(p, key=lambda z: (-abs(z), z.imag))]
 
 
-def analyze_linear(Pd, lc, delay=0, margins=True):
+def analyze_linear(Pd, lc, delay=0, margins=True, pbh_tol=None):
     """Verdict and margins of the discrete plant ``Pd`` in the loop of ``lc``.
 
-    The verdict comes from the poles a minimal realization keeps (:mod:`~r4cosim.stability.hidden`);
-    margins only for a stable loop (None otherwise)."""
+    The verdict comes from the poles a minimal realization keeps (:mod:`~r4cosim.stability.hidden`)
+    and from every set-aside pole on or outside the unit circle (internal stability: a mode no
+    output sees still diverges); margins only for a stable loop (None otherwise). ``pbh_tol``:
+    the PBH tolerance of the plant model's route (``info["pbh_tol"]``; default: exact model)."""
     T = closed_loop(Pd, lc, delay, disturbance=True)
-    kept, aside = hidden_modes(T.A, T.B, T.C, T.state_labels)
-    rho = float(np.max(np.abs(kept))) if kept.size else 0.0
+    kept_margins = []
+    kept, aside = hidden_modes(T.A, T.B, T.C, T.state_labels, tol=pbh_tol or PBH_TOL, margins=kept_margins)
+    deciding = np.concatenate([kept, [a["pole"] for a in aside if a["counts"]]])
+    rho = float(np.max(np.abs(deciding))) if deciding.size else 0.0
     stable = bool(rho < 1.0)
+    weakest = min(kept_margins, key=lambda m: min(m[1], m[2])) if kept_margins else None
     res = {"stable": stable, "spectral_radius": rho, "poles": _pole_list(kept),
            "poles_set_aside": [{"pole": [a["pole"].real, a["pole"].imag], "no_input_reaches_it": a["unreached"],
-                                "no_output_sees_it": a["unseen"], "states": a["states"]} for a in aside],
-           "n_states": int(T.nstates), "min_damping": min_damping(kept)}
+                                "no_output_sees_it": a["unseen"], "states": a["states"],
+                                "pbh_margin": {"reach": a["pbh_reach"], "see": a["pbh_see"]},
+                                "decides_verdict": a["counts"],
+                                "why": (("on or outside the unit circle: a hidden mode still diverges (internal "
+                                         "stability), so it decides the verdict") if a["counts"] else
+                                        ("inside the unit circle: it decays whatever the loop does" if abs(a["pole"]) < 1
+                                         else "exactly 1, of states no input reaches and no output sees: a constant "
+                                              "nothing moves"))}
+                               for a in aside],
+           "hidden_modes_deciding": [[a["pole"].real, a["pole"].imag] for a in aside if a["counts"]],
+           "pbh_tolerance": pbh_tol or PBH_TOL,
+           "pbh_margin_smallest_kept": (None if weakest is None else
+                                        {"pole": [weakest[0].real, weakest[0].imag], "reach": weakest[1],
+                                         "see": weakest[2]}),
+           "n_states": int(T.nstates), "min_damping": min_damping(deciding)}
     none = {"disk_margin": None, "disk_gain_margin_db": None, "disk_phase_margin_deg": None,
             "disk_margin_omega_rad_s": None, "gain_margin_db": None, "phase_margin_deg": None,
             "delay_margin_samples": None, "delay_margin_from_pm_samples": None, "axes": None}
@@ -92,7 +110,8 @@ def analyze_linear(Pd, lc, delay=0, margins=True):
     pms = [a["phase_margin_deg"] for a in axes.values()]
     nq = sum(1 for o in Pd.output_labels if o.startswith("q["))
     iq = [list(Pd.output_labels).index(f"q[{i}]") for i in range(1, nq + 1)]
-    dms = delay_margin_samples(Pd.A, Pd.B, Pd.C[iq], lc, delay, set_aside=[a["pole"] for a in aside])
+    dms = delay_margin_samples(Pd.A, Pd.B, Pd.C[iq], lc, delay,
+                               set_aside=[a["pole"] for a in aside if not a["counts"]])
     dpm = [a["delay_margin_from_pm_samples"] for a in axes.values() if a["delay_margin_from_pm_samples"] is not None]
     res.update({
         "margins": "defined (stable loop)",
@@ -137,7 +156,7 @@ def route_check(path, X, params, method, payload_kg, controller, gains, delay, g
     other = "cs" if method == "me" else "me"
     P, info = linearize_plant(path, X, params, other, payload_kg, return_info=True, geo=geo)
     lc = controller_model(controller, gains, X, q0=info["q0"], tau0=info["tau0"], geo=geo)
-    r = analyze_linear(discretize(P), lc, delay, margins=False)
+    r = analyze_linear(discretize(P), lc, delay, margins=False, pbh_tol=info.get("pbh_tol"))
     a = [complex(*p) for p in first["poles"]]
     b = [complex(*p) for p in r["poles"]]
     dmax, far = _match(a, b)
@@ -222,7 +241,7 @@ def analyze(controller="pid", plant="simplified", at=HOME, params=None, gains=No
     P, info = linearize_plant(path, X, params, method, payload_kg, return_info=True, geo=geo)
     Pd = discretize(P)
     lc = controller_model(controller, gains, X, q0=info["q0"], tau0=info["tau0"], geo=geo)
-    res = analyze_linear(Pd, lc, delay, margins)
+    res = analyze_linear(Pd, lc, delay, margins, pbh_tol=info.get("pbh_tol"))
     notes = list(lc.notes) + list(info.get("notes", []))
     if info.get("quantizer_bypassed"):
         notes.append(_quantizer_note(path, params, lc))
@@ -256,9 +275,19 @@ def analyze(controller="pid", plant="simplified", at=HOME, params=None, gains=No
     if P.nstates > 6:
         notes.append(f"the plant has {P.nstates} states ({', '.join(P.state_labels[6:])} beyond x, v), all in the loop")
     if res["poles_set_aside"]:
-        names = sorted({s for a in res["poles_set_aside"] for s in a["states"]})
-        notes.append(f"{len(res['poles_set_aside'])} pole(s) set aside, of states no input reaches or no output sees "
-                     f"({', '.join(names)}): not the loop's, they do not decide the verdict")
+        quiet = [a for a in res["poles_set_aside"] if not a["decides_verdict"]]
+        loud = [a for a in res["poles_set_aside"] if a["decides_verdict"]]
+        if quiet:
+            names = sorted({s for a in quiet for s in a["states"]})
+            notes.append(f"{len(quiet)} pole(s) set aside, of states no input reaches or no output sees "
+                         f"({', '.join(names)}): inside the unit circle or a constant nothing moves, they do not "
+                         "decide the verdict")
+        if loud:
+            names = sorted({s for a in loud for s in a["states"]})
+            notes.append(f"{len(loud)} hidden pole(s) on or outside the unit circle (largest |z| "
+                         f"{max(abs(complex(*a['pole'])) for a in loud):.6g}, states {', '.join(names)}): no input "
+                         "reaches or no output sees them, but such a state still diverges (internal stability), so "
+                         "they decide the verdict")
     if res.get("delay_margin_samples") == 100:
         notes.append("delay margin: still stable with 100 extra samples (10 ms), the largest checked")
     res.update({

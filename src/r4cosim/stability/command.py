@@ -106,6 +106,11 @@ def _f(v, fmt="{:.3f}"):
     return "n/a" if v is None else (fmt.format(v) if isinstance(v, (int, float)) and math.isfinite(v) else str(v))
 
 
+def _rho(v):
+    """A spectral radius with the digits that tell it from 1."""
+    return f"{v:.10f}" if abs(1 - v) < 1e-5 else f"{v:.6f}"
+
+
 def _z(p):
     return f"{p[0]:.6f}{p[1]:+.6f}j" if p[1] else f"{p[0]:.6f}"
 
@@ -121,13 +126,23 @@ def format_report(r):
         + (f"; left out: {', '.join(pl['states_left_out'])}" if pl.get("states_left_out") else ""),
         f"quantizer    {pl['quantizer']}",
         f"timing       {r['timing']}",
-        f"closed loop  {'STABLE' if r['stable'] else 'UNSTABLE'}: spectral radius {r['spectral_radius']:.6f} "
+        f"closed loop  {'STABLE' if r['stable'] else 'UNSTABLE'}"
+        + (" (hidden mode)" if r.get("hidden_modes_deciding") and not r["stable"] else "")
+        + f": spectral radius {_rho(r['spectral_radius'])} "
         f"({pl['method']} route), {len(r['poles'])} poles, smallest damping ratio {_f(r['min_damping'])}",
     ]
     for a in r.get("poles_set_aside", []):
         why = " and ".join(w for w, k in (("no input reaches it", "no_input_reaches_it"),
                                           ("no output sees it", "no_output_sees_it")) if a[k])
-        lines.append(f"set aside    pole {_z(a['pole'])}: {why} (states {', '.join(a['states'])}); not in the verdict")
+        m = a.get("pbh_margin") or {}
+        lines.append(f"set aside    pole {_z(a['pole'])}: {why} (states {', '.join(a['states'])}; PBH margins "
+                     f"reach {_f(m.get('reach'), '{:.1e}')}, see {_f(m.get('see'), '{:.1e}')}); "
+                     + ("DECIDES the verdict: on or outside the unit circle, a hidden mode still diverges"
+                        if a.get("decides_verdict") else "not in the verdict"))
+    w = r.get("pbh_margin_smallest_kept")
+    if r.get("poles_set_aside") and w:
+        lines.append(f"             weakest kept pole {_z(w['pole'])}: PBH margins reach {w['reach']:.1e}, see "
+                     f"{w['see']:.1e} (tolerance {r['pbh_tolerance']:.1e})")
     cc = r.get("cross_check")
     if cc:
         lines.append(f"cross-check  {cc['method']} route: {'STABLE' if cc['stable'] else 'UNSTABLE'}, spectral radius "

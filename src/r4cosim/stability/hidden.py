@@ -13,17 +13,31 @@ Inputs: the reference and a torque at the plant input; outputs: plate position, 
 commanded torques. A drive state of the high-fidelity plant with ``drive_on = 0`` is such a
 state: its derivative is zero whatever happens, a pole at exactly z = 1 that the loop neither
 moves nor sees.
+
+Setting a pole aside never hides an instability: a state that no output sees still diverges
+(in a drive current, say), and internal stability needs every mode. A set-aside pole with
+|z| >= 1 - ROUND therefore still decides the verdict (``counts``), except a pole at exactly 1
+(within ROUND) that no input reaches *and* no output sees: a constant that nothing moves.
+
+The relative tolerance is the model's noise level, not a guess at how weak a coupling may be:
+``TOL`` for a model evaluated exactly (Model Exchange: hidden modes give 1e-19 to 1e-16), and the
+identification's own relative residual for the co-simulation route (3e-9 to 9e-9 on the built-in
+plants, where the drive's hidden mode gives 6e-10). A weakly coupled mode is kept: the integral
+poles of ``--gain Ki=0.01``, seen through the torque with gain Ki, give 4e-8 and more. Each pole's
+PBH margins (the smallest relative singular values) are reported, so the gap is visible.
 """
 
 import numpy as np
 import scipy.linalg
 
-__all__ = ["hidden_modes", "without", "TOL"]
+__all__ = ["hidden_modes", "without", "counts_in_verdict", "TOL", "ROUND"]
 
-#: relative singular value below which a PBH matrix counts as rank deficient: hidden modes give
-#: 1e-16 (ME: exact zeros of the model's structure) to 5e-10 (CS: finite-difference noise), the loop's own
-#: modes 5e-6 and more (the slow integral pole of the paper's PID, barely reached by the reference)
-TOL = 1e-7
+#: relative singular value below which a PBH matrix counts as rank deficient, for an exactly
+#: evaluated model: hidden modes give 1e-19 to 1e-16 (exact zeros of the model's structure), the
+#: weakest coupled mode seen, the integral of --gain Ki=0.01, 4e-8
+TOL = 1e-10
+#: a pole this close to |z| = 1 is "on" the unit circle (round-off of an exact 1)
+ROUND = 1e-9
 #: poles closer than this are one cluster (one PBH test)
 CLUSTER = 1e-8
 
@@ -38,22 +52,43 @@ def _balanced(A, B, C):
     return Ab, Bb, Cb, s
 
 
-def _deficiency(M, scale):
-    """(rank deficiency of M, its null space) with the relative tolerance TOL."""
+def _deficiency(M, scale, tol):
+    """(rank deficiency of M, its left and right null spaces, its relative singular values from the
+    smallest up) with the relative tolerance tol."""
     U, sv, Vh = np.linalg.svd(M)
-    n_small = int(np.sum(sv < TOL * scale))
-    return n_small, U[:, M.shape[0] - n_small:] if n_small else None, Vh[Vh.shape[0] - n_small:] if n_small else None
+    n_small = int(np.sum(sv < tol * scale))
+    return (n_small, U[:, M.shape[0] - n_small:] if n_small else None, Vh[Vh.shape[0] - n_small:] if n_small else None,
+            sv[::-1] / scale)
 
 
-def hidden_modes(A, B, C, state_names=None):
+def counts_in_verdict(pole, unreached, unseen):
+    """Whether a set-aside pole still decides the verdict (module docstring): |z| >= 1 - ROUND,
+    unless it sits at exactly 1 with no input reaching it and no output seeing it."""
+    z = complex(pole)
+    if abs(z) < 1.0 - ROUND:
+        return False
+    return not (abs(z - 1.0) <= ROUND and unreached and unseen)
+
+
+def hidden_modes(A, B, C, state_names=None, tol=TOL, margins=None):
     """Split the poles of (A, B, C) into those a minimal realization keeps and those set aside.
+
+    Parameters
+    ----------
+    tol : float
+        Relative singular value below which a PBH matrix is rank deficient (the model's noise
+        level, see the module docstring).
+    margins : list, optional
+        Filled with (pole, reach margin, see margin) of every kept pole.
 
     Returns
     -------
     kept : ndarray of complex
     set_aside : list of dict
         ``pole`` (complex), ``unreached`` (no input reaches it), ``unseen`` (no output sees it),
-        ``states`` (names of the states the mode lives on, largest share first).
+        ``states`` (names of the states the mode lives on, largest share first), ``pbh_reach`` /
+        ``pbh_see`` (the PBH margins: smallest relative singular value of [A - zI, B] and of
+        [A - zI; C], per cluster of equal poles), ``counts`` (:func:`counts_in_verdict`).
     """
     A, B, C = (np.atleast_2d(np.asarray(M, float)) for M in (A, B, C))
     n = A.shape[0]
@@ -73,12 +108,16 @@ def hidden_modes(A, B, C, state_names=None):
         cl = [j for j in order if not done[j] and abs(poles[j] - z) <= CLUSTER * max(1.0, abs(z))]
         done[cl] = True
         zI = z * np.eye(n)
-        nu, left, _ = _deficiency(np.hstack([Ab - zI, Bb]), scale)     # left null: w^H [A - zI, B] = 0
-        no, _, right = _deficiency(np.vstack([Ab - zI, Cb]), scale)     # right null: [A - zI; C] v = 0
+        # left null: w^H [A - zI, B] = 0; right null: [A - zI; C] v = 0
+        nu, left, _, sv_reach = _deficiency(np.hstack([Ab - zI, Bb]), scale, tol)
+        no, _, right, sv_see = _deficiency(np.vstack([Ab - zI, Cb]), scale, tol)
         n_hidden = min(len(cl), max(nu, no))
         for k, j in enumerate(cl):
             if k < len(cl) - n_hidden:
                 kept.append(poles[j])
+                if margins is not None:     # the smallest singular values above the hidden ones
+                    margins.append((complex(poles[j]), float(sv_reach[min(nu, sv_reach.size - 1)]),
+                                    float(sv_see[min(no, sv_see.size - 1)])))
                 continue
             w = np.zeros(n)
             if nu:
@@ -87,7 +126,9 @@ def hidden_modes(A, B, C, state_names=None):
                 w += np.sum(np.abs(right.T) ** 2, axis=1) * s ** 2
             share = w / w.sum()
             aside.append({"pole": complex(poles[j]), "unreached": bool(nu), "unseen": bool(no),
-                          "states": [names[m].removeprefix("plant_") for m in np.argsort(-share) if share[m] > 0.05]})
+                          "states": [names[m].removeprefix("plant_") for m in np.argsort(-share) if share[m] > 0.05],
+                          "pbh_reach": float(sv_reach[0]), "pbh_see": float(sv_see[0]),
+                          "counts": counts_in_verdict(poles[j], bool(nu), bool(no))})
     return np.array(kept, complex), aside
 
 

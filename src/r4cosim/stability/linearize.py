@@ -12,6 +12,7 @@ import control
 from r4cosim.controllers.kinematics import GEOMETRY_NOMINAL, forward_kinematics
 from r4cosim.host.errors import ConfigError
 from r4cosim.stability.common import H_S, HOME, check_rest_point, resolve
+from r4cosim.stability.hidden import TOL as PBH_TOL
 from r4cosim.stability.rest import torque_basis
 
 __all__ = ["linearize_plant", "discretize", "fk_jacobian", "TAU_LABELS"]
@@ -47,7 +48,7 @@ def me_system(me, X, geo):
                      + [f"x[{i}]" for i in range(1, 4)], states=list(me.state_names), name="plant")
     return sys, {"method": "me", "tau0": tau0, "q0": q0, "static_residual": resid, "x_output": x_out,
                  "quantizer_bypassed": me.quantizer_bypassed, "state_source": "the FMU's continuous states",
-                 "unreached": [], "start_offset": x_start - me.get_states(), "notes": []}
+                 "unreached": [], "start_offset": x_start - me.get_states(), "notes": [], "pbh_tol": PBH_TOL}
 
 
 def cs_system(cs, X, geo):
@@ -65,7 +66,8 @@ def cs_system(cs, X, geo):
                      "them, and a co-simulation FMU's states cannot be set, so the CS route leaves them out")
     return sys, {"method": "cs", "tau0": r["tau0"], "q0": r["q0"], "static_residual": r["static_residual"],
                  "x_output": x_out, "quantizer_bypassed": cs.quantizer_bypassed, "state_source": cs.mode,
-                 "unreached": r["unreached"], "start_offset": r["start_offset"], "n_states": nz, "notes": notes}
+                 "unreached": r["unreached"], "start_offset": r["start_offset"], "n_states": nz, "notes": notes,
+                 "fit_residual": r["fit_residual"], "pbh_tol": max(PBH_TOL, r["fit_residual"])}
 
 
 def linearize_plant(plant_path, X=HOME, params=None, method="me", payload_kg=0.0, return_info=False,

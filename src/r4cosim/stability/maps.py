@@ -29,7 +29,7 @@ from r4cosim.controllers import make_controller, GainError
 from r4cosim.controllers.kinematics import check_pose
 from r4cosim.host.errors import ConfigError
 from r4cosim.stability.common import auto_method, jsonable, resolve
-from r4cosim.stability.hidden import hidden_modes, without
+from r4cosim.stability.hidden import TOL, hidden_modes, without
 from r4cosim.stability.linearize import discretize, linearize_plant, me_system
 from r4cosim.stability.loop import closed_loop, closed_loop_matrix, controller_model, loop_transfers, spectral_radius
 from r4cosim.stability.margins import disk_margin
@@ -119,7 +119,8 @@ def stability_map(controller="pid", plant="simplified", params=None, gains=None,
                 # the set-aside poles are the loop's structure (drive internal torque, switched-off
                 # states, delay line), the same at every pose: found once, on the interconnection
                 T = closed_loop(Pd, lc, delay, disturbance=True)
-                aside = [a["pole"] for a in hidden_modes(T.A, T.B, T.C, T.state_labels)[1]]
+                aside = [a["pole"] for a in hidden_modes(T.A, T.B, T.C, T.state_labels, tol=info.get("pbh_tol", TOL))[1]
+                         if not a["counts"]]
             kept = without(np.linalg.eigvals(closed_loop_matrix(Pd.A, Pd.B, Pd.C[iq], lc, delay)), aside)
             rho = float(np.max(np.abs(kept))) if kept.size else 0.0
             zeta = min_damping(kept)

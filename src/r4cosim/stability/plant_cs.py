@@ -183,7 +183,8 @@ def linearize_cs(cs, X, T):
     """Discrete (Phi, Gamma, C) of one communication step at the rest point.
 
     Returns a dict: Phi, Gamma, C (rows: the FMU's q, then x if it has them), state_names (kept),
-    unreached (state names no impulse moved), tau0, q0, static_residual."""
+    unreached (state names no impulse moved), tau0, q0, static_residual, fit_residual (relative
+    least-squares residual of the identification)."""
     s0 = cs.save()
     z_start = cs._z()
     pos = [cs.state_names.index(n) for n in POSITION_STATES]
@@ -219,7 +220,10 @@ def linearize_cs(cs, X, T):
     # Phi dZ = dZn in coordinates scaled to the deviations' size, by least squares
     Phi_s = np.linalg.lstsq(M.T, Mn.T, rcond=None)[0].T
     Phi = S[:, None] * Phi_s / S[None, :]
-    C = np.linalg.lstsq(M.T, dY.T, rcond=None)[0].T / S[None, :]
-    return {"Phi": Phi, "Gamma": Gam[k], "C": C, "state_names": [cs.state_names[i] for i in k],
+    C_s = np.linalg.lstsq(M.T, dY.T, rcond=None)[0].T
+    C = C_s / S[None, :]
+    # the identification's relative residual: the model's noise level (the PBH tolerance of hidden.py)
+    fit = max(np.linalg.norm(Phi_s @ M - Mn) / np.linalg.norm(Mn), np.linalg.norm(C_s @ M - dY) / np.linalg.norm(dY))
+    return {"Phi": Phi, "Gamma": Gam[k], "C": C, "state_names": [cs.state_names[i] for i in k], "fit_residual": float(fit),
             "unreached": [cs.state_names[i] for i in np.flatnonzero(~reached)], "tau0": tau0,
             "q0": y0[:4], "static_residual": res, "start_offset": z_start[k] - z0[k], "z0": z0[k]}

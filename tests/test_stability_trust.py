@@ -1,0 +1,76 @@
+"""r4 stability's verdicts against the ways they were once wrong: hidden modes that hide an
+instability or a weak coupling, a co-simulation check that confirmed any verdict or missed the
+deciding pole, a controller model never checked against the host's, Theorem 1's conclusion."""
+
+import numpy as np
+import control
+import pytest
+
+from r4cosim import stability as st
+from r4cosim.stability import hidden
+from r4cosim.stability.analysis import analyze_linear
+
+
+def _hf():
+    from r4cosim.fmu.build import MODELS
+    if "R4HighFidelity" not in MODELS:
+        pytest.skip("no R4HighFidelity model in this version")
+
+
+# ------------------------------------------------------------------ hidden modes (W3)
+
+def test_a_hidden_unstable_mode_decides_the_verdict():
+    """Exactly decoupled, the pole 1.5 is set aside, but it still counts; weakly coupled (1e-9)
+    it is kept."""
+    A = np.diag([1.5, 0.5])
+    kept, aside = hidden.hidden_modes(A, [[0.0], [1.0]], [[0.0, 1.0]])
+    assert np.allclose(kept, [0.5]) and len(aside) == 1 and aside[0]["counts"]
+    kept, aside = hidden.hidden_modes(A, [[1e-9], [1.0]], [[1e-9, 1.0]])
+    assert np.allclose(np.sort(kept.real), [0.5, 1.5]) and not aside
+    # a constant nothing moves (drive_on = 0) may stay aside; half-hidden on the circle may not
+    assert not hidden.counts_in_verdict(1.0, True, True)
+    assert hidden.counts_in_verdict(1.0, False, True) and hidden.counts_in_verdict(-1.0, True, True)
+    assert not hidden.counts_in_verdict(0.999, True, False)
+
+
+def test_loop_with_a_hidden_unstable_plant_state_is_unstable():
+    """The simplified plant with one more state x' = 1.002 x that no torque moves and no output
+    shows: the loop is UNSTABLE (internal stability), and says which mode decides."""
+    P = st.discretize(st.linearize_plant("simplified", st.HOME))
+    n = P.nstates
+    A = np.block([[np.asarray(P.A), np.zeros((n, 1))], [np.zeros((1, n)), np.array([[1.002]])]])
+    Pd = control.ss(A, np.vstack([P.B, np.zeros((1, P.ninputs))]), np.hstack([P.C, np.zeros((P.noutputs, 1))]),
+                    P.D, P.dt, inputs=list(P.input_labels), outputs=list(P.output_labels),
+                    states=list(P.state_labels) + ["rogue"])
+    lc = st.controller_model("pid")
+    r = analyze_linear(Pd, lc)
+    assert r["stable"] is False and r["spectral_radius"] == pytest.approx(1.002)
+    assert r["hidden_modes_deciding"] == [[pytest.approx(1.002), 0.0]]
+    (a,) = r["poles_set_aside"]
+    assert a["decides_verdict"] and a["states"] == ["rogue"] and a["pbh_margin"]["see"] < 1e-12
+    assert r["disk_margin"] is None and r["delay_margin_samples"] is None
+
+
+@pytest.mark.parametrize("method", ["me", "cs"])
+def test_weak_integral_is_not_set_aside(method):
+    """--gain Ki=0.01: the three integral poles (1 - 1.25e-10) are seen through the torque with
+    gain Ki; weakly coupled is not uncoupled, so they are the loop's slowest poles."""
+    r = st.analyze("pid", "simplified", gains={"Ki": 0.01}, method=method, theorem=False, margins=False,
+                   cross_check=False)
+    assert not r["poles_set_aside"] and len(r["poles"]) == 12
+    assert 1 - r["spectral_radius"] == pytest.approx(0.01 / 8000 * 1e-4, rel=1e-3)
+    w = r["pbh_margin_smallest_kept"]
+    assert w["see"] > 3 * r["pbh_tolerance"]
+
+
+def test_hidden_drive_mode_margins_are_reported():
+    """The drive's internal-torque mode of the high-fidelity plant: set aside on both routes, with
+    its PBH margin far below the weakest kept pole's."""
+    _hf()
+    for m in ("me", "cs"):
+        r = st.analyze("pid", "highfidelity", method=m, theorem=False, margins=False, cross_check=False)
+        (a,) = r["poles_set_aside"]
+        assert not a["decides_verdict"] and a["no_output_sees_it"]
+        assert a["pbh_margin"]["see"] < r["pbh_tolerance"]
+        assert min(r["pbh_margin_smallest_kept"]["reach"], r["pbh_margin_smallest_kept"]["see"]) > \
+            1e3 * a["pbh_margin"]["see"]
