@@ -150,19 +150,6 @@ def test_verify_agrees_on_both_verdicts(gains, stable):
         assert v["peak_deviation_m"] > 100 * v["perturbation_m"][0]
 
 
-def test_verify_can_disagree():
-    """Friction linearized at w = 0 is linear only for arm speeds far below w_eps: the gravity sag
-    of the verify run leaves that range, and the check says so (the same loop without friction
-    agrees to 0.1 % of its response)."""
-    _hf()
-    base = dict(controller="pid", plant="highfidelity", theorem=False, margins=False, cross_check=False,
-                verify=True)
-    bad = st.analyze(params={"quantization_on": 0}, **base)["verification"]
-    assert bad["agrees"] is False and "linear range" in bad["why"]
-    ok = st.analyze(params={"quantization_on": 0, "friction_on": 0}, **base)["verification"]
-    assert ok["agrees"] is True and ok["max_deviation_m"] < 1e-3 * ok["peak_deviation_m"]
-
-
 # ------------------------------------------------------------------ Theorem 1
 
 def test_theorem1_only_for_the_adaptive_law():

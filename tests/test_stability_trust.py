@@ -74,3 +74,66 @@ def test_hidden_drive_mode_margins_are_reported():
         assert a["pbh_margin"]["see"] < r["pbh_tolerance"]
         assert min(r["pbh_margin_smallest_kept"]["reach"], r["pbh_margin_smallest_kept"]["see"]) > \
             1e3 * a["pbh_margin"]["see"]
+
+
+# ------------------------------------------------------------------ --verify (W1, W2)
+
+def _linear(plant, controller="pid", gains=None, params=None):
+    from r4cosim.stability.common import resolve
+    path = resolve(plant)
+    P, info = st.linearize_plant(path, st.HOME, params, "me", return_info=True)
+    Pd = st.discretize(P)
+    lc = st.controller_model(controller, gains, st.HOME, q0=info["q0"], tau0=info["tau0"])
+    res = analyze_linear(Pd, lc, margins=False)
+    res.update(controller=controller, at=list(st.HOME))
+    return res, P, Pd, lc, info, path
+
+
+@pytest.mark.parametrize("plant", ["simplified", "highfidelity"])
+def test_verify_refutes_a_relabelled_verdict(plant):
+    """The paper's PID is stable; relabelled 'unstable, rho 1.01' the co-simulation must refute
+    it on both plants (it once agreed on highfidelity: a gravity sag from a start off the rest
+    point grew like any verdict's transient)."""
+    if plant == "highfidelity":
+        _hf()
+    from r4cosim.stability.verify import verify
+    res, P, Pd, lc, info, path = _linear(plant)
+    assert res["stable"]
+    v = verify(dict(res, stable=False, spectral_radius=1.01), P, Pd, lc, info, path, None, None, 0.0, 0)
+    assert v["agrees"] is False and "not confirmed" in v["why"], v
+
+
+@pytest.mark.parametrize("Ki_model", [3000.0, 0.01])
+def test_verify_sees_the_deciding_pole(Ki_model):
+    """Linear models with the wrong integral gain (the co-simulation runs Ki = 600): the integral
+    probe, run for 3 / (1 - rho) steps, must disagree (a 0.2 s reference response did not)."""
+    from r4cosim.stability.verify import verify
+    res, P, Pd, lc, info, path = _linear("simplified", gains={"Ki": Ki_model})
+    v = verify(res, P, Pd, lc, info, path, None, {"Ki": 600.0}, 0.0, 0)
+    assert v["agrees"] is False, v
+    assert [q["name"] for q in v["probes"]] == ["reference", "integral"]
+    assert v["probes"][0]["agrees"] and not v["probes"][1]["agrees"]
+
+
+def test_verify_resolves_the_paper_pids_slow_pole():
+    """The right model agrees, and the integral probe measures the deciding pole's decay."""
+    r = st.analyze("pid", "simplified", theorem=False, margins=False, cross_check=False, verify=True)
+    v = r["verification"]
+    assert v["agrees"] is True and v["resolves"]["deciding_pole_resolved"], v
+    assert 1 - v["growth_per_step"] == pytest.approx(1 - r["spectral_radius"], rel=1e-3)
+    assert 1 - v["growth_per_step_linear"] == pytest.approx(1 - r["spectral_radius"], rel=1e-3)
+
+
+@pytest.mark.parametrize("controller", ["pid", "adaptive"])
+def test_verify_from_rest_on_highfidelity(controller):
+    """All effects on (friction, quantizer, gravity, encoder offsets): the probes start from the
+    rest (the host's controller holds tau*, checked), and the co-simulation agrees."""
+    _hf()
+    r = st.analyze(controller, "highfidelity", theorem=False, margins=False, cross_check=False, verify=True)
+    v = r["verification"]
+    assert v["rest"]["host_holds_the_rest"] and v["agrees"] is True, v
+    assert v["resolves"]["deciding_pole_resolved"]
+    if controller == "adaptive":     # no integral: its plate starts at the reference, and is held
+        assert v["hold_steps"] > 0 and v["plate_at_probe_start_m"] < 0.05 * v["perturbation_m"][0]
+    else:
+        assert v["rest"]["integral_preloaded"][2] == pytest.approx(12.0 / 600, rel=0.02)   # F*_z / Ki

@@ -146,7 +146,7 @@ def format_report(r):
     cc = r.get("cross_check")
     if cc:
         lines.append(f"cross-check  {cc['method']} route: {'STABLE' if cc['stable'] else 'UNSTABLE'}, spectral radius "
-                     f"{cc['spectral_radius']:.6f} (difference {cc['spectral_radius_difference']:.1e}), static torque "
+                     f"{_rho(cc['spectral_radius'])} (difference {cc['spectral_radius_difference']:.1e}), static torque "
                      f"within {cc['static_torque_difference_Nm']:.1e} N.m, poles within "
                      f"{_f(cc['max_pole_difference'], '{:.1e}')}: {'routes agree' if cc['agrees'] else 'ROUTES DISAGREE'}")
         if cc.get("poles_apart"):
@@ -166,14 +166,7 @@ def format_report(r):
     elif r.get("margins"):
         lines.append(f"margins      {r['margins']}")
     lines += _theorem_lines(r.get("theorem1"))
-    v = r.get("verification")
-    if v:
-        lines.append(f"verify       {v['method']}: {'AGREES' if v['agrees'] else 'DISAGREES'} with the linear model; "
-                     f"perturbation {v['perturbation_m'][0]:.3g} m per axis, {v['compared_steps']} steps compared, "
-                     f"largest difference {_f(v['max_deviation_m'], '{:.3g}')} m"
-                     + (f" (tolerance {v['tolerance_m']:.3g} m)" if v.get("tolerance_m") else "")
-                     + f", growth per step {_f(v['growth_per_step'], '{:.6f}')} (linear model "
-                       f"{_f(v['growth_per_step_linear'], '{:.6f}')}); run: {v['co_simulation_status']}")
+    lines += _verify_lines(r.get("verification"))
     for n in r.get("notes", []):
         lines.append(f"note         {n}")
     if "map" in r:
@@ -181,6 +174,39 @@ def format_report(r):
         for p in r["map"].get("verified") or []:
             lines.append(f"  verified at {p['X']} m: {'agrees' if p['verification']['agrees'] else 'DISAGREES'}")
     return "\n".join(lines)
+
+
+def _verify_lines(v):
+    if not v:
+        return []
+    verdict = {True: "AGREES", False: "DISAGREES", None: "not run"}[v["agrees"]]
+    rest = v.get("rest") or {}
+    lines = [f"verify       {v['method']}: {verdict} with the linear model"
+             + ("; from the rest (" + (f"held {v['hold_steps']} steps first" if v.get("hold_steps") else
+                                       "the plate starts at rest")
+                + (", integral preloaded" if rest.get("integral_preloaded") is not None else "")
+                + f"; quantizer {v.get('quantizer')})" if rest else "")]
+    for q in v.get("probes", []):
+        line = (f"  {q['name']:<15} {q['perturbation']}; {q['compared_steps']} steps compared, largest difference "
+                f"{_f(q['max_deviation_m'], '{:.3g}')} m")
+        if q.get("tolerance_m") is not None:
+            line += f" (tolerance {q['tolerance_m']:.3g} m)"
+        if "decay_per_step" in q:
+            line += (f", decay per step {_f(q['decay_per_step'], '{:.9f}')} (linear model "
+                     f"{_f(q['decay_per_step_linear'], '{:.9f}')})")
+        if "growth_per_step" in q:
+            line += (f", growth per step {_f(q['growth_per_step'], '{:.6f}')} (linear model "
+                     f"{_f(q['growth_per_step_linear'], '{:.6f}')})")
+        lines.append(line + f": {'agrees' if q['agrees'] else 'DISAGREES'}")
+    res = v.get("resolves")
+    if res:
+        lines.append(f"  window       {res['window_steps']} steps: the deciding pole (|z| "
+                     f"{_rho(res['deciding_pole_abs'])}) is {'' if res['deciding_pole_resolved'] else 'NOT '}resolved "
+                     f"(|z|^n = {res['deciding_pole_to_the_window']:.3g}); {res['poles_resolved']} of {res['poles']} "
+                     "poles decay by 10 % or more in it")
+    if v.get("why"):
+        lines.append(f"  why          {v['why']}")
+    return lines
 
 
 def _theorem_lines(t):
