@@ -137,3 +137,35 @@ def test_verify_from_rest_on_highfidelity(controller):
         assert v["hold_steps"] > 0 and v["plate_at_probe_start_m"] < 0.05 * v["perturbation_m"][0]
     else:
         assert v["rest"]["integral_preloaded"][2] == pytest.approx(12.0 / 600, rel=0.02)   # F*_z / Ki
+
+
+# ------------------------------------------------------------------ the controller model (M4)
+
+@pytest.mark.parametrize("plant", ["simplified", "highfidelity"])
+@pytest.mark.parametrize("controller", ["pid", "adaptive"])
+def test_linear_controller_matches_the_host_step(plant, controller):
+    """Finite differences of the host's compiled controller step at rest against the linear
+    controller's impulse response, lag by lag. On highfidelity the encoders read other angles at
+    rest than the model's IK, so ec = H(q) (qd - q) moves with H too: a term the model once left
+    out (6e-4 of the lag-0 gain)."""
+    if plant == "highfidelity":
+        _hf()
+    from r4cosim.stability.controller_check import check_controller
+    P, info = st.linearize_plant(plant, st.HOME, return_info=True)
+    lc = st.controller_model(controller, None, st.HOME, q0=info["q0"], tau0=info["tau0"])
+    c = check_controller(controller, None, st.HOME, lc, info)
+    assert c["agrees"] and c["host_holds_the_rest"] and c["max_rel_difference"] < 1e-5, c
+
+
+def test_controller_check_catches_a_wrong_integral_gain():
+    from r4cosim.stability.controller_check import check_controller
+    P, info = st.linearize_plant("simplified", st.HOME, return_info=True)
+    lc = st.controller_model("pid", {"Ki": 3000.0}, st.HOME, q0=info["q0"], tau0=info["tau0"])
+    c = check_controller("pid", None, st.HOME, lc, info)
+    assert not c["agrees"] and c["worst"]["lag"] >= 2      # the integral's lags, not the kick
+
+
+def test_cross_check_says_what_it_covers():
+    r = st.analyze("pid", "simplified", theorem=False, margins=False)
+    assert "plant's linearization only" in r["cross_check"]["covers"]
+    assert r["controller_check"]["agrees"]

@@ -22,6 +22,11 @@ __all__ = ["analyze", "analyze_linear", "route_check", "POLE_TOL"]
 #: poles of the two routes agree when within this (the issue's and the tests' tolerance)
 POLE_TOL = 1e-6
 NOT_DEFINED = "not defined: the loop is unstable"
+#: what the route cross-check does and does not check
+COVERS = ("the plant's linearization only: the FMU differentiated again by the other route (its own rest-point "
+          "solve and, for cs, its own identification from torque impulses). Both routes share the controller model "
+          "(checked against the host's controller step in controller_check), the static torque tau* = H^T F*, the "
+          "closed-loop assembly and the verdict code (checked by the co-simulation of --verify)")
 
 
 def _param_value(path, params, name, default=None):
@@ -161,7 +166,7 @@ def route_check(path, X, params, method, payload_kg, controller, gains, delay, g
     b = [complex(*p) for p in r["poles"]]
     dmax, far = _match(a, b)
     agrees = bool(r["stable"] == first["stable"] and abs(r["spectral_radius"] - first["spectral_radius"]) < POLE_TOL)
-    out = {"method": other, "stable": r["stable"], "spectral_radius": r["spectral_radius"],
+    out = {"method": other, "covers": COVERS, "stable": r["stable"], "spectral_radius": r["spectral_radius"],
            "spectral_radius_difference": abs(r["spectral_radius"] - first["spectral_radius"]),
            "static_torque_difference_Nm": float(np.max(np.abs(info["tau0"] - tau0))),
            "n_poles": len(b), "max_pole_difference": dmax, "poles_apart": far, "agrees": agrees}
@@ -313,6 +318,14 @@ def analyze(controller="pid", plant="simplified", at=HOME, params=None, gains=No
     if cross_check and _has_both_routes(path):
         res["cross_check"] = route_check(path, X, params, method, payload_kg, controller, gains, delay, geo, res,
                                          info["tau0"])
+    if cross_check and lc.kind != "zero":
+        from r4cosim.stability.controller_check import check_controller
+        res["controller_check"] = check_controller(controller, gains, X, lc, info)
+        if not res["controller_check"]["agrees"]:
+            notes.append(f"the linear controller model differs from the host's controller step by "
+                         f"{res['controller_check']['max_rel_difference']:.3g} (relative, "
+                         f"{res['controller_check']['worst']['input']}, lag {res['controller_check']['worst']['lag']}): "
+                         "the verdict's controller is not quite the host's")
     if theorem:
         res["theorem1"] = theorem_for(ctrl, controller, lc, path, params, gains, payload_kg, geo, X)
     if verify:

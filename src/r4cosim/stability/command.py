@@ -149,8 +149,14 @@ def format_report(r):
                      f"{_rho(cc['spectral_radius'])} (difference {cc['spectral_radius_difference']:.1e}), static torque "
                      f"within {cc['static_torque_difference_Nm']:.1e} N.m, poles within "
                      f"{_f(cc['max_pole_difference'], '{:.1e}')}: {'routes agree' if cc['agrees'] else 'ROUTES DISAGREE'}")
+        lines.append(f"  covers     {cc['covers']}")
         if cc.get("poles_apart"):
             lines.append(f"  {len(cc['poles_apart'])} poles apart by more than 1e-6: {cc['why_poles_apart']}")
+    kc = r.get("controller_check")
+    if kc:
+        lines.append(f"controller   linear model against the host's controller step: largest relative difference "
+                     f"{kc['max_rel_difference']:.1e} ({kc['worst']['input']}, lag {kc['worst']['lag']}; tolerance "
+                     f"{kc['tolerance']:.0e}): {'agrees' if kc['agrees'] else 'DISAGREES'}")
     if r.get("margins") == NOT_DEFINED:
         lines.append(f"margins      {NOT_DEFINED}")
     elif r.get("axes"):

@@ -161,7 +161,14 @@ def controller_model(controller="pid", gains=None, X=HOME, q0=None, tau0=None, g
                      "does not enter the linearization (two decoupled poles at z = 1 left out)")
     elif isinstance(ctrl, CartesianPID):
         core = pid_core(g["Kp"], g["Ki"], g["Kd"], 3, h)
-        Mq = H
+        # ec = H(q) (qd - q): d ec / dq = -H + (dH/dq) (qd - q0), the second term nonzero when the
+        # encoders read other angles at rest than the model's IK (encoder offsets)
+        dqd = inverse_kinematics(X, geo) - q0
+        Mq = H.copy()
+        if np.any(dqd != 0.0):
+            for j in range(4):
+                dq = np.zeros(4); dq[j] = 1e-7
+                Mq[:, j] -= (_H_of_q(q0 + dq, geo, Xm)[0] - _H_of_q(q0 - dq, geo, Xm)[0]) @ dqd / 2e-7
         Rr = H @ Jd
         kind = "cartesian-pid"
         if "Kffc" in g:

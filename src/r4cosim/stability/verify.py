@@ -45,7 +45,7 @@ import numpy as np
 
 from r4cosim.stability.common import H_S, NONSMOOTH_SWITCH, parse_params
 
-__all__ = ["verify", "PERTURBATION_M", "RAMP_S", "N_MAX"]
+__all__ = ["verify", "rest_setup", "PERTURBATION_M", "RAMP_S", "N_MAX"]
 
 PERTURBATION_M = 1e-4
 #: duration of the reference move (quintic), s
@@ -241,8 +241,10 @@ class _Loop:
         return self.Cx @ np.linalg.solve(np.eye(self.n) - self.A, self.Br @ u)
 
 
-def _rest_setup(lc, info, X, geo, controller, gains):
-    """Reference, integral preload and the host's first torque at the rest (module docstring)."""
+def rest_setup(lc, info, X, geo, controller, gains):
+    """The host's law at the rest of the linear model (module docstring): returns (X_ref, the
+    integral states' indices in the model, a factory ``law(dI=None)`` of the preloaded host
+    controller, the ``rest`` report, (ok, status, host torque, model torque))."""
     from r4cosim.controllers import make_controller
     tau0 = np.asarray(info["tau0"], float)
     scale = max(1.0, float(np.max(np.abs(tau0))))
@@ -449,7 +451,7 @@ def verify(res, P, Pd, lc, info, path, params, gains, payload_kg, delay, size_m=
                 "max_deviation_m": None, "growth_per_step": None, "probes": []}
     ctrl0 = make_controller(controller, **(gains or {}))
     L = _Loop(Pd, lc, delay)
-    X_ref, islots, law, rest, (ok, st, tau_rest, tau_lin) = _rest_setup(lc, info, X, ctrl0.geometry, controller,
+    X_ref, islots, law, rest, (ok, st, tau_rest, tau_lin) = rest_setup(lc, info, X, ctrl0.geometry, controller,
                                                                        gains)
     base["rest"] = rest
     if not ok:
