@@ -180,7 +180,8 @@ def test_disturbance_eq25_against_time_differences():
 
 
 def test_theorem1_conclusion_fields():
-    """The conclusion on one short trajectory: bound, measured error, holds, factor."""
+    """The conclusion on one short trajectory at the paper's gains: eq. 39's ball from d_max, and
+    no residual bound (condition (b) fails, so V is not positive definite)."""
     from r4cosim.host.run import run
     from r4cosim.host import trajectories as trj
     tr = {"pick_and_place_0.08s": trj.pick_and_place(t_move=0.08)}
@@ -188,9 +189,9 @@ def test_theorem1_conclusion_fields():
     c = theorem.conclusion(cond, {k: run(v, "adaptive") for k, v in tr.items()}, tr, 100.0)
     v = c["pick_and_place_0.08s"]
     lam = 100.0 / (1 + v["tracking_error_peak_m"])
-    assert v["residual_bound_m"] == pytest.approx(np.sqrt(1 + lam ** 2) * v["d_peak_N"] / (lam * 0.0717), rel=0.01)
-    assert v["holds"] is True and v["factor"] == pytest.approx(v["residual_bound_m"] / v["tracking_error_peak_m"])
-    assert v["guaranteed"] is False          # condition (b) fails for the paper's gains
+    assert v["ball_radius_SI"] == pytest.approx(np.sqrt(1 + lam ** 2) * v["d_peak_N"] / (lam * 0.0717), rel=0.01)
+    assert v["residual_bound_m"] is None and v["holds"] is None and v["factor"] is None
+    assert "condition (b) fails" in v["why"]
     assert 0 < v["d_rms_N"] < v["d_peak_N"]
 
 

@@ -169,3 +169,54 @@ def test_cross_check_says_what_it_covers():
     r = st.analyze("pid", "simplified", theorem=False, margins=False)
     assert "plant's linearization only" in r["cross_check"]["covers"]
     assert r["controller_check"]["agrees"]
+
+
+# ------------------------------------------------------------------ Theorem 1's conclusion (M1-M3)
+
+def test_residual_bound_where_condition_b_holds():
+    """Kpc = 33000 N/m (condition (b) holds): the residual bound is eq. 39's ball times the
+    level-set factor sqrt(lambda_max(P) / lambda_min(P)) of eq. 31's P, which is at least its
+    value at the rest point, computed here directly."""
+    from r4cosim.host.run import run
+    from r4cosim.host import trajectories as trj
+    from r4cosim.controllers.kinematics import cartesian_mass_matrix
+    from r4cosim.stability import theorem
+    tr = {"pick_and_place_0.08s": trj.pick_and_place(t_move=0.08)}
+    cond = st.theorem1(Kp=33000.0, trajectories=tr)
+    v = theorem.conclusion(cond, {k: run(x, "adaptive", gains={"Kp": 33000.0}) for k, x in tr.items()}, tr,
+                           100.0)["pick_and_place_0.08s"]
+    M = cartesian_mass_matrix(np.array(st.HOME), 0.625, 0.012)
+    w = np.linalg.eigvalsh(np.block([[33000.0 * np.eye(3), 100.0 * M], [100.0 * M, M]]))
+    assert w[0] > 0 and v["level_set_factor"] >= np.sqrt(w[-1] / w[0]) * (1 - 1e-9)
+    assert v["residual_bound_m"] == pytest.approx(v["ball_radius_SI"] * v["level_set_factor"])
+    assert v["holds"] is True and v["factor"] == pytest.approx(v["residual_bound_m"] / v["tracking_error_peak_m"])
+
+
+def test_disturbance_beyond_eq1():
+    """On the simplified plant (eq. 1 itself) the residual of eq. 19 along a run is the integration
+    error, far below eq. 25's term; on the high-fidelity plant with gravity alone, held at home, it
+    is the static force F* that holds the plate (from the linearization's own static solve)."""
+    _hf()
+    from r4cosim.host.run import run
+    from r4cosim.host import trajectories as trj
+    from r4cosim.host.trajectories import Trajectory
+    from r4cosim.stability import theorem
+    tr = trj.pick_and_place(t_move=0.08)
+    d = theorem.disturbance(run(tr, "adaptive"), tr, 0.625, 0.012)
+    beyond = np.linalg.norm(d["mechanics"] + d["drive"], axis=1)
+    assert beyond.max() < 1e-3 * np.linalg.norm(d["d25"], axis=1).max()
+    only_g = {"gravity_on": 1, "rod_forearms": 0, "friction_on": 0, "geometry_errors_on": 0, "drive_on": 0,
+              "quantization_on": 0}
+    n = 3000
+    t = np.arange(n + 1) * st.H_S
+    Xd = np.tile(st.HOME, (n + 1, 1))
+    z = np.zeros_like(Xd)
+    hold = Trajectory("hold", t, Xd, z, z.copy(), (0.2, t[-1]))
+    r = run(hold, "adaptive", plant="highfidelity", params=only_g)
+    from r4cosim.stability.analysis import _plant_mass
+    from r4cosim.stability.common import resolve
+    d = theorem.disturbance(r, hold, *_plant_mass(resolve("highfidelity"), only_g))
+    P, info = st.linearize_plant("highfidelity", st.HOME, only_g, return_info=True)
+    lc = st.controller_model("adaptive", X=st.HOME, q0=info["q0"], tau0=info["tau0"])
+    F_static = np.linalg.norm(np.linalg.lstsq(lc.Hout, info["tau0"], rcond=None)[0])
+    assert np.linalg.norm(d["mechanics"], axis=1).mean() == pytest.approx(F_static, rel=0.01)

@@ -334,32 +334,65 @@ def analyze(controller="pid", plant="simplified", at=HOME, params=None, gains=No
     return res
 
 
-def theorem_for(ctrl, controller, lc, path, params, gains, payload_kg, geo, X, runs=True):
-    """Theorem 1 for the adaptive law (conditions, and its conclusion on runs); not applicable otherwise."""
+def theorem_for(ctrl, controller, lc, path, params, gains, payload_kg, geo, X, runs=True, b_gains=True):
+    """Theorem 1 for the adaptive law (conditions, and its conclusion on runs), also at a Kpc for
+    which condition (b) holds (``at_gains_where_b_holds``); not applicable to other laws."""
     from r4cosim.controllers.adaptive import DualSpaceAdaptive
     if not isinstance(ctrl, DualSpaceAdaptive):
         return thm.not_applicable(controller)
     Mtot, Itot = _plant_mass(path, params)
+    Mtot += payload_kg
     g = lc.gains
     trajs = thm.paper_trajectories()
-    t = thm.theorem1(Kp=g["Kp"], Kd=g["Kd"], lambda0=g["lambda0"], Mtot=Mtot + payload_kg, Itot=Itot,
-                     geo=geo, at=X, trajectories=trajs)
-    if runs:
-        from r4cosim.host.run import run
-        results = {name: run(tr, controller, plant=path, params=params, gains=gains, payload_kg=payload_kg)
-                   for name, tr in trajs.items()}
-        c = thm.conclusion(t, results, trajs, g["lambda0"], geo)
-        for name, v in c.items():
-            t["trajectories"][name]["conclusion"] = v
-        evaluated = [v for v in c.values() if v.get("evaluated") and v["residual_bound_m"] is not None]
-        worst = min(evaluated, key=lambda v: v["factor"]) if evaluated else None
-        t["residual_bound"] = worst["residual_bound_m"] if worst else None
-        t["measured_tracking_error_m"] = worst["tracking_error_peak_m"] if worst else None
-        t["bound_holds"] = all(v["holds"] for v in evaluated) if evaluated else None
-        t["bound_factor"] = worst["factor"] if worst else None
-        t["residual_bound_on"] = (next(k for k, v in c.items() if v is worst) if worst else None)
-        t["conclusion_definition"] = (
-            "residual_bound = sqrt(1 + lambda^2) d_max / (lambda lambda_min(Q)) (eq. 39; the O() constants of "
-            "eq. 15 as 1, its O(1/gamma_s) term left out), d(t) of eq. 25 from the run of each trajectory on this "
-            "plant; measured: max |Xd - X| over the metric window; the tightest trajectory is reported")
+    t = _theorem_at(g, gains, controller, path, params, payload_kg, geo, X, Mtot, Itot, trajs, runs)
+    if runs and b_gains:
+        # the paper's Kpc fails (b); twice the largest Kpc it needs gives a level set of V, so
+        # the user sees a bound that is one beside the paper's gains (everything else the same)
+        need = max([t["condition_b_at"]["needs_Kpc_above"]] +
+                   [v["condition_b"]["needs_Kpc_above"] for v in t["trajectories"].values()])
+        if g["Kp"] <= need:
+            Kp_b = 1000.0 * math.ceil(2 * need / 1000.0)
+            gb = dict(gains or {}, Kp=Kp_b)
+            tb = _theorem_at(dict(g, Kp=Kp_b), gb, controller, path, params, payload_kg, geo, X, Mtot, Itot,
+                             trajs, runs)
+            tb["why_these_gains"] = (f"Kpc = {Kp_b:g} N/m, twice the largest lambda0^2 lambda_max(Meq) over the rest "
+                                     f"point and the trajectories ({need:.0f} N/m), the other gains as given: condition "
+                                     "(b) holds, so the conclusion gives a bound")
+            t["at_gains_where_b_holds"] = tb
+    return t
+
+
+def _theorem_at(g, gains, controller, path, params, payload_kg, geo, X, Mtot, Itot, trajs, runs):
+    t = thm.theorem1(Kp=g["Kp"], Kd=g["Kd"], lambda0=g["lambda0"], Mtot=Mtot, Itot=Itot, geo=geo, at=X,
+                     trajectories=trajs)
+    if not runs:
+        return t
+    from r4cosim.host.run import run
+    results = {name: run(tr, controller, plant=path, params=params, gains=gains, payload_kg=payload_kg)
+               for name, tr in trajs.items()}
+    c = thm.conclusion(t, results, trajs, g["lambda0"], geo, Mtot=Mtot, Itot=Itot)
+    for name, v in c.items():
+        t["trajectories"][name]["conclusion"] = v
+    done = {k: v for k, v in c.items() if v.get("evaluated")}
+    bounded = {k: v for k, v in done.items() if v["residual_bound_m"] is not None}
+    name = min(bounded, key=lambda k: bounded[k]["residual_bound_m"]) if bounded else None
+    w = bounded.get(name)
+    t["residual_bound"] = w["residual_bound_m"] if w else None
+    t["residual_bound_on"] = name
+    t["residual_bound_why"] = None if w else (
+        "; ".join(f"{k}: {v['why']}" for k, v in done.items()) or "no run completed")
+    t["measured_tracking_error_m"] = w["tracking_error_peak_m"] if w else None
+    t["bound_holds"] = all(v["holds"] for v in bounded.values()) if bounded else None
+    t["bound_factor"] = w["factor"] if w else None
+    balls = {k: v["ball_radius_SI"] for k, v in done.items() if v["ball_radius_SI"] is not None}
+    t["ball_radius_SI"] = min(balls.values()) if balls else None
+    t["ball_radius_on"] = min(balls, key=balls.get) if balls else None
+    t["conclusion_definition"] = (
+        "ball_radius_SI = sqrt(1 + lambda^2) d_max / (lambda lambda_min(Q)): outside this ball of e_ss = [ec (m); "
+        "ec_dot (m/s)] dV/dt < 0 (eq. 39), in SI numbers. residual_bound (m) = ball_radius_SI sqrt(lambda_max(P) / "
+        "lambda_min(P)), P of eq. 31: the level set of V the error ends in; only where conditions (a) and (b) hold. "
+        "d(t) = eq. 25's term plus what the plant does beyond eq. 1 (the residual of eq. 19 along the run), from the "
+        "run of each trajectory on this plant; measured: max |Xd - X| over the metric window; the O(1/gamma_s) term "
+        "of eq. 40 left out. Eq. 15 / 40 bound ||e_ss||^2 linearly in d_max, eq. 39 gives ||e_ss|| linear in d_max: "
+        "eq. 39's form is evaluated")
     return t

@@ -215,34 +215,41 @@ def _verify_lines(v):
     return lines
 
 
-def _theorem_lines(t):
+def _theorem_lines(t, indent=""):
     if not t:
         return []
     if not t.get("applies"):
         return [f"Theorem 1    does not apply: {t.get('why') or t.get('reason')}"]
     b = t["condition_b_at"]
-    lines = [f"Theorem 1    (sufficient only) lambda0 {t['lambda0']}, |M| at rest point {t['M_norm_at']:.3f} kg/m, "
-             f"lambda_max(Meq) {t['lambda_max_Meq_at_kg']:.3f} kg",
-             f"  (b) at the rest point: Kpc {t['Kpc']:.0f} > {b['needs_Kpc_above']:.0f}? "
+    lines = [f"{indent}Theorem 1    (sufficient only) Kpc {t['Kpc']:g} N/m, lambda0 {t['lambda0']} 1/s, |M| at rest point "
+             f"{t['M_norm_at']:.3f} kg/m, lambda_max(Meq) {t['lambda_max_Meq_at_kg']:.3f} kg",
+             f"{indent}  (b) at the rest point: Kpc {t['Kpc']:.0f} > {b['needs_Kpc_above']:.0f} N/m? "
              f"{'holds' if b['holds'] else 'FAILS'} (margin {b['margin_N_per_m']:.0f} N/m)"]
     for name, tr in t["trajectories"].items():
         a, bb = tr["condition_a"], tr["condition_b"]
-        lines.append(f"  {name:<22} rho1 {tr['rho1_m_s']:.2f} m/s, |M| {tr['M_norm']:.3f}: (a) Q "
+        lines.append(f"{indent}  {name:<22} rho1 {tr['rho1_m_s']:.2f} m/s, |M| {tr['M_norm']:.3f} kg/m: (a) Q "
                      f"{'PD' if a['holds'] else 'NOT PD'}, lambda_min(Q) {a['lambda_min_Q']:.4f} "
                      f"(|M| limit {a['M_norm_limit']:.2f}); (b) {'holds' if bb['holds'] else 'FAILS'} "
                      f"(needs {bb['needs_Kpc_above']:.0f} N/m)")
         c = tr.get("conclusion")
         if c and c.get("evaluated"):
-            lines.append(f"    conclusion: d(t) peak {c['d_peak_N']:.3g} N, rms {c['d_rms_N']:.3g} N; residual bound "
-                         f"{_f(c['residual_bound_m'], '{:.3g}')} m vs measured max |ec| "
-                         f"{c['tracking_error_peak_m']:.3g} m: "
-                         + ("no bound (Q not positive definite)" if c["holds"] is None else
-                            f"{'holds' if c['holds'] else 'FAILS'} by a factor {c['factor']:.3g}")
-                         + ("" if c["guaranteed"] else " (conditions fail: not a guarantee)"))
+            lines.append(f"{indent}    d(t) peak {c['d_peak_N']:.3g} N, rms {c['d_rms_N']:.3g} N (eq. 25 {c['d_eq25_peak_N']:.3g} N, "
+                         f"beyond eq. 1 {c['d_beyond_eq1_peak_N']:.3g} N); dV/dt < 0 outside |e_ss| = "
+                         f"{_f(c['ball_radius_SI'], '{:.3g}')} (SI); measured max |ec| {c['tracking_error_peak_m']:.3g} m; "
+                         + (f"residual bound {c['residual_bound_m']:.3g} m (level-set factor {c['level_set_factor']:.3g}): "
+                            f"{'holds' if c['holds'] else 'FAILS'} by a factor {c['factor']:.3g}"
+                            if c["residual_bound_m"] is not None else f"no residual bound: {c['why']}"))
         elif c:
-            lines.append(f"    conclusion not evaluated: {c['why']}")
+            lines.append(f"{indent}    conclusion not evaluated: {c['why']}")
     if "residual_bound" in t:
-        lines.append(f"  residual bound {_f(t['residual_bound'], '{:.3g}')} m ({t.get('residual_bound_on')}), measured "
-                     f"{_f(t['measured_tracking_error_m'], '{:.3g}')} m: "
-                     f"{'holds' if t['bound_holds'] else 'does not hold'}, factor {_f(t['bound_factor'], '{:.3g}')}")
+        if t["residual_bound"] is not None:
+            lines.append(f"{indent}  residual bound {t['residual_bound']:.3g} m ({t['residual_bound_on']}), measured "
+                         f"{t['measured_tracking_error_m']:.3g} m: "
+                         f"{'holds' if t['bound_holds'] else 'does not hold'}, factor {_f(t['bound_factor'], '{:.3g}')}")
+        else:
+            lines.append(f"{indent}  residual bound: none at these gains (condition (a) or (b) fails, see above)")
+    tb = t.get("at_gains_where_b_holds")
+    if tb:
+        lines.append(f"{indent}  at gains where (b) holds: {tb['why_these_gains']}")
+        lines += _theorem_lines(tb, indent + "    ")
     return lines

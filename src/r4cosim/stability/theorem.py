@@ -3,29 +3,44 @@ conditions and its conclusion, evaluated on runs.
 
 Conditions
     (a) Q = [[lambda_min(Kpc), c], [c, lambda_min(Kdc) / (2 lambda0)]], c = (|Kdc| + 1.5 rho1 |M|) / 2
-        (eq. 16), positive definite; rho1 = max |Xd_dot| (m/s) of the trajectory, |M| (kg/m)
-        maximized over the trajectory's region (Ceq's part neglected).
-    (b) V of eqs. 30-31 positive definite, which needs Kpc > lambda0^2 lambda_max(Meq) (N/m),
-        Meq = Mtot I + Itot Jm^T Jm, at the rest point and over each trajectory's region.
+        (eq. 36; eq. 16 is the same for scalar gains), positive definite; rho1 = max |Xd_dot| (m/s)
+        of the trajectory, |M| (kg/m) maximized over the trajectory's region (Ceq's part neglected).
+    (b) V of eqs. 30-31 positive definite: P = [[Kpc, lambda Meq], [lambda Meq, Meq]] > 0, which
+        (Schur complement) is Kpc > lambda^2 lambda_max(Meq) (N/m), Meq = Mtot I + Itot Jm^T Jm,
+        for every lambda up to lambda0, at the rest point and over each trajectory's region.
 
-Conclusion (eqs. 15, 39)
-    The Cartesian error e_ss = [ec; ec_dot] converges to a residual set. With the disturbance of
-    eq. 25, d(t) = Jm^T Itot_hat (J~ Xdd_d + J~_dot Xd_dot), J~ = Jm(Xd) - Jm(X) and
-    J~_dot = Jm_dot(Xd, Xd_dot) - Jm_dot(X, X_dot), bounded by d_max, eq. 39 reads
-    dV/dt <= -lambda lambda_min(Q) |e_ss|^2 + |ec_dot + lambda ec| d_max, and since
-    |ec_dot + lambda ec| <= sqrt(1 + lambda^2) |e_ss|, V decreases outside the ball
-    |e_ss| <= r = sqrt(1 + lambda^2) d_max / (lambda lambda_min(Q)). We report r as
-    ``residual_bound`` (m, an upper bound on |ec| there; SI numbers, the O() constants of eq. 15
-    taken as 1 and its O(1/gamma_s) projection term left out, as the paper's own example does),
-    with lambda = lambda0 / (1 + max |ec|), its smallest value on the run. d(t) comes from runs of
-    the paper's trajectories with the adaptive law on the chosen plant (X from the plant's x
-    output, X_dot = H w, Itot_hat the law's estimate, every 1 ms of the metric window); the
-    measured error is max |Xd - X| over the same window. The bound "holds" when the measured
-    error is below it; ``factor`` is bound / measured. Without (a) and (b) the theorem gives no
-    bound (the ball needs Q and V positive definite): the numbers are then reported as what the
-    formula would give, not as a guarantee.
+Conclusion (eqs. 37-40)
+    With the disturbance d(t) bounded by d_max, eq. 39 reads
+    dV/dt <= -lambda lambda_min(Q) |e_ss|^2 + |ec_dot + lambda ec| d_max, e_ss = [ec; ec_dot], and
+    since |ec_dot + lambda ec| <= sqrt(1 + lambda^2) |e_ss|, dV/dt < 0 outside the ball
+    |e_ss| <= r = sqrt(1 + lambda^2) d_max / (lambda lambda_min(Q)) (``ball_radius_SI``). That ball
+    is not where the error ends: V decreases outside it, so the error enters the smallest level
+    set of V that contains it, inside |e_ss| <= r sqrt(lambda_max(P) / lambda_min(P)) (V = e_ss^T P
+    e_ss / 2 with eq. 31's P, without the parameter term). That set exists only when (a) and (b)
+    hold; then it is ``residual_bound_m``, else None with the reason. Units: e_ss stacks m and m/s,
+    so r and the bound are SI numbers (they change if the units do); as a bound on |ec| they are
+    metres. lambda = lambda0 / (1 + max |ec|), its smallest value on the run; the O(1/gamma_s) term
+    of eq. 40 (the projection's residual) is left out, as the paper's own example does.
+    Eq. 15 / 40 write ||e_ss||^2 <= O(d_max / (lambda lambda_min(Q))): linear in d_max for the
+    square, while eq. 39 gives ||e_ss|| proportional to d_max, and the constants are not stated;
+    eq. 39's form is the one evaluated here.
+
+d(t)
+    Eq. 25's d(t) = Jm^T Itot_hat (J~ Xdd_d + J~_dot Xd_dot), J~ = Jm(Xd) - Jm(X), J~_dot =
+    Jm_dot(Xd, Xd_dot) - Jm_dot(X, X_dot), is the disturbance of a plant that is eq. 1. A plant
+    that is not (the high-fidelity one: gravity, friction, rod forearms, drive lag, built geometry)
+    adds what it does beyond eq. 1 at the same place in eq. 26: the residual of eq. 19 along the
+    run, Meq Xdd + Ceq X_dot - Jm^T tau_cmd (with the plant's Mtot, Itot), split into the mechanics
+    (Meq Xdd + Ceq X_dot - Jm^T tau_applied) and the drive (Jm^T (tau_applied - tau_cmd)); X_dot
+    and Xdd are central differences of the plate's recorded position, the torques the means over
+    the two steps around each sample. d_max is the peak of |eq. 25 + residual|; on the simplified
+    plant (eq. 1 itself) the residual is the integration error, far below eq. 25's term. The runs
+    are the paper's trajectories with the adaptive law on the chosen plant (Itot_hat the law's
+    estimate, every 1 ms of the metric window); the measured error is max |Xd - X| over the same
+    window. The bound "holds" when the measured error is below it; ``factor`` is bound / measured.
 """
 
+import functools
 import math
 
 import numpy as np
@@ -36,7 +51,7 @@ from r4cosim.controllers.kinematics import (cartesian_mass_matrix, check_pose, i
                                             jdot_xdot_into)
 from r4cosim.stability.common import HOME
 
-__all__ = ["theorem1", "meq_derivative_norm", "disturbance_eq25", "conclusion", "not_applicable",
+__all__ = ["theorem1", "meq_derivative_norm", "disturbance", "disturbance_eq25", "conclusion", "not_applicable",
            "MTOT_DEFAULT", "ITOT_DEFAULT", "DECIMATE"]
 
 #: identified parameter set, used when the plant FMU does not report its masses
@@ -89,6 +104,17 @@ def meq_derivative_norm(X, Mtot, Itot, geo=None, eps=1e-6):
     return float(max(-r.fun, vals[b]))
 
 
+def _meq_norm(X, Mtot, Itot, geo):
+    """meq_derivative_norm, remembered: it depends on the pose and the masses, not on the gains."""
+    g = None if geo is None else tuple(float(v) for v in np.asarray(geo, float))
+    return _meq_norm_cached(tuple(float(v) for v in X), float(Mtot), float(Itot), g)
+
+
+@functools.lru_cache(maxsize=4096)
+def _meq_norm_cached(X, Mtot, Itot, geo):
+    return meq_derivative_norm(np.array(X), Mtot, Itot, None if geo is None else np.array(geo))
+
+
 def _region_points(traj, geo=None, n=(7, 7, 3)):
     """Grid of the region a trajectory visits: its bounding box, limited to the largest x-y radius
     it reaches (the pick-and-place box whole, the spiral's disk, the vertical's line), reachable."""
@@ -118,7 +144,7 @@ def theorem1(Kp=8000.0, Kd=40.0, lambda0=100.0, Mtot=MTOT_DEFAULT, Itot=ITOT_DEF
     if trajectories is None:
         trajectories = paper_trajectories()
     lam_at = float(np.max(np.linalg.eigvalsh(cartesian_mass_matrix(at, Mtot, Itot, geo))))
-    M_at = meq_derivative_norm(at, Mtot, Itot, geo)
+    M_at = _meq_norm(at, Mtot, Itot, geo)
     d_half = Kd / (2 * lambda0)
     M_pd = (2 * math.sqrt(Kp * d_half) - Kd) / 1.5     # Q PD iff 1.5 rho1 |M| < 2 sqrt(Kp Kd / (2 lambda0)) - Kd
     out = {"applies": True, "Kpc": Kp, "Kdc": Kd, "lambda0": lambda0, "Mtot_kg": Mtot, "Itot_kg_m2": Itot,
@@ -131,7 +157,7 @@ def theorem1(Kp=8000.0, Kd=40.0, lambda0=100.0, Mtot=MTOT_DEFAULT, Itot=ITOT_DEF
     for name, tr in trajectories.items():
         rho1 = float(np.max(np.linalg.norm(tr.Xd_dot, axis=1)))
         pts, (lo, hi, rmax) = _region_points(tr, geo)
-        Ms = [meq_derivative_norm(p, Mtot, Itot, geo) for p in pts]
+        Ms = [_meq_norm(p, Mtot, Itot, geo) for p in pts]
         lams = [float(np.max(np.linalg.eigvalsh(cartesian_mass_matrix(p, Mtot, Itot, geo)))) for p in pts]
         Mn = max(Ms)
         c = (Kd + 1.5 * rho1 * Mn) / 2
@@ -157,75 +183,125 @@ def theorem1(Kp=8000.0, Kd=40.0, lambda0=100.0, Mtot=MTOT_DEFAULT, Itot=ITOT_DEF
 # ------------------------------------------------------------------ the conclusion, on runs
 
 @njit(cache=True)
-def _d_norms(X, W, Xd, Vd, Ad, Itot_hat, geo):
-    """|d| of eq. 25 per sample (see :func:`disturbance_eq25`)."""
+def _d_vectors(X, Xm, Xp, Xd, Vd, Ad, Itot_hat, tc, ta, Mtot, Itot, h, geo, d25, mech, drive):
+    """Per sample k: eq. 25's d (N), and the plant's residual of eq. 19 split into mechanics and
+    drive (see :func:`disturbance`). Xm, Xp: the plate one step before and after; tc, ta: the
+    commanded and applied torques averaged over the two steps around the sample."""
     n = X.shape[0]
-    out = np.empty(n)
     q = np.empty(4); qd = np.empty(4); qp = np.empty(4); qm = np.empty(4)
     Jx = np.empty((4, 3)); Jd = np.empty((4, 3)); Jp = np.empty((4, 3)); Jn = np.empty((4, 3))
-    jdv = np.empty(4)
+    jdv = np.empty(4); jxv = np.empty(4)
     eps = 1e-7
     for k in range(n):
+        V = (Xp[k] - Xm[k]) / (2 * h)
+        A = (Xp[k] - 2 * X[k] + Xm[k]) / (h * h)
         ik_into(X[k], geo, q)
         jacobian_into(X[k], q, geo, Jx)
-        V = np.linalg.pinv(Jx) @ W[k]                  # X_dot = H w
-        Xp = X[k] + eps * V
-        Xm = X[k] - eps * V
-        ik_into(Xp, geo, qp); jacobian_into(Xp, qp, geo, Jp)
-        ik_into(Xm, geo, qm); jacobian_into(Xm, qm, geo, Jn)
+        Xa = X[k] + eps * V
+        Xb = X[k] - eps * V
+        ik_into(Xa, geo, qp); jacobian_into(Xa, qp, geo, Jp)
+        ik_into(Xb, geo, qm); jacobian_into(Xb, qm, geo, Jn)
         ik_into(Xd[k], geo, qd); jacobian_into(Xd[k], qd, geo, Jd)
         jdot_xdot_into(Xd[k], qd, Vd[k], geo, jdv)
         # J~ Xdd_d + J~_dot Xd_dot = qdd_d - Jm(X) Xdd_d - Jm_dot(X, X_dot) Xd_dot
         u = Jd @ Ad[k] + jdv - Jx @ Ad[k] - (Jp - Jn) @ Vd[k] / (2 * eps)
-        d = Jx.T @ (Itot_hat[k] * u)
-        out[k] = np.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2)
-    return out
+        d25[k] = Jx.T @ (Itot_hat[k] * u)
+        # eq. 19 with eq. 1's masses: Meq Xdd + Ceq X_dot, Meq = Mtot I + Itot Jm^T Jm, Ceq X_dot = Itot Jm^T Jm_dot X_dot
+        jdot_xdot_into(X[k], q, V, geo, jxv)
+        lhs = Mtot * A + Itot * (Jx.T @ (Jx @ A + jxv))
+        mech[k] = lhs - Jx.T @ ta[k]
+        drive[k] = Jx.T @ (ta[k] - tc[k])
 
 
-def disturbance_eq25(result, traj, geo=None, every=DECIMATE):
-    """|d(t)| (N) of eq. 25 along a run of the adaptive law, every ``every`` samples of its
-    metric window: d = Jm(X)^T Itot_hat (J~ Xdd_d + J~_dot Xd_dot).
-
-    J~ Xdd_d + J~_dot Xd_dot = qdd_d - (Jm(X) Xdd_d + Jm_dot(X, X_dot) Xd_dot), qdd_d = Jm(Xd) Xdd_d
-    + Jm_dot(Xd, Xd_dot) Xd_dot; Jm_dot(X, X_dot) u by a central difference of Jm along X_dot.
-    Returns (t, |d|, |ec|) at those samples."""
+def disturbance(result, traj, Mtot, Itot, geo=None, every=DECIMATE):
+    """d(t) along a run of the adaptive law, every ``every`` samples of its metric window (module
+    docstring). Returns a dict of arrays: ``t`` (s), ``d25``, ``mechanics``, ``drive`` and
+    ``total`` (N, one row per sample: eq. 25, the plant's residual of eq. 19 beyond eq. 1 in
+    mechanics and drive, their sum), ``ec`` (|Xd - X|, m)."""
     from r4cosim.controllers.kinematics import GEOMETRY_NOMINAL
     geo = GEOMETRY_NOMINAL if geo is None else np.asarray(geo, float)
     t0, t1 = traj.window
     idx = np.flatnonzero((result.t >= t0 - 1e-12) & (result.t <= t1 + 1e-12))[::every]
+    idx = idx[(idx >= 1) & (idx + 1 < result.steps)]
     j = np.clip(np.rint((result.t[idx] - traj.t[0]) / (traj.t[1] - traj.t[0])).astype(int), 0, traj.t.size - 1)
     c = np.ascontiguousarray
-    d = _d_norms(c(result.X[idx]), c(result.w[idx]), c(traj.Xd[j]), c(traj.Xd_dot[j]), c(traj.Xd_ddot[j]),
-                 c(result.signals["Itot_hat"][idx]), geo)
-    e = np.linalg.norm(result.Xd[idx] - result.X[idx], axis=1)
-    return result.t[idx], d, e
+    tc = 0.5 * (result.tau_cmd[idx - 1] + result.tau_cmd[idx])
+    ta = 0.5 * (result.tau_applied[idx - 1] + result.tau_applied[idx])
+    n = idx.size
+    d25, mech, drive = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
+    _d_vectors(c(result.X[idx]), c(result.X[idx - 1]), c(result.X[idx + 1]), c(traj.Xd[j]), c(traj.Xd_dot[j]),
+               c(traj.Xd_ddot[j]), c(result.signals["Itot_hat"][idx]), c(tc), c(ta), float(Mtot), float(Itot),
+               float(result.t[1] - result.t[0]), geo, d25, mech, drive)
+    return {"t": result.t[idx], "d25": d25, "mechanics": mech, "drive": drive, "total": d25 + mech + drive,
+            "ec": np.linalg.norm(result.Xd[idx] - result.X[idx], axis=1)}
 
 
-def conclusion(conditions, runs, trajectories, lambda0, geo=None):
-    """The residual bound of eq. 39 beside the measured error, per trajectory (module docstring).
+def disturbance_eq25(result, traj, geo=None, every=DECIMATE):
+    """|d(t)| (N) of eq. 25 alone along a run, with (t, |d|, |ec|) at the samples of
+    :func:`disturbance`."""
+    d = disturbance(result, traj, MTOT_DEFAULT, ITOT_DEFAULT, geo, every)
+    return d["t"], np.linalg.norm(d["d25"], axis=1), d["ec"]
+
+
+def _level_factor(Kp, Meqs, lams):
+    """sqrt(max lambda_max(P) / min lambda_min(P)) of eq. 31's P = [[Kp I, lambda Meq], [lambda Meq,
+    Meq]] over the mass matrices ``Meqs`` and the values ``lams`` of lambda; None if P is not > 0."""
+    hi, lo = 0.0, math.inf
+    for M in Meqs:
+        for lam in lams:
+            w = np.linalg.eigvalsh(np.block([[Kp * np.eye(3), lam * M], [lam * M, M]]))
+            hi, lo = max(hi, w[-1]), min(lo, w[0])
+    return math.sqrt(hi / lo) if lo > 0 else None
+
+
+def conclusion(conditions, runs, trajectories, lambda0, geo=None, Mtot=None, Itot=None):
+    """Eq. 39's ball and, where (a) and (b) hold, the residual bound beside the measured error,
+    per trajectory (module docstring).
 
     ``conditions``: the dict of :func:`theorem1`; ``runs``: name -> RunResult of the adaptive law
-    on ``trajectories[name]``. Returns name -> dict."""
+    on ``trajectories[name]``; ``Mtot``, ``Itot``: eq. 1's masses of the plant (default: those of
+    ``conditions``). Returns name -> dict."""
+    Mtot = conditions["Mtot_kg"] if Mtot is None else Mtot
+    Itot = conditions["Itot_kg_m2"] if Itot is None else Itot
+    Kp = conditions["Kpc"]
     out = {}
     for name, res in runs.items():
         tr = conditions["trajectories"].get(name)
         if not res.completed:
             out[name] = {"evaluated": False, "why": f"the run did not complete: {res.status}"}
             continue
-        t, d, e = disturbance_eq25(res, trajectories[name], geo)
-        e_max = float(np.max(e))
+        d = disturbance(res, trajectories[name], Mtot, Itot, geo)
+        norms = {k: np.linalg.norm(d[k], axis=1) for k in ("d25", "mechanics", "drive", "total")}
+        e_max = float(np.max(d["ec"]))
         lam = lambda0 / (1.0 + e_max)
         lmin = tr["condition_a"]["lambda_min_Q"]
-        bound = math.sqrt(1 + lam ** 2) * float(np.max(d)) / (lam * lmin) if lmin > 0 else None
-        guaranteed = bool(tr["condition_a"]["holds"] and tr["condition_b"]["holds"])
+        d_max = float(np.max(norms["total"]))
+        ball = math.sqrt(1 + lam ** 2) * d_max / (lam * lmin) if lmin > 0 else None
+        a_ok, b_ok = bool(tr["condition_a"]["holds"]), bool(tr["condition_b"]["holds"])
+        factor_P = None
+        if a_ok and b_ok:
+            pts, _ = _region_points(trajectories[name], geo)
+            Meqs = [cartesian_mass_matrix(p, Mtot, Itot, geo) for p in pts]
+            factor_P = _level_factor(Kp, Meqs, np.linspace(lam, lambda0, 5))
+        bound = ball * factor_P if (ball is not None and factor_P is not None) else None
+        why = None
+        if bound is None:
+            why = ("condition (a) fails: Q is not positive definite, eq. 39 gives no ball" if not a_ok else
+                   f"condition (b) fails: Kpc = {Kp:g} N/m is below lambda0^2 lambda_max(Meq) = "
+                   f"{tr['condition_b']['needs_Kpc_above']:.0f} N/m, so V (eq. 31's P) is not positive definite "
+                   "and no level set of V bounds the error" if not b_ok else "P is not positive definite")
         out[name] = {
-            "evaluated": True, "samples": int(t.size), "window_s": [float(t[0]), float(t[-1])],
-            "d_peak_N": float(np.max(d)), "d_rms_N": float(np.sqrt(np.mean(d ** 2))),
+            "evaluated": True, "samples": int(d["t"].size), "window_s": [float(d["t"][0]), float(d["t"][-1])],
+            "d_peak_N": d_max, "d_rms_N": float(np.sqrt(np.mean(norms["total"] ** 2))),
+            "d_eq25_peak_N": float(np.max(norms["d25"])), "d_eq25_rms_N": float(np.sqrt(np.mean(norms["d25"] ** 2))),
+            "d_beyond_eq1_peak_N": float(np.max(np.linalg.norm(d["mechanics"] + d["drive"], axis=1))),
+            "d_mechanics_peak_N": float(np.max(norms["mechanics"])), "d_drive_peak_N": float(np.max(norms["drive"])),
             "lambda_1_per_s": lam, "lambda_min_Q": lmin,
-            "residual_bound_m": bound,
-            "tracking_error_peak_m": e_max, "tracking_error_rms_m": float(np.sqrt(np.mean(e ** 2))),
+            "ball_radius_SI": ball,
+            "level_set_factor": factor_P,
+            "residual_bound_m": bound, "why": why,
+            "tracking_error_peak_m": e_max, "tracking_error_rms_m": float(np.sqrt(np.mean(d["ec"] ** 2))),
             "holds": None if bound is None else bool(e_max <= bound),
             "factor": None if bound is None or e_max == 0 else bound / e_max,
-            "guaranteed": guaranteed,
         }
     return out
