@@ -68,7 +68,7 @@ def test_me_and_cs_give_the_same_poles(plant, params, controller):
 
 
 def test_cs_step_is_the_fmus_rk4_at_default_step():
-    """At the default internal step (1e-4 s = the drive's time constant) the routes differ by the
+    """At the default internal step (1e-4 s, 1.09 times the drive's time constant) the routes differ by the
     FMU's integrator only: each discrete CS pole is RK4's amplification of an ME eigenvalue,
     R(lambda h) = 1 + lambda h + ... + (lambda h)^4 / 24, and the verdict agrees."""
     _hf()
@@ -80,7 +80,7 @@ def test_cs_step_is_the_fmus_rk4_at_default_step():
     fast = np.abs(lam) > 1e-3      # the plate's poles at z = 1 are a defective cluster: compare the rest
     assert _paired([[z.real, z.imag] for z in rk4[fast]],
                    [[z.real, z.imag] for z in cs[np.abs(cs - 1) > 1e-3]]) < 1e-6
-    assert np.max(np.abs(np.exp(lam) - rk4)) > 5e-3        # the difference is real: 0.368 against 0.375
+    assert np.max(np.abs(np.exp(lam) - rk4)) > 5e-3        # the difference is real: 0.337 against 0.348
     me = st.analyze("pid", "highfidelity", theorem=False, margins=False)
     assert me["cross_check"]["agrees"] and me["cross_check"]["spectral_radius_difference"] < 1e-6
     assert me["cross_check"]["poles_apart"] and "integrator" in me["cross_check"]["why_poles_apart"]

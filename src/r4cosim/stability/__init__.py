@@ -3,20 +3,21 @@
 From the plant FMU (not a hand-written copy of its equations) to poles, margins and maps, each
 verdict backed by a second route. The package, by concept:
 
-=================  ==========================================================================
-``rest``           the rest point both routes use (tau* = H^T F*, every other state at rest)
-``plant_me``       Model Exchange route: directional derivatives (FMI 2 and 3)
-``plant_cs``       co-simulation route: finite differences through saved FMU states (FMI 2 and 3)
-``linearize``      :func:`linearize_plant` (either route) and the ZOH :func:`discretize`
-``loop``           the discrete loop of each law as the host runs it, delay line, loop transfers
-``hidden``         poles of states no input reaches or no output sees, set aside
-``margins``        disk, gain, phase margins (stable loops only)
-``theorem``        Theorem 1 of the paper for the adaptive law: conditions and conclusion
-``analysis``       :func:`analyze`: one verdict, the other route as a cross-check
-``verify``         ``--verify``: the verdict against a co-simulation through the host
-``maps``           :func:`stability_map`: the workspace and the (Kp, Kd) plane
-``command``        the ``r4 stability`` command line and its report
-=================  ==========================================================================
+====================  ==============================================================================
+``rest``              the rest point both routes use (tau* = H^T F*, every other state at rest)
+``plant_me``          Model Exchange route: directional derivatives (FMI 2 and 3)
+``plant_cs``          co-simulation route: finite differences through saved FMU states (FMI 2 and 3)
+``linearize``         :func:`linearize_plant` (either route) and the ZOH :func:`discretize`
+``loop``              the discrete loop of each law as the host runs it, delay line, loop transfers
+``hidden``            poles of states no input reaches or no output sees, set aside (never an unstable one)
+``margins``           disk, gain, phase margins (stable loops only)
+``theorem``           Theorem 1 of the paper for the adaptive law: conditions and conclusion
+``analysis``          :func:`analyze`: one verdict, the other route as a cross-check
+``controller_check``  the linear controller model against the host's controller step
+``verify``            ``--verify``: the verdict against co-simulations through the host, from the rest
+``maps``              :func:`stability_map`: the workspace and the (Kp, Kd) plane
+``command``           the ``r4 stability`` command line and its report
+====================  ==============================================================================
 """
 
 from r4cosim.stability.common import H_S, HOME

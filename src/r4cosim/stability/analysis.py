@@ -174,9 +174,20 @@ def route_check(path, X, params, method, payload_kg, controller, gains, delay, g
         out["why_poles_apart"] = (
             "the co-simulation step is the FMU's own integrator (fixed-step RK4 at its internal step in the "
             "built-in plants), the Model Exchange model a zero-order hold of the exact flow: a state whose "
-            "time constant is near the step (the drives' 0.1 ms lag) moves by that integration error; run with "
-            "--param h_internal=1e-6 to see both routes meet")
+            "time constant is near the step moves by that integration error" + _drive_note(path, params)
+            + "; run with --param h_internal=1e-6 to see both routes meet")
     return out
+
+
+def _drive_note(path, params):
+    """The drive lag's pole both ways, from the FMU's own tau_drive and h_internal ('' without them)."""
+    tau, hi = _param_value(path, params, "tau_drive"), _param_value(path, params, "h_internal", H_S)
+    if not tau or not hi or tau <= 0 or hi <= 0:
+        return ""
+    x = -hi / tau
+    rk4 = (1 + x + x ** 2 / 2 + x ** 3 / 6 + x ** 4 / 24) ** (H_S / hi)
+    return (f" (the drives' current loop: tau_drive = {tau * 1e6:.3g} us, h / tau_drive = {H_S / tau:.3g}; "
+            f"exact exp(-h / tau_drive) = {math.exp(-H_S / tau):.4f}, RK4 at h_internal = {hi:g} s gives {rk4:.4f})")
 
 
 def _quantizer_note(path, params, lc):
@@ -192,7 +203,8 @@ def _quantizer_note(path, params, lc):
             f"derivative. Its effect is noise, not a pole shift: one count is {c:.3g} rad"
             + (f" (about {x:.2g} m at the plate)" if x else "")
             + f", and one count on one encoder moves the commanded torque by up to {tau:.3g} N.m in that sample "
-            "(mostly through the derivative term); --verify runs the co-simulation with the quantizer as set")
+            "(mostly through the derivative term); --verify runs the co-simulation with the quantizer as set (bypassed "
+            "only to measure an unstable loop's growth, which one count times Kd / h would saturate at once)")
 
 
 def analyze(controller="pid", plant="simplified", at=HOME, params=None, gains=None, delay=0,

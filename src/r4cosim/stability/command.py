@@ -62,8 +62,9 @@ def register(subparsers):
                         "co-simulation step through saved FMU states (cs); auto: me when the FMU has it. The "
                         "other route, when the FMU has both, is run as a cross-check")
     s.add_argument("--verify", action="store_true",
-                   help="also co-simulate a 0.1 mm perturbation of the rest point through the host and compare "
-                        "with the linear model's prediction (with --map: at a sample of the map's points)")
+                   help="also co-simulate 0.1 mm perturbations from the rest point through the host (a reference "
+                        "move, and for a law with an integral an integral offset run for about 3 / (1 - rho) steps) and "
+                        "compare with the linear model's prediction (with --map: at a sample of the map's points)")
     s.add_argument("--map", action="store_true", help="also draw the workspace and (Kp, Kd) maps (PNG + JSON)")
     s.add_argument("--grid", default="7,7,3", metavar="NX,NY,NZ",
                    help=f"map grid (default 7,7,3; at most {MAX_GRID_POINTS} points without --large-grid)")
@@ -221,8 +222,8 @@ def _theorem_lines(t, indent=""):
     if not t.get("applies"):
         return [f"Theorem 1    does not apply: {t.get('why') or t.get('reason')}"]
     b = t["condition_b_at"]
-    lines = [f"{indent}Theorem 1    (sufficient only) Kpc {t['Kpc']:g} N/m, lambda0 {t['lambda0']} 1/s, |M| at rest point "
-             f"{t['M_norm_at']:.3f} kg/m, lambda_max(Meq) {t['lambda_max_Meq_at_kg']:.3f} kg",
+    lines = [f"{indent}Theorem 1    (sufficient only) Kpc {t['Kpc']:g} N/m, lambda0 {t['lambda0']} 1/s, |M| at rest "
+             f"point {t['M_norm_at']:.3f} kg/m, lambda_max(Meq) {t['lambda_max_Meq_at_kg']:.3f} kg",
              f"{indent}  (b) at the rest point: Kpc {t['Kpc']:.0f} > {b['needs_Kpc_above']:.0f} N/m? "
              f"{'holds' if b['holds'] else 'FAILS'} (margin {b['margin_N_per_m']:.0f} N/m)"]
     for name, tr in t["trajectories"].items():
@@ -233,19 +234,20 @@ def _theorem_lines(t, indent=""):
                      f"(needs {bb['needs_Kpc_above']:.0f} N/m)")
         c = tr.get("conclusion")
         if c and c.get("evaluated"):
-            lines.append(f"{indent}    d(t) peak {c['d_peak_N']:.3g} N, rms {c['d_rms_N']:.3g} N (eq. 25 {c['d_eq25_peak_N']:.3g} N, "
-                         f"beyond eq. 1 {c['d_beyond_eq1_peak_N']:.3g} N); dV/dt < 0 outside |e_ss| = "
-                         f"{_f(c['ball_radius_SI'], '{:.3g}')} (SI); measured max |ec| {c['tracking_error_peak_m']:.3g} m; "
-                         + (f"residual bound {c['residual_bound_m']:.3g} m (level-set factor {c['level_set_factor']:.3g}): "
-                            f"{'holds' if c['holds'] else 'FAILS'} by a factor {c['factor']:.3g}"
-                            if c["residual_bound_m"] is not None else f"no residual bound: {c['why']}"))
+            bound = (f"residual bound {c['residual_bound_m']:.3g} m (level-set factor "
+                     f"{c['level_set_factor']:.3g}): {'holds' if c['holds'] else 'FAILS'} by a factor "
+                     f"{c['factor']:.3g}" if c["residual_bound_m"] is not None else f"no residual bound: {c['why']}")
+            lines.append(f"{indent}    d(t) peak {c['d_peak_N']:.3g} N, rms {c['d_rms_N']:.3g} N (eq. 25 "
+                         f"{c['d_eq25_peak_N']:.3g} N, beyond eq. 1 {c['d_beyond_eq1_peak_N']:.3g} N); dV/dt < 0 "
+                         f"outside |e_ss| = {_f(c['ball_radius_SI'], '{:.3g}')} (SI); measured max |ec| "
+                         f"{c['tracking_error_peak_m']:.3g} m; " + bound)
         elif c:
             lines.append(f"{indent}    conclusion not evaluated: {c['why']}")
     if "residual_bound" in t:
         if t["residual_bound"] is not None:
             lines.append(f"{indent}  residual bound {t['residual_bound']:.3g} m ({t['residual_bound_on']}), measured "
-                         f"{t['measured_tracking_error_m']:.3g} m: "
-                         f"{'holds' if t['bound_holds'] else 'does not hold'}, factor {_f(t['bound_factor'], '{:.3g}')}")
+                         f"{t['measured_tracking_error_m']:.3g} m: {'holds' if t['bound_holds'] else 'does not hold'}, "
+                         f"factor {_f(t['bound_factor'], '{:.3g}')}")
         else:
             lines.append(f"{indent}  residual bound: none at these gains (condition (a) or (b) fails, see above)")
     tb = t.get("at_gains_where_b_holds")

@@ -14,7 +14,8 @@ H_S = 1e-4
 HOME = (0.0, 0.0, -0.55)
 #: switch of a non-differentiable output effect (encoder quantization in R4HighFidelity): off for
 #: the linearization whatever the user sets (a quantized q has no derivative; finite differences
-#: of it are multiples of one count over the step); the co-simulation of --verify keeps it
+#: of it are multiples of one count over the step); the co-simulation of --verify keeps it (except
+#: to measure an unstable loop's growth)
 NONSMOOTH_SWITCH = "quantization_on"
 
 

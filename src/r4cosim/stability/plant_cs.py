@@ -224,6 +224,7 @@ def linearize_cs(cs, X, T):
     C = C_s / S[None, :]
     # the identification's relative residual: the model's noise level (the PBH tolerance of hidden.py)
     fit = max(np.linalg.norm(Phi_s @ M - Mn) / np.linalg.norm(Mn), np.linalg.norm(C_s @ M - dY) / np.linalg.norm(dY))
-    return {"Phi": Phi, "Gamma": Gam[k], "C": C, "state_names": [cs.state_names[i] for i in k], "fit_residual": float(fit),
+    return {"Phi": Phi, "Gamma": Gam[k], "C": C, "state_names": [cs.state_names[i] for i in k],
+            "fit_residual": float(fit),
             "unreached": [cs.state_names[i] for i in np.flatnonzero(~reached)], "tau0": tau0,
             "q0": y0[:4], "static_residual": res, "start_offset": z_start[k] - z0[k], "z0": z0[k]}

@@ -206,7 +206,8 @@ def _d_vectors(X, Xm, Xp, Xd, Vd, Ad, Itot_hat, tc, ta, Mtot, Itot, h, geo, d25,
         # J~ Xdd_d + J~_dot Xd_dot = qdd_d - Jm(X) Xdd_d - Jm_dot(X, X_dot) Xd_dot
         u = Jd @ Ad[k] + jdv - Jx @ Ad[k] - (Jp - Jn) @ Vd[k] / (2 * eps)
         d25[k] = Jx.T @ (Itot_hat[k] * u)
-        # eq. 19 with eq. 1's masses: Meq Xdd + Ceq X_dot, Meq = Mtot I + Itot Jm^T Jm, Ceq X_dot = Itot Jm^T Jm_dot X_dot
+        # eq. 19 with eq. 1's masses: Meq Xdd + Ceq X_dot, Meq = Mtot I + Itot Jm^T Jm,
+        # Ceq X_dot = Itot Jm^T Jm_dot X_dot
         jdot_xdot_into(X[k], q, V, geo, jxv)
         lhs = Mtot * A + Itot * (Jx.T @ (Jx @ A + jxv))
         mech[k] = lhs - Jx.T @ ta[k]
