@@ -1,19 +1,21 @@
 """``--verify``: the verdict checked by the nonlinear co-simulation (the host's ``run()``).
 
 Every probe is the difference of two co-simulations, perturbed minus unperturbed, started alike:
-what both share (the drive torques starting at zero, a plate not quite at rest) cancels, and the
-difference is the response of the loop to the perturbation alone. The linear closed loop
+what both share (the drive torques starting at zero, a slow creep of the integral) cancels, and
+the difference is the loop's response to the perturbation alone. The linear closed loop
 (:func:`r4cosim.stability.loop.closed_loop`) predicts that response from its rest state.
 
-The rest. The unperturbed run ``B`` starts as close to rest as the host lets it: the controller's
-integral preloaded with the value that holds the static torque tau* (I* = F* / Ki for the
-Cartesian PID), the reference at the value the law rests at with the plate at X* (it differs
-from X* when the plant's encoders read other angles than the model's IK, as the built robot's
-offsets make them) and the plate started there, since a run starts its reference at the plate. A
-stable loop is then held still for ``hold_steps`` (until the linear model's prediction of that
-start transient has fallen below 5 % of the perturbation), and the perturbation comes after it.
-The preload is checked before the runs: one step of the host's controller at the rest
-measurement must give tau*.
+The rest (:func:`rest_setup`). A law with an integral (Cartesian PID, FF, joint PID): plate and
+reference at X*, the integral preloaded so that the first torque is tau* (I* = F* / Ki for the
+Cartesian PID). Where the plant's encoders read other angles at rest than the model's IK (the
+built robot's offsets), the law's error at X* is not zero and its integral then creeps, at
+speeds far below anything nonlinear; the difference of the two runs cancels that. A law
+without integral (adaptive) holds tau* only with an error F*/Kp: its reference is offset by
+that (found by Gauss-Newton on the host law's own first torque), the plate starts at that
+reference (a run starts its plate where its reference starts, or it pre-positions it), and the
+run holds still (``hold_steps``) until the linear model's prediction of that start has fallen
+below 5 % of the perturbation. In both cases one step of the host's controller at the rest
+measurement must give the linear model's torque, or nothing is run.
 
 The probes (stable verdict).
 ``reference``: a move of the reference by ``delta`` = 0.1 mm on each axis after the hold, smooth
@@ -23,20 +25,21 @@ beyond the friction's w_eps, outside the range the linearization describes).
 that the predicted response peaks at delta. A reference move barely reaches the integral's
 slow poles (its amplitude in the response is Ki/Kp times the move's short error integral, 4e-4
 of it for the paper's PID), and those poles decide the verdict (1 - rho = Ki h / Kp = 7.5e-6).
-This probe puts the slow mode at the size of the response, and runs for about 3 / (1 - rho)
-steps when affordable (at most 2e5 steps, 20 s; 1e4 for a Python controller), compared after
-the hold. Its decay per step (log-linear fit over the window's second half) is compared with
-the linear model's fit of the same window, and the deciding pole is said to be resolved when
-rho ** n <= 0.9 (``resolves``).
+This probe puts the slow mode at the size of the response and runs for about 3 / (1 - rho)
+steps when affordable (at most 2e5 steps, 20 s of plant time; 4e3 for a Python controller).
+A law without integral runs its reference probe that long instead. The decay per step (a
+log-linear fit over the window's second half, of the distance from the final value) is compared
+with the same fit of the prediction; the deciding pole is resolved when rho ** n <= 0.9.
 
 Agreement (stable verdict): every probe within ``tol = 5 % of its predicted peak + 3 encoder
-counts at the plate (quantizer on) + 1 nm``, the co-simulation completed, and, when the window
-resolves the deciding pole, the fitted decays within 10 % in 1 - g. Unstable verdict: the
-perturbation is a reference step sized so that the first torques stay below 5 N.m, the quantizer
-is bypassed (its single counts times Kd / h saturate the torque at once), and the verdict is
-confirmed only by a deviation that grows at least thirtyfold at a rate within 10 % of rho (in
-ln g): a transient that any verdict would show does not confirm it. The comparison stops before
-either run's torque reaches half the motors' 127 N.m. The runs' emergency-stop guards are off.
+counts at the plate (quantizer on) + 1 nm``, both runs completed, and, when the window resolves
+the deciding pole, the fitted decays within 10 % in 1 - g. Unstable verdict: no hold (there is
+no rest to reach), a reference step at sample 1 sized so that the first torques stay below
+0.01 N.m (room for a thousandfold growth), the quantizer bypassed (its single counts times Kd / h
+saturate the torque at once), and the verdict confirmed only by a deviation that grows at least
+thirtyfold at a rate within 10 % of rho in ln g (the running maximum's log-linear fit): a
+transient that any verdict would show does not confirm it. Every comparison stops before either
+run's torque reaches half the motors' 127 N.m. The runs' emergency-stop guards are off.
 """
 
 import math
@@ -55,7 +58,7 @@ N_MIN = 2000
 #: longest window of a compiled controller (20 s of plant time, about 0.4-0.8 s of host time) and
 #: of a Python one (about 100 us per step)
 N_MAX = 200_000
-N_MAX_PYTHON = 10_000
+N_MAX_PYTHON = 4_000
 #: longest settling hold, steps
 HOLD_MAX = 50_000
 #: the hold ends when the predicted start transient stays below this share of the perturbation
