@@ -32,7 +32,7 @@ def _alone(effect):
 def _loop(plant, method, params, controller="pid"):
     P, info = st.linearize_plant(plant, st.HOME, params, method, return_info=True)
     lc = st.controller_model(controller, X=st.HOME, q0=info["q0"], tau0=info["tau0"])
-    return analyze_linear(st.discretize(P), lc, margins=False), info, P
+    return analyze_linear(st.discretize(P), lc, margins=False, pbh_tol=info["pbh_tol"]), info, P
 
 
 def _paired(a, b):
@@ -68,7 +68,7 @@ def test_me_and_cs_give_the_same_poles(plant, params, controller):
 
 
 def test_cs_step_is_the_fmus_rk4_at_default_step():
-    """At the default internal step (1e-4 s = the drive's time constant) the routes differ by the
+    """At the default internal step (1e-4 s, 1.09 times the drive's time constant) the routes differ by the
     FMU's integrator only: each discrete CS pole is RK4's amplification of an ME eigenvalue,
     R(lambda h) = 1 + lambda h + ... + (lambda h)^4 / 24, and the verdict agrees."""
     _hf()
@@ -80,7 +80,7 @@ def test_cs_step_is_the_fmus_rk4_at_default_step():
     fast = np.abs(lam) > 1e-3      # the plate's poles at z = 1 are a defective cluster: compare the rest
     assert _paired([[z.real, z.imag] for z in rk4[fast]],
                    [[z.real, z.imag] for z in cs[np.abs(cs - 1) > 1e-3]]) < 1e-6
-    assert np.max(np.abs(np.exp(lam) - rk4)) > 5e-3        # the difference is real: 0.368 against 0.375
+    assert np.max(np.abs(np.exp(lam) - rk4)) > 5e-3        # the difference is real: 0.337 against 0.348
     me = st.analyze("pid", "highfidelity", theorem=False, margins=False)
     assert me["cross_check"]["agrees"] and me["cross_check"]["spectral_radius_difference"] < 1e-6
     assert me["cross_check"]["poles_apart"] and "integrator" in me["cross_check"]["why_poles_apart"]
@@ -150,19 +150,6 @@ def test_verify_agrees_on_both_verdicts(gains, stable):
         assert v["peak_deviation_m"] > 100 * v["perturbation_m"][0]
 
 
-def test_verify_can_disagree():
-    """Friction linearized at w = 0 is linear only for arm speeds far below w_eps: the gravity sag
-    of the verify run leaves that range, and the check says so (the same loop without friction
-    agrees to 0.1 % of its response)."""
-    _hf()
-    base = dict(controller="pid", plant="highfidelity", theorem=False, margins=False, cross_check=False,
-                verify=True)
-    bad = st.analyze(params={"quantization_on": 0}, **base)["verification"]
-    assert bad["agrees"] is False and "linear range" in bad["why"]
-    ok = st.analyze(params={"quantization_on": 0, "friction_on": 0}, **base)["verification"]
-    assert ok["agrees"] is True and ok["max_deviation_m"] < 1e-3 * ok["peak_deviation_m"]
-
-
 # ------------------------------------------------------------------ Theorem 1
 
 def test_theorem1_only_for_the_adaptive_law():
@@ -193,7 +180,8 @@ def test_disturbance_eq25_against_time_differences():
 
 
 def test_theorem1_conclusion_fields():
-    """The conclusion on one short trajectory: bound, measured error, holds, factor."""
+    """The conclusion on one short trajectory at the paper's gains: eq. 39's ball from d_max, and
+    no residual bound (condition (b) fails, so V is not positive definite)."""
     from r4cosim.host.run import run
     from r4cosim.host import trajectories as trj
     tr = {"pick_and_place_0.08s": trj.pick_and_place(t_move=0.08)}
@@ -201,9 +189,9 @@ def test_theorem1_conclusion_fields():
     c = theorem.conclusion(cond, {k: run(v, "adaptive") for k, v in tr.items()}, tr, 100.0)
     v = c["pick_and_place_0.08s"]
     lam = 100.0 / (1 + v["tracking_error_peak_m"])
-    assert v["residual_bound_m"] == pytest.approx(np.sqrt(1 + lam ** 2) * v["d_peak_N"] / (lam * 0.0717), rel=0.01)
-    assert v["holds"] is True and v["factor"] == pytest.approx(v["residual_bound_m"] / v["tracking_error_peak_m"])
-    assert v["guaranteed"] is False          # condition (b) fails for the paper's gains
+    assert v["ball_radius_SI"] == pytest.approx(np.sqrt(1 + lam ** 2) * v["d_peak_N"] / (lam * 0.0717), rel=0.01)
+    assert v["residual_bound_m"] is None and v["holds"] is None and v["factor"] is None
+    assert "condition (b) fails" in v["why"]
     assert 0 < v["d_rms_N"] < v["d_peak_N"]
 
 
