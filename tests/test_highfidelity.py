@@ -75,6 +75,14 @@ def leg(x, i, rb=RB, rtp=RTP, l=L_ARM, L=L_FORE):
     return q, d, r, d / (d @ r)
 
 
+def _default_geometry():
+    """The plant's default built-geometry errors: the prior's median sizes (docs/robustness.md)."""
+    from r4cosim.prior import median_magnitudes
+    g = median_magnitudes()
+    per = lambda name: [g[f"{name}[{i}]"] for i in range(1, 5)]  # noqa: E731
+    return per("dl_arm"), per("dL_forearm"), per("dq0"), g["drb"]
+
+
 def torque_profile(t):
     return [3.0 * math.sin(2 * math.pi * 3 * t + 0.3), -2.0 * math.sin(2 * math.pi * 4.5 * t + 1.0),
             2.5 * math.sin(2 * math.pi * 5 * t + 2.0), 1.5 * math.sin(2 * math.pi * 2.5 * t - 0.7)]
@@ -245,7 +253,7 @@ def test_quantization_step(hf):
         qt = np.array(inst.get(*QT))
         n = q / step
         assert_allclose(n, np.round(n), atol=1e-6)            # q is a whole number of counts
-        dq0 = np.array([0.5e-3, -0.3e-3, 0.2e-3, -0.4e-3])
+        dq0 = np.array(_default_geometry()[2])
         assert np.all(np.abs(q - (qt + dq0)) <= 0.5 * step + 1e-15)  # nearest count of true + offset
         dn = (q - prev) / step
         assert_allclose(dn, np.round(dn), atol=1e-6)           # changes by multiples of the step
@@ -322,10 +330,8 @@ def test_gravity_static_torques(hf):
 def test_geometry_errors_and_encoder_offsets(hf):
     inst = open_hf(hf, only("geometry_errors_on"))
     x0 = np.array(inst.get(*X))
-    dl = [0.3e-3, -0.2e-3, 0.1e-3, -0.25e-3]
-    dL = [-0.2e-3, 0.3e-3, 0.15e-3, -0.1e-3]
-    dq0 = [0.5e-3, -0.3e-3, 0.2e-3, -0.4e-3]
-    qt = [leg(x0, i, rb=RB + 0.1e-3, l=L_ARM + dl[i], L=L_FORE + dL[i])[0] for i in range(4)]
+    dl, dL, dq0, drb = _default_geometry()
+    qt = [leg(x0, i, rb=RB + drb, l=L_ARM + dl[i], L=L_FORE + dL[i])[0] for i in range(4)]
     assert_allclose(inst.get(*QT), qt, atol=1e-12)
     assert_allclose(inst.get(*Q), np.array(qt) + dq0, atol=1e-12)
     nominal = [leg(x0, i)[0] for i in range(4)]

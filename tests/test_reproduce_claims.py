@@ -160,19 +160,23 @@ def test_prior_draws_in_range_reproducible_and_medians():
 
 
 def test_highfidelity_defaults_are_the_prior_medians():
-    """The plant's defaults (its modelDescription) are the prior's medians; the per-leg geometry
-    and encoder errors are the exception (a representative draw inside the tolerance band)."""
+    """The plant's defaults (its modelDescription) are the prior's medians; for the sign-symmetric
+    geometry and encoder errors, the median of the error's size (half the band's half-width) with
+    the fixed sign pattern, checked against the draws' own median |value|."""
     from fmpy import read_model_description
     from r4cosim.host.plant import resolve_plant
     start = {v.name: float(v.start) for v in read_model_description(resolve_plant("highfidelity")).modelVariables
              if v.causality == "parameter" and v.start is not None}
-    med = P.plant_parameters(P.medians())
+    med = P.plant_parameters(P.median_magnitudes())
+    draws = P.draw(4001, seed=11)
     for name, v in med.items():
-        if name.startswith(("dl_arm", "dL_forearm", "dq0", "drb")):
+        assert start[name] == pytest.approx(v, rel=1e-12), name
+        if name.split("[")[0] in P.SIGN_SYMMETRIC:
             u = next(x for x in P.PRIOR if x.name == name)
-            assert u.lo <= start[name] <= u.hi, name
-        else:
-            assert start[name] == pytest.approx(v, rel=1e-12), name
+            size = np.median([abs(d[name]) for d in draws])
+            assert abs(start[name]) == pytest.approx(size, rel=0.05), name       # the draws' median size
+            assert u.lo < start[name] < u.hi and abs(start[name]) < 0.75 * u.hi  # well inside the band
+    assert P.plant_parameters(P.medians())["M_plate"] == pytest.approx(med["M_plate"])
 
 
 # ------------------------------------------------------------------ the measured position

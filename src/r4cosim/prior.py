@@ -5,12 +5,14 @@ datasheet-like reasoning (``docs/robustness.md`` gives the argument of each) and
 any robustness result was seen. Scale quantities known to a factor (friction, current-loop time
 constant) are log-uniform, so that their median is the geometric mean of the range ends; offsets
 and quantities known to a percentage are uniform, median at the centre. The high-fidelity plant's
-defaults are these medians, except the built-geometry and encoder-zero errors: their prior is the
-tolerance band centred on zero, and the plant's defaults are one representative draw inside it
-(a built robot never has the nominal geometry).
+defaults are these medians. For the built-geometry and encoder-zero errors, whose prior is a
+tolerance band centred on zero, the median is stated on the error's size: each default has the
+median magnitude of its entry, half the band's half-width (:func:`median_magnitudes`), with the
+signs of one fixed pattern per group (:data:`GEOMETRY_SIGNS`). A plant with all of them at zero,
+the signed median, would be the one robot that is never built.
 
 Two entries are lumped quantities that the paper's own tuning pins down, mapped onto the FMU's
-parameters: ``Mtot`` (the best Kffc) sets ``M_plate = Mtot - 2 M_forearm``, and ``Itot`` (Kffa)
+parameters: ``Mtot`` (estimated by the best Kffc) sets ``M_plate = Mtot - 2 M_forearm``, and ``Itot`` (Kffa)
 sets ``I_arm = Itot - I_act``.
 """
 
@@ -20,7 +22,8 @@ import math
 import numpy as np
 from scipy import stats
 
-__all__ = ["Uncertain", "PRIOR", "draw", "medians", "plant_parameters", "describe"]
+__all__ = ["Uncertain", "PRIOR", "draw", "medians", "median_magnitudes", "plant_parameters", "describe",
+           "GEOMETRY_SIGNS", "SIGN_SYMMETRIC"]
 
 RPM = 2.0 * math.pi / 60.0
 #: the drive's electrical numbers as the plant defines them (fmu/models/R4HighFidelity/variables.py):
@@ -62,7 +65,7 @@ PRIOR = [
               "the passive joints of its leg; from the bearing alone to all three, a decade"),
     Uncertain("b_visc", "loguniform", 0.003, 0.03, "N.m.s/rad",
               "speed-proportional losses: iron losses of the torque motor (eddy currents, hysteresis) and "
-              "grease churning in the bearing; 7 W to 80 W at 500 rpm (52 rad/s), b = P / w^2"),
+              "grease churning in the bearing; 8.2 W to 82 W at 500 rpm (52.4 rad/s), b = P / w^2"),
     Uncertain("tau_drive", "loguniform", 1.0 / (2 * math.pi * 3000), 1.0 / (2 * math.pi * 1000), "s",
               "current-loop time constant, which the winding inductance and the drive's current controller set "
               "together: a closed current-loop bandwidth of 1 to 3 kHz, as industrial servo drives have"),
@@ -74,9 +77,12 @@ PRIOR = [
               "flux loss with temperature (NdFeB -0.1 %/K)"),
     Uncertain("U_bus", "uniform", 0.9 * _U_BUS, 1.1 * _U_BUS, "V",
               "DC bus of a drive on 400 V AC mains: the mains tolerance of +-10 % carries over"),
-    Uncertain("Mtot", "uniform", 0.600, 0.650, "kg",
-              "lumped mass of eq. 1 without payload, as the robot's best feedforward gain measures it: the paper's "
-              "best Kffc is 0.625 kg, quoted to 0.025 kg; one such step either side (sets M_plate = Mtot - 2 M_forearm)"),
+    Uncertain("Mtot", "uniform", 0.550, 0.700, "kg",
+              "lumped mass of eq. 1 without payload, whose estimate is the robot's best feedforward gain, 0.625 kg; "
+              "how well that gain is known follows from the paper's own RMSEs: 2.1 mm at the best Kffc and 2.4 mm "
+              "0.2 kg off it (1.7 and 2.14 mm with 200 g), so a mistuning adding in quadrature costs about 6 mm per "
+              "kg, and a Kffc 0.064-0.079 kg off the best raises the RMSE by less than half of the last digit the "
+              "paper reports (0.05 mm): +-0.075 kg (sets M_plate = Mtot - 2 M_forearm)"),
     Uncertain("M_forearm", "uniform", 0.0585, 0.0715, "kg",
               "forearm mass: Table II's 0.065 kg is a design figure for carbon tubes bonded into end fittings, whose "
               "adhesive and fittings make +-10 %"),
@@ -98,6 +104,11 @@ PRIOR = [
 
 #: prior entries that are not FMU parameters themselves
 _LUMPED = {"Mtot", "Itot"}
+#: the sign-symmetric built-geometry and encoder-zero errors (tolerance bands centred on zero)
+SIGN_SYMMETRIC = ("dl_arm", "dL_forearm", "drb", "dq0")
+#: the signs of the plant's default geometry errors, per leg (the pattern of the built-robot example
+#: the plant had before the prior existed; the sizes are the prior's median magnitudes)
+GEOMETRY_SIGNS = {"dl_arm": (1, -1, 1, -1), "dL_forearm": (-1, 1, 1, -1), "drb": (1,), "dq0": (1, -1, 1, -1)}
 
 
 def draw(n, seed=0, prior=PRIOR):
@@ -110,6 +121,28 @@ def draw(n, seed=0, prior=PRIOR):
 
 def medians(prior=PRIOR):
     return {u.name: u.median for u in prior}
+
+
+def _group(name):
+    return name.split("[")[0]
+
+
+def median_magnitudes(prior=PRIOR):
+    """The plant's default for each sign-symmetric entry: the median of |draw| (half the band's
+    half-width for a uniform band on [-h, h]) with the sign of :data:`GEOMETRY_SIGNS`; the other
+    entries at their median. The rule "the high-fidelity defaults are the prior's medians" in the
+    form that holds for every entry."""
+    out = {}
+    for u in prior:
+        g = _group(u.name)
+        if g in SIGN_SYMMETRIC:
+            i = int(u.name.split("[")[1].rstrip("]")) - 1 if "[" in u.name else 0
+            if u.dist != "uniform" or u.lo != -u.hi:
+                raise ValueError(f"{u.name}: a sign-symmetric entry needs a uniform band [-h, h]")
+            out[u.name] = GEOMETRY_SIGNS[g][i] * 0.5 * u.hi     # |U(-h, h)| is U(0, h): median h / 2
+        else:
+            out[u.name] = u.median
+    return out
 
 
 def plant_parameters(sample):

@@ -129,7 +129,8 @@ def _build():
         ("b_visc", 213, math.sqrt(0.003 * 0.03), None, "viscous friction per motor, N.m.s/rad (iron losses and bearing drag of a direct-drive motor; median of the prior 0.003-0.03)"),
         ("tau_c", 214, math.sqrt(0.1 * 1.0), "N.m", "Coulomb friction per motor: bearing, seal and passive joints (direct drive: no gearbox); median of the prior 0.1-1 N.m"),
         ("w_eps", 215, 0.01, "rad/s", "speed scale of the smoothed Coulomb friction tau_c tanh(w / w_eps)"),
-        ("drb", 216, 0.1e-3, "m", "base radius offset of the built robot (all legs)"),
+        ("drb", 216, 0.05e-3, "m", "base radius offset of the built robot (all legs); the median size of "
+                                   "the prior's +-0.1 mm band"),
         ("tau_drive", 217, 1.0 / (2 * math.pi * math.sqrt(1000.0 * 3000.0)), "s", "current-loop time constant of the drives (bandwidth 1.73 kHz, median of the prior 1-3 kHz)"),
         ("Kt", 218, Kt, None, "N.m/A: motor torque constant = back-EMF constant (V.s/rad)"),
         ("R_winding", 219, R_w, None, "Ohm: winding resistance (phase-equivalent, DC model); with Kt and U_bus "
@@ -140,9 +141,11 @@ def _build():
     ]
     for name, vr, val, unit, desc in par:
         _v(real(name, vr, "parameter", "tunable", initial="exact", start=val, unit=unit, description=desc))
-    dl_arm = (0.3e-3, -0.2e-3, 0.1e-3, -0.25e-3)
-    dL_fore = (-0.2e-3, 0.3e-3, 0.15e-3, -0.1e-3)
-    dq0 = (0.5e-3, -0.3e-3, 0.2e-3, -0.4e-3)
+    # a built robot: each error has the median size of its tolerance band (half of +-0.3 mm, +-0.5 mrad),
+    # with a fixed sign pattern (docs/robustness.md)
+    dl_arm = (0.15e-3, -0.15e-3, 0.15e-3, -0.15e-3)
+    dL_fore = (-0.15e-3, 0.15e-3, 0.15e-3, -0.15e-3)
+    dq0 = (0.25e-3, -0.25e-3, 0.25e-3, -0.25e-3)
     for i in range(4):
         _v(real(f"dl_arm[{i + 1}]", 230 + i, "parameter", "tunable", initial="exact", start=dl_arm[i], unit="m",
                 description=f"arm {i + 1} of the built robot is l_arm + dl_arm[{i + 1}] long"))
