@@ -106,10 +106,11 @@ def plot_torques(r, path, title, zoom=None, tau_peak=127.0, paper_band=None):
 
 
 def plot_torque_speed(r, path, title, tau_peak=127.0, envelope=None, w_corner_rpm=275.0, w_max_rpm=550.0,
-                      thresholds=(80.0, 275.0)):
+                      use_min=80.0 / 127.0, exact_speed_rpm=None):
     """Fig. 19: |applied torque| against |speed| of each motor in its own panel (on a symmetric
     motion the four coincide), with the plant's envelope (``envelope(|w| rad/s) -> N.m``, default
-    the linear one) and the claim's thresholds (torque N.m, speed rpm) dashed."""
+    the linear one), the claim's threshold (the envelope times ``use_min``) dashed, and the exact
+    track's peak speed (not graded) dotted."""
     plt = _plt()
     fig, axes = plt.subplots(4, 1, figsize=(6.5, 9), sharex=True)
     rpm = np.abs(r.w) * 60 / (2 * np.pi)
@@ -123,8 +124,11 @@ def plot_torque_speed(r, path, title, tau_peak=127.0, envelope=None, w_corner_rp
     for i, ax in enumerate(axes):
         ax.plot(rpm[::step, i], np.abs(r.tau_applied[::step, i]), ".", ms=1.5, color=f"C{i}", label=f"motor {i + 1}")
         ax.plot(w, env, "k-", lw=1.2, label="envelope (this plant)")
-        ax.axhline(thresholds[0], color="0.4", ls="--", lw=0.9, label=f"claim: peak >= {thresholds[0]:g} N.m (Fig. 17)")
-        ax.axvline(thresholds[1], color="0.4", ls=":", lw=0.9, label=f"claim: speed >= {thresholds[1]:g} rpm")
+        ax.plot(w, use_min * env, color="0.4", ls="--", lw=0.9,
+                label=f"claim: some point above {use_min:.2f} x envelope (80 N.m of 127, Fig. 17)")
+        if exact_speed_rpm is not None:
+            ax.axvline(exact_speed_rpm, color="0.4", ls=":", lw=0.9,
+                       label=f"exact track's peak speed {exact_speed_rpm:.0f} rpm (not graded)")
         ax.set_ylabel(f"|tau_{i + 1}| (N.m)"); ax.set_ylim(0, 150); ax.set_xlim(0, 600); ax.grid(alpha=0.3)
         ax.legend(fontsize=6, markerscale=6, loc="upper right")
     axes[0].set_title(title, fontsize=10)
@@ -150,9 +154,10 @@ def plot_acceleration(r, path, title, zoom=None, a_desired=None):
     return _save(fig, path)
 
 
-def plot_estimates(runs, path, title, true_Mtot=None, paper_Mtot=None, first_stop=None):
+def plot_estimates(runs, path, title, true_Mtot=None, paper_Mtot=None, first_stop=None, best_gain=None):
     """Figs. 30-33: Mtot_hat and Itot_hat over time for several runs {label: RunResult}, with the
-    plant's true Mtot, the value the paper's estimate converges near, and ``first_stop`` =
+    plant's lumped Mtot, its best FF gain ``best_gain`` (the estimate claims' reference, as the
+    paper's dashed Kffc lines), the value the paper's estimate converges near, and ``first_stop`` =
     (t_s, label): the first stop point the estimate claim is graded at."""
     plt = _plt()
     fig, axes = plt.subplots(2, 1, figsize=(8, 6.5), sharex=True)
@@ -160,7 +165,10 @@ def plot_estimates(runs, path, title, true_Mtot=None, paper_Mtot=None, first_sto
         axes[0].plot(r.t, r.signals["Mtot_hat"], lw=1, label=label)
         axes[1].plot(r.t, r.signals["Itot_hat"], lw=1, label=label)
     if true_Mtot is not None:
-        axes[0].axhline(true_Mtot, color="k", ls=":", lw=1.0, label=f"true Mtot of the plant ({true_Mtot:.3f} kg)")
+        axes[0].axhline(true_Mtot, color="k", ls=":", lw=1.0, label=f"lumped Mtot of the plant ({true_Mtot:.3f} kg)")
+    if best_gain is not None and np.isfinite(best_gain):
+        axes[0].axhline(best_gain, color="k", ls="-.", lw=1.0,
+                        label=f"best FF gain Kffc* of the plant ({best_gain:.3f} kg): the claims' reference")
     if paper_Mtot is not None:
         axes[0].axhline(paper_Mtot, color="0.5", ls="--", lw=1.0, label=f"paper: converges near {paper_Mtot:g} kg")
     if first_stop is not None:

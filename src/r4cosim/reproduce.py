@@ -25,19 +25,28 @@ from functools import lru_cache
 
 import numpy as np
 
-from r4cosim.claims import evaluate_claims
+from r4cosim.claims import SWEEP_OFFSETS_KG, best_kffc, evaluate_claims, exact_track_speed_rpm, sweep_id
 from r4cosim.host import trajectories as trj
 from r4cosim.host.errors import ConfigError, R4Error
 from r4cosim.host.plant import resolve_plant
 from r4cosim.host.run import run, _jsonable, parse_param_values
-from r4cosim.paper import paper_results
+from r4cosim.paper import paper_cell, paper_results
 from r4cosim.plants_report import compare_plants, claims_table
 
 __all__ = ["reproduce", "CELLS", "Cell", "run_cell", "run_cells", "paper_results", "internal_torque_demo",
            "plant_start_values"]
 
-FF625 = {"Kffc": 0.625}
-FF825 = {"Kffc": 0.825}
+
+
+def tuned(for_payload_kg, offset_kg=0.0):
+    """FF gains tuned to the plant, as the paper tuned them on its robot: Kffc = the plant's lumped Mtot
+    + the payload the gains are tuned for (+ a sweep offset), Kffa = the plant's Itot; resolved per
+    plant by :func:`resolve_gains` (0.625 or 0.825 kg and 0.012 kg m^2 on the nominal plants)."""
+    return {"tuned_for_kg": for_payload_kg, "Kffc_offset_kg": offset_kg}
+
+
+FF625 = tuned(0.0)     # the paper's "Kffc 0.625": tuned without payload
+FF825 = tuned(0.2)     # the paper's "Kffc 0.825": tuned with 200 g
 #: Table III's gains times 4: the "what if" of the report (never a graded cell)
 PID_X4 = {"Kp": 4 * 8000.0, "Ki": 4 * 600.0, "Kd": 4 * 40.0}
 
@@ -67,6 +76,14 @@ CELLS = [
          {"theta0": (0.525, 0.012)}),
     Cell("pnp-20g-load200g", "dual_space_adaptive_Mtot0_0.525", "pick_and_place", 0.1, 0.2, "adaptive",
          {"theta0": (0.525, 0.012)}),
+    # ... and without payload at the same move time as the 200 g case, for the Itot claim's equal-time pairs
+    Cell("pnp-20g-noload", "dual_space_adaptive_Itot0_0.009", "pick_and_place", 0.1, 0.0, "adaptive",
+         {"theta0": (0.725, 0.009)}),
+    Cell("pnp-20g-noload", "dual_space_adaptive_Mtot0_0.525", "pick_and_place", 0.1, 0.0, "adaptive",
+         {"theta0": (0.525, 0.012)}),
+    # ours: the best FF gain of each case, as the paper found it on its robot (a Kffc grid about the tuned value)
+    *[Cell("pnp-30g-noload", sweep_id(o), "pick_and_place", 0.08, 0.0, "ff", tuned(0.0, o)) for o in SWEEP_OFFSETS_KG],
+    *[Cell("pnp-20g-load200g", sweep_id(o), "pick_and_place", 0.1, 0.2, "ff", tuned(0.2, o)) for o in SWEEP_OFFSETS_KG],
     # ours: the adaptive estimates of Figs. 30-33 at the other move times
     Cell("pnp-8g-load200g", "dual_space_adaptive", "pick_and_place", 0.15, 0.2, "adaptive", {}),
     Cell("pnp-12.5g-load200g", "dual_space_adaptive", "pick_and_place", 0.125, 0.2, "adaptive", {}),
@@ -189,6 +206,18 @@ def _envelope_use(r, avail, tau_peak):
     return [float(v) for v in use.max(axis=0)]
 
 
+def resolve_gains(gains, Mtot0, Itot0):
+    """A cell's controller gains on a plant of lumped Mtot0 (kg) and Itot0 (kg m^2): :func:`tuned` gains
+    become Kffc and Kffa; a plant that does not expose its masses gets the paper's gains."""
+    if "tuned_for_kg" not in gains:
+        return dict(gains)
+    pc = paper_cell("spiral-20g", "dual_space_ff")      # the paper's no-load tuning, 0.625 kg and 0.012 kg m^2
+    g = {k: v for k, v in gains.items() if k not in ("tuned_for_kg", "Kffc_offset_kg")}
+    g["Kffc"] = round((pc["Kffc"] if Mtot0 is None else Mtot0) + gains["tuned_for_kg"] + gains["Kffc_offset_kg"], 12)
+    g["Kffa"] = round(pc["Kffa"] if Itot0 is None else Itot0, 12)
+    return g
+
+
 def _model_name(path):
     from fmpy import read_model_description
     return read_model_description(path, validate=False).modelName
@@ -225,7 +254,8 @@ def run_cell(cell, path, params=None, start=None):
         d["what_if"] = True
     try:
         r = run(_trajectory(cell.trajectory, cell.t_move, cell.schedule_kg), cell.law, plant=path,
-                payload_kg=cell.payload_kg, gains=cell.gains, params=params, payload_schedule_kg=cell.schedule_kg)
+                payload_kg=cell.payload_kg, gains=resolve_gains(cell.gains, Mtot0, Itot0), params=params,
+                payload_schedule_kg=cell.schedule_kg)
     except (R4Error, ValueError) as e:
         d.update({"completed": False, "status": f"{type(e).__name__}: {e}", "metrics": {}})
         return d, None
@@ -334,13 +364,13 @@ def _nominal(plant, path, pvals, compare_with, progress):
         if _model_name(opath) != _model_name(path):
             ocells, _, oM, oI, _ = run_cells(opath, {}, progress=progress, label=f"({compare_with}) ", keep_runs=False)
             other = {"plant": {"argument": compare_with, "path": opath, "Mtot_kg": oM, "Itot_kg_m2": oI},
-                     "cells": ocells, "claims": evaluate_claims(ocells, oM, oI)}
+                     "cells": ocells, "claims": evaluate_claims(ocells, oM)}
     demo, err = None, None
     try:
         demo = internal_torque_demo()
     except Exception as e:  # noqa: BLE001 - a plant without the geometry parameters: say so, go on
         err = e
-    claims = evaluate_claims(cells, Mtot0, Itot0, internal_torque=_internal_torque_claim(demo, err))
+    claims = evaluate_claims(cells, Mtot0, internal_torque=_internal_torque_claim(demo, err))
     results = {"plant": {"argument": plant, "path": path, "Mtot_kg": Mtot0, "Itot_kg_m2": Itot0,
                          "parameters_set": pvals},
                "graded_on": "rmse_mm_measured: forward kinematics of the recorded encoder angles with the nominal "
@@ -385,10 +415,10 @@ TABLES = [
     ("Sec. V-C: 100 G vertical", "vertical-100g", ["dual_space_ff"]),
     ("Tables VII and IX: pick-and-place, no load, 30 G (t_move 0.08 s)", "pnp-30g-noload",
      ["dual_space_ff_Kffc_0.625", "dual_space_ff_Kffc_0.825", "dual_space_adaptive", "dual_space_adaptive_Itot0_0.009",
-      "dual_space_adaptive_Mtot0_0.525", "dual_space_ff_Kffc_0.625_midstep"]),
+      "dual_space_adaptive_Mtot0_0.525", "dual_space_ff_Kffc_0.625_midstep", *map(sweep_id, SWEEP_OFFSETS_KG)]),
     ("Tables VII and VIII: pick-and-place, 200 g, 20 G (t_move 0.1 s)", "pnp-20g-load200g",
      ["dual_space_ff_Kffc_0.625", "dual_space_ff_Kffc_0.825", "dual_space_adaptive", "dual_space_adaptive_Itot0_0.009",
-      "dual_space_adaptive_Mtot0_0.525"]),
+      "dual_space_adaptive_Mtot0_0.525", *map(sweep_id, SWEEP_OFFSETS_KG)]),
     ("Ours: payload attached at each pick, released at each place (t_move 0.1 s, 200 g)", "pnp-20g-schedule200g",
      ["dual_space_ff_Kffc_0.625", "dual_space_ff_Kffc_0.825", "dual_space_adaptive"]),
 ]
@@ -458,8 +488,8 @@ def render_report(results, paper, figs):
         L += ["## 100 G: torques and speeds", "",
               f"Peak torque per motor {_fmt(v['tau_peak_Nm'])} N.m, peak speed {_fmt(v.get('speed_peak_rpm'))} rpm, "
               f"envelope use {_fmt(v.get('envelope_use'))} (1 = on this plant's torque-speed envelope), clipped steps "
-              f"{v['clipped_steps']}. The paper's Fig. 17 axis (+-100 N.m, 20 N.m ticks) puts the robot's peaks between "
-              f"80 and 100 N.m. Paper: z error in [-3.31, 3.88] mm; ours (measured) {_fmt(v['peaks_mm_measured']['z'])} mm.", ""]
+              f"{v['clipped_steps']}. The paper's Fig. 17 axis (+-100 N.m, 20 N.m ticks) suggests robot peaks between "
+              f"80 and 100 N.m (our inference from the plot scaling; the paper gives no number). Paper: z error in [-3.31, 3.88] mm; ours (measured) {_fmt(v['peaks_mm_measured']['z'])} mm.", ""]
     L += ["## Adaptive estimates (Figs. 30-33)", "",
           "| experiment | start theta_hat(0) | Mtot_hat end of first move | settled Mtot_hat | true Mtot | settled Itot_hat | "
           "Itot_hat range | RMSE measured (mm) |", "|---|---|---|---|---|---|---|---|"]
@@ -506,6 +536,11 @@ def _limits_text(cells, plant):
             f"quantization): the higher-fidelity plant is where absolute errors become comparable. " + pid_text)
 
 
+def _best_gain(results, exp):
+    b = best_kffc(results["cells"], exp) if results else None
+    return None if b is None else b["Kffc_best"]
+
+
 def write_figures(runs, out, results=None, paper=None):
     from r4cosim import figures as F
     paper = paper or {e["id"]: e for e in paper_results()["experiments"]}
@@ -527,7 +562,8 @@ def write_figures(runs, out, results=None, paper=None):
                                zoom=(10.34, 10.43), paper_band=(80.0, 100.0)))
     figs.append(F.plot_torque_speed(vert, p("fig19_torque_speed.png"), "100 G: torque against speed, with the envelope (Fig. 19)",
                                     envelope=_envelope(plant_start_values(vert.metadata["plant"]["path"],
-                                                                          vert.metadata["plant"]["parameters_set"]))))
+                                                                          vert.metadata["plant"]["parameters_set"])),
+                                    exact_speed_rpm=exact_track_speed_rpm()))
     figs.append(F.plot_acceleration(vert, p("fig20_vertical_acceleration.png"), "100 G: plate acceleration (Fig. 20)",
                                     zoom=(10.4, 10.6), a_desired=trj.vertical().Xd_ddot[:, 2]))
     figs.append(F.plot_errors({"FF Kffc 0.625": g(n0, "dual_space_ff_Kffc_0.625"), "FF Kffc 0.825": g(n0, "dual_space_ff_Kffc_0.825")},
@@ -560,14 +596,16 @@ def write_figures(runs, out, results=None, paper=None):
                                   "20 G from Itot_hat(0) 0.009": g(n1, "dual_space_adaptive_Itot0_0.009"),
                                   "20 G from Mtot_hat(0) 0.525": g(n1, "dual_space_adaptive_Mtot0_0.525")},
                                  p("fig30_31_estimates_load200g.png"), "Adaptive estimates with 200 g (Figs. 30-31)",
-                                 true_Mtot=None if mt is None else mt + 0.2, paper_Mtot=0.825, first_stop=(trj.PNP_HOLD_S + 0.1, "20 G")))
+                                 true_Mtot=None if mt is None else mt + 0.2, paper_Mtot=0.825, first_stop=(trj.PNP_HOLD_S + 0.1, "20 G"),
+                                 best_gain=_best_gain(results, n1)))
     figs.append(F.plot_estimates({"12.5 G": g("pnp-12.5g-noload", "dual_space_adaptive"),
                                   "20 G": g("pnp-20g-noload", "dual_space_adaptive"),
                                   "30 G": g(n0, "dual_space_adaptive"),
                                   "30 G from Itot_hat(0) 0.009": g(n0, "dual_space_adaptive_Itot0_0.009"),
                                   "30 G from Mtot_hat(0) 0.525": g(n0, "dual_space_adaptive_Mtot0_0.525")},
                                  p("fig32_33_estimates_noload.png"), "Adaptive estimates without payload (Figs. 32-33)",
-                                 true_Mtot=mt, paper_Mtot=0.625, first_stop=(trj.PNP_HOLD_S + 0.08, "30 G")))
+                                 true_Mtot=mt, paper_Mtot=0.625, first_stop=(trj.PNP_HOLD_S + 0.08, "30 G"),
+                                 best_gain=_best_gain(results, n0)))
     s = "pnp-20g-schedule200g"
     figs.append(F.plot_payload_schedule({"FF 0.625": g(s, "dual_space_ff_Kffc_0.625"), "FF 0.825": g(s, "dual_space_ff_Kffc_0.825"),
                                          "adaptive": g(s, "dual_space_adaptive")},

@@ -163,7 +163,7 @@ def summarize(draws, sample_results, nominal=None):
     n = len(draws)
     per_claim, per_cell, rows = {}, {}, []
     for d, res in zip(draws, sample_results):
-        claims = evaluate_claims(res["cells"], res.get("Mtot0", d.get("Mtot")), res.get("Itot0", d.get("Itot")))
+        claims = evaluate_claims(res["cells"], res.get("Mtot0", d.get("Mtot")))
         holds = {}
         for c in claims:
             holds[c["id"]] = c["direction"]
