@@ -101,10 +101,13 @@ def test_claims_recorded(results):
 
 
 def test_estimate_claim_from_every_start(results):
-    """The Mtot claim recomputed from the cells: within 5 % at the first stop with 200 g, from
-    each initial estimate; the claim holds only if every start does."""
+    """The Mtot claim recomputed from the cells: within 5 % of the plant's best FF gain at the first
+    stop with 200 g, from each initial estimate; the claim holds only if every start does. On the
+    simplified plant eq. 1 is the plant, so that best gain is its own Mtot (0.825 kg with 200 g)."""
     res, _ = results
     c = next(c for c in res["claims"] if c["id"] == "mtot_converges_first_move")
+    ref = c["measured"]["reference"]["load"]["best_Kffc_kg"]
+    assert ref == pytest.approx(0.825, abs=0.005) and c["measured"]["reference"]["load"]["sweep"]["bracketed"]
     starts = {(0.725, 0.012): "dual_space_adaptive", (0.725, 0.009): "dual_space_adaptive_Itot0_0.009",
               (0.525, 0.012): "dual_space_adaptive_Mtot0_0.525"}
     assert sorted(map(tuple, c["initial_estimates"])) == sorted(starts)
@@ -112,8 +115,28 @@ def test_estimate_claim_from_every_start(results):
     for th, cid in starts.items():
         x = cell(res, "pnp-20g-load200g", cid)
         assert tuple(x["controller_gains"]["theta0"]) == th
-        errs.append(abs(x["metrics"]["theta_hat_end_of_first_move"][0] - 0.825) / 0.825)
+        errs.append(abs(x["metrics"]["theta_hat_end_of_first_move"][0] - ref) / ref)
     assert c["direction"] == all(e <= 0.05 for e in errs)
+
+
+def test_feedforward_tuned_to_the_plant(results):
+    """The FF cells run with the plant's own Mtot (+ the payload they are tuned for, + the sweep's
+    offset) and Itot: on the simplified plant the paper's 0.625 / 0.825 kg and 0.012 kg m^2."""
+    from r4cosim.claims import SWEEP_OFFSETS_KG, sweep_id
+    res, _ = results
+    g = lambda e, c: cell(res, e, c)["controller_gains"]  # noqa: E731
+    assert g("spiral-20g", "dual_space_ff")["Kffc"] == pytest.approx(0.625)
+    assert g("vertical-100g", "dual_space_ff")["Kffa"] == pytest.approx(0.012)
+    assert g("pnp-30g-noload", "dual_space_ff_Kffc_0.825")["Kffc"] == pytest.approx(0.825)
+    for o in SWEEP_OFFSETS_KG:
+        assert g("pnp-20g-load200g", sweep_id(o))["Kffc"] == pytest.approx(0.825 + o)
+
+
+def test_resolve_gains():
+    from r4cosim.reproduce import resolve_gains, tuned
+    assert resolve_gains(tuned(0.2, 0.025), 0.6, 0.011) == pytest.approx({"Kffc": 0.825, "Kffa": 0.011})
+    assert resolve_gains(tuned(0.0), None, None) == pytest.approx({"Kffc": 0.625, "Kffa": 0.012})   # the paper's
+    assert resolve_gains({"Kp": 1.0}, 0.6, 0.011) == {"Kp": 1.0}
 
 
 def test_measured_equals_true_on_the_simplified_plant(results):

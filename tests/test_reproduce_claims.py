@@ -7,40 +7,51 @@ import numpy as np
 import pytest
 
 from r4cosim import prior as P
-from r4cosim.claims import THETA0, evaluate_claims, magnitude
+from r4cosim.claims import SWEEP_OFFSETS_KG, THETA0, TUNED_IDS, best_kffc, evaluate_claims, magnitude, sweep_id
 from r4cosim.robustness import summarize, wilson
 
 
 # ------------------------------------------------------------------ synthetic cells
 
-def _cell(exp, cid, rmse, **metrics):
+def _cell(exp, cid, rmse, gains=None, **metrics):
     m = {"rmse_mm": rmse, "rmse_mm_measured": rmse, "peak_to_peak_xy_mm_measured": 2 * rmse,
          "tau_peak_fraction": [0.3] * 4}
     m.update(metrics)
-    return {"experiment": exp, "controller": cid, "completed": True, "metrics": m}
+    return {"experiment": exp, "controller": cid, "completed": True, "metrics": m, "controller_gains": gains or {}}
 
 
-def _cells(a=2.0, b=2.4, c=2.2, d=1.7, ad0=1.4, ad1=1.3, mtot_first=(0.82, 0.80, 0.81), itot=(0.0120, 0.0121)):
+def _sweep(exp, tuned_kffc, best_kffc, e0, curv=6.0):
+    """The FF sweep of one case: RMSE^2 = e0^2 + (curv (Kffc - best))^2 (mm, kg)."""
+    out = []
+    for off, cid in [(0.0, TUNED_IDS[exp])] + [(o, sweep_id(o)) for o in SWEEP_OFFSETS_KG]:
+        k = tuned_kffc + off
+        rm = math.hypot(e0, curv * (k - best_kffc))
+        out.append(_cell(exp, cid, rm, gains={"Kffc": k, "Kffa": 0.012}))
+    return out
+
+
+def _cells(a=2.0, b=2.4, c=2.2, d=1.7, ad0=1.4, ad1=1.3, mtot_first=(0.82, 0.80, 0.81), itot=(0.0120, 0.0121),
+           best=(0.625, 0.825), settled=(0.625, 0.825), tau=(85.0,) * 4, use=(0.67,) * 4, clipped=0, zp2p=5.0):
     N, L = "pnp-30g-noload", "pnp-20g-load200g"
     cells = [_cell("spiral-20g", "cartesian_pid", 3.6), _cell("spiral-20g", "dual_space_ff", 1.3),
-             _cell(N, "dual_space_ff_Kffc_0.625", a), _cell(N, "dual_space_ff_Kffc_0.825", b),
-             _cell(L, "dual_space_ff_Kffc_0.625", c), _cell(L, "dual_space_ff_Kffc_0.825", d),
-             _cell("vertical-100g", "dual_space_ff", 1.0, peak_to_peak_mm_measured={"z": 5.0},
-                   peaks_mm_measured={"z": [-2.5, 2.5]}, tau_peak_Nm=[85.0] * 4, speed_peak_rpm=[280.0] * 4)]
+             *_sweep(N, 0.625, best[0], a), _cell(N, "dual_space_ff_Kffc_0.825", b, gains={"Kffc": 0.825}),
+             _cell(L, "dual_space_ff_Kffc_0.625", c, gains={"Kffc": 0.625}), *_sweep(L, 0.825, best[1], d),
+             _cell("vertical-100g", "dual_space_ff", 1.0, peak_to_peak_mm_measured={"z": zp2p},
+                   peaks_mm_measured={"z": [-zp2p / 2, zp2p / 2]}, tau_peak_Nm=list(tau), speed_peak_rpm=[268.0] * 4,
+                   envelope_use=list(use), clipped_steps=clipped)]
     for (th, cid), m1 in zip(THETA0, mtot_first):
         cells.append(_cell(N, cid, ad0 if cid == "dual_space_adaptive" else 1.5,
-                           theta_hat_end_of_first_move=[0.63, 0.012], theta_hat_settled=[0.625, itot[0]]))
+                           theta_hat_end_of_first_move=[0.63, 0.012], theta_hat_settled=[settled[0], itot[0]]))
         cells.append(_cell(L, cid, ad1 if cid == "dual_space_adaptive" else 1.5,
-                           theta_hat_end_of_first_move=[m1, 0.012], theta_hat_settled=[0.825, itot[1]]))
-    for exp in ("pnp-20g-noload", "pnp-12.5g-noload"):
-        cells.append(_cell(exp, "dual_space_adaptive", 1.5, theta_hat_settled=[0.625, itot[0]]))
-    for exp in ("pnp-12.5g-load200g",):
-        cells.append(_cell(exp, "dual_space_adaptive", 1.5, theta_hat_settled=[0.825, itot[1]]))
+                           theta_hat_end_of_first_move=[m1, 0.012], theta_hat_settled=[settled[1], itot[1]]))
+        cells.append(_cell("pnp-20g-noload", cid, 1.5, theta_hat_settled=[0.625, itot[0]]))
+    cells.append(_cell("pnp-12.5g-noload", "dual_space_adaptive", 1.5, theta_hat_settled=[0.625, itot[0]]))
+    cells.append(_cell("pnp-12.5g-load200g", "dual_space_adaptive", 1.5, theta_hat_settled=[0.825, itot[1]]))
     return cells
 
 
 def _claims(cells, Mtot0=0.625):
-    return {c["id"]: c for c in evaluate_claims(cells, Mtot0, 0.012)}
+    return {c["id"]: c for c in evaluate_claims(cells, Mtot0)}
 
 
 def test_magnitude_ratio_and_factor_two():
@@ -68,31 +79,107 @@ def test_directions_and_magnitudes_follow_the_numbers():
     assert _claims(_cells(ad1=1.8))["adaptive_beats_best_ff"]["direction"] is False
 
 
+def test_best_gain_from_the_sweep():
+    """The vertex of the parabola through RMSE^2 at the grid's best point and its neighbours: exact
+    for an RMSE that adds the mistuning in quadrature; at the grid's end when the best lies outside."""
+    N = "pnp-30g-noload"
+    b = best_kffc(_cells(best=(0.641, 0.825)), N)
+    assert b["bracketed"] and b["Kffc_best"] == pytest.approx(0.641, abs=1e-9)
+    assert b["best_cell"] == sweep_id(0.025) and [k for k, _ in b["grid"]] == pytest.approx([0.6, 0.625, 0.65, 0.675])
+    b = best_kffc(_cells(best=(0.70, 0.825)), N)
+    assert not b["bracketed"] and b["Kffc_best"] == pytest.approx(0.675)
+    cells = _cells()
+    next(c for c in cells if c["controller"] == sweep_id(0.05) and c["experiment"] == N)["completed"] = False
+    assert best_kffc(cells, N) is None
+    assert not _claims(cells)["adaptive_beats_best_ff"]["evaluated"]
+
+
+def test_best_tuned_ff_is_the_sweeps_best_run():
+    # the adaptive (1.4 mm) beats the tuned cell (2.0 mm) but not the sweep's run at 0.65 (about 1.3 mm)
+    cells = _cells(a=1.3, best=(0.65, 0.825))
+    next(c for c in cells if c["controller"] == TUNED_IDS["pnp-30g-noload"]
+         and c["experiment"] == "pnp-30g-noload")["metrics"]["rmse_mm_measured"] = 2.0
+    c = _claims(cells)["adaptive_beats_best_ff"]
+    assert c["direction"] is False
+    assert c["measured"]["best_ff"]["noload"]["Kffc"] == pytest.approx(0.65)
+    assert c["measured"]["noload_adaptive_over_best"] == pytest.approx(1.4 / 1.3)
+
+
 def test_estimate_claims_hold_only_from_every_start():
     starts = [list(t) for t, _ in THETA0]
-    C = _claims(_cells(mtot_first=(0.82, 0.80, 0.81)))       # all within 5 % of 0.825
-    assert C["mtot_converges_first_move"]["direction"]
-    assert C["mtot_converges_first_move"]["initial_estimates"] == starts
+    # the reference is the plant's best FF gain (0.86 with 200 g here), not its lumped mass 0.825
+    C = _claims(_cells(best=(0.66, 0.86), mtot_first=(0.83, 0.82, 0.85), settled=(0.64, 0.84)))
+    m = C["mtot_converges_first_move"]
+    assert m["direction"] and m["initial_estimates"] == starts and m["magnitude"] is None
+    assert m["measured"]["reference"]["load"]["best_Kffc_kg"] == pytest.approx(0.86)
+    assert m["measured"]["reference"]["load"]["lumped_Mtot_kg"] == pytest.approx(0.825)
+    assert C["mtot_settles_near_best_gain"]["direction"] and C["mtot_settles_near_best_gain"]["magnitude"] is None
     assert any(abs(t[1] - 0.012) > 1e-4 for t in C["itot_barely_reacts"]["initial_estimates"])
-    C = _claims(_cells(mtot_first=(0.82, 0.77, 0.81)))       # one start 6.7 % low
-    assert not C["mtot_converges_first_move"]["direction"]
-    assert C["mtot_converges_first_move"]["magnitude"]["ours"] == pytest.approx(0.77)
+    # one start 5.8 % below 0.86 (though within 5 % of 0.825)
+    assert not _claims(_cells(best=(0.66, 0.86), mtot_first=(0.83, 0.81, 0.85)))["mtot_converges_first_move"]["direction"]
+    # settled no-load 5.3 % below the best 0.66
+    assert not _claims(_cells(best=(0.66, 0.86), settled=(0.625, 0.84)))["mtot_settles_near_best_gain"]["direction"]
     assert _claims(_cells(itot=(0.0120, 0.0133)))["itot_barely_reacts"]["direction"] is False
     assert _claims(_cells(itot=(0.0120, 0.0131)))["itot_barely_reacts"]["direction"] is True
 
 
-def test_thresholds_of_the_100g_claim():
+def test_itot_pairs_have_equal_move_times():
+    """The payload is the only difference in each pair: the 30 G no-load run is never compared with
+    the 20 G run with 200 g, from any start."""
     cells = _cells()
-    C = _claims(cells)
+    for c in cells:
+        if c["experiment"] == "pnp-30g-noload" and "adaptive" in c["controller"]:
+            c["metrics"]["theta_hat_settled"][1] = 0.0150
+    C = _claims(cells)["itot_barely_reacts"]
+    assert C["direction"] is True
+    for th, _ in THETA0:
+        assert list(C["measured"]["by_initial_estimate"][str(th)]["settled_Itot_hat_load_minus_noload"]) \
+            [0] == "pnp-20g-load200g - pnp-20g-noload"
+    used = next(c for c in cells if c["experiment"] == "pnp-20g-noload" and c["controller"].endswith("0.009"))
+    used["metrics"]["theta_hat_settled"][1] = 0.0150
+    assert _claims(cells)["itot_barely_reacts"]["direction"] is False
+
+
+def test_thresholds_of_the_100g_claims():
+    C = _claims(_cells())
     assert C["100g_motors_share_load"]["direction"] and C["vertical_100g_tracks"]["direction"]
-    v = next(c for c in cells if c["experiment"] == "vertical-100g")
-    v["metrics"]["tau_peak_Nm"] = [79.0, 85.0, 85.0, 85.0]
-    assert not _claims(cells)["100g_motors_share_load"]["direction"]
-    v["metrics"]["tau_peak_Nm"] = [85.0] * 4
-    v["metrics"]["speed_peak_rpm"] = [270.0] * 4
-    assert not _claims(cells)["100g_motors_share_load"]["direction"]
-    v["metrics"]["peak_to_peak_mm_measured"] = {"z": 7.3}
-    assert not _claims(cells)["vertical_100g_tracks"]["direction"]
+    assert not _claims(_cells(tau=(64.0, 85.0, 85.0, 85.0)))["100g_motors_share_load"]["direction"]  # 21 N.m apart
+    assert _claims(_cells(tau=(66.0, 85.0, 85.0, 85.0)))["100g_motors_share_load"]["direction"]
+    assert not _claims(_cells(use=(0.62,) * 4))["100g_motors_share_load"]["direction"]              # < 80 / 127
+    assert _claims(_cells(use=(0.5, 0.5, 0.5, 0.64)))["100g_motors_share_load"]["direction"]         # the largest
+    clipped = _claims(_cells(clipped=3))
+    assert not clipped["100g_motors_share_load"]["direction"] and not clipped["vertical_100g_tracks"]["direction"]
+    # the speed is a magnitude beside the exact track's, never a pass/fail leg
+    sp = C["100g_motors_share_load"]["measured"]["speed"]
+    assert sp["exact_track"] == pytest.approx(286.7, abs=0.1) and sp["ratio"] == pytest.approx(268.0 / sp["exact_track"])
+    # the robot's 7.19 mm is the magnitude's reference, not a ceiling: 7.3 mm tracks; beyond twice it does not
+    t = _claims(_cells(zp2p=7.3))["vertical_100g_tracks"]
+    assert t["direction"] and t["magnitude"]["ratio"] == pytest.approx(7.3 / 7.19)
+    assert _claims(_cells(zp2p=14.3))["vertical_100g_tracks"]["direction"]
+    assert not _claims(_cells(zp2p=14.5))["vertical_100g_tracks"]["direction"]
+
+
+def test_paper_numbers_come_from_the_package_table():
+    from r4cosim.paper import paper_cell
+    C = _claims(_cells())
+    pc = paper_cell("pnp-20g-load200g", "dual_space_adaptive")["rmse_mm"] / paper_cell("pnp-20g-load200g",
+                                                                                     TUNED_IDS["pnp-20g-load200g"])["rmse_mm"]
+    assert C["adaptive_beats_best_ff"]["paper"]["load"] == pytest.approx(pc)
+    z = paper_cell("vertical-100g", "dual_space_ff")["peaks_z_mm"]
+    assert C["vertical_100g_tracks"]["paper"]["z_peak_to_peak_mm"] == pytest.approx(z[1] - z[0])
+
+
+def test_exact_track_speed_against_finite_differences():
+    """The exact track's peak speed (Jacobian route) against a central difference of the inverse
+    kinematics along the trajectory near the crest."""
+    from r4cosim.claims import exact_track_speed_rpm
+    from r4cosim.controllers.kinematics import inverse_kinematics
+    from r4cosim.host.trajectories import vertical
+    tr = vertical()
+    k = np.flatnonzero((tr.t >= 10.45) & (tr.t <= 10.55))
+    q = np.array([inverse_kinematics(tr.Xd[i]) for i in range(k[0] - 1, k[-1] + 2)])
+    w = (q[2:] - q[:-2]) / (2 * (tr.t[1] - tr.t[0]))
+    assert exact_track_speed_rpm() == pytest.approx(np.abs(w).max() * 30 / np.pi, rel=1e-4)
 
 
 def test_incomplete_run_is_not_evaluated():

@@ -268,7 +268,7 @@ def evaluate_claims(cells, Mtot0, internal_torque=None):
             ("adaptive_beats_best_ff", "The adaptive controller beats the best-tuned FF in both load cases",
              best_ff, "best", {N: P_["noload"][2] / P_["noload"][0], L: P_["load"][2] / P_["load"][1]},
              "best-tuned FF: the run of least RMSE on the sweep's Kffc grid (the plant's lumped Mtot + payload "
-             f"{', '.join(f'{o:+g}' for o in (0.0, *SWEEP_OFFSETS_KG))} kg, Kffa = the plant's Itot); not expected "
+             f"{', '.join(f'{o:+g}' for o in sorted((0.0, *SWEEP_OFFSETS_KG)))} kg, Kffa = the plant's Itot); not expected "
              "on the simplified plant, where the tuned FF has an exact model", sweep_used)):
         cases = {"noload": N, "load": L}
         ours = {k: r(e, AD) / r(e, ff_of[e]) for k, e in cases.items()}

@@ -489,8 +489,15 @@ def render_report(results, paper, figs):
               f"Peak torque per motor {_fmt(v['tau_peak_Nm'])} N.m, peak speed {_fmt(v.get('speed_peak_rpm'))} rpm, "
               f"envelope use {_fmt(v.get('envelope_use'))} (1 = on this plant's torque-speed envelope), clipped steps "
               f"{v['clipped_steps']}. The paper's Fig. 17 axis (+-100 N.m, 20 N.m ticks) suggests robot peaks between "
-              f"80 and 100 N.m (our inference from the plot scaling; the paper gives no number). Paper: z error in [-3.31, 3.88] mm; ours (measured) {_fmt(v['peaks_mm_measured']['z'])} mm.", ""]
+              f"80 and 100 N.m (our inference from the plot scaling; the paper gives no number). An exact track of "
+              f"the trajectory would peak at {exact_track_speed_rpm():.0f} rpm. Paper: z error in [-3.31, 3.88] mm; ours "
+              f"(measured) {_fmt(v['peaks_mm_measured']['z'])} mm.", ""]
+    bk = {e: best_kffc(cells, e) for e in ("pnp-30g-noload", "pnp-20g-load200g")}
     L += ["## Adaptive estimates (Figs. 30-33)", "",
+          "The estimate claims' reference is the plant's best FF gain Kffc* (the paper's dashed lines are its robot's "
+          "best Kffc), from the Kffc sweep: " + "; ".join(
+              f"{e} {_fmt(b['Kffc_best'], 4)} kg{'' if b['bracketed'] else ' (at the grid end)'}" if b else f"{e} -"
+              for e, b in bk.items()) + ".", "",
           "| experiment | start theta_hat(0) | Mtot_hat end of first move | settled Mtot_hat | true Mtot | settled Itot_hat | "
           "Itot_hat range | RMSE measured (mm) |", "|---|---|---|---|---|---|---|---|"]
     for c in cells:
