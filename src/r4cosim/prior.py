@@ -2,7 +2,9 @@
 
 Each entry is one physical quantity we do not know exactly, with a range argued from physics and
 datasheet-like reasoning (``docs/robustness.md`` gives the argument of each) and written before
-any robustness result was seen. Scale quantities known to a factor (friction, current-loop time
+any robustness result was seen; three corrections made after a review of the first study (the
+Mtot width, the geometry defaults, a power figure) are argued there and were committed before the
+study ran again. Scale quantities known to a factor (friction, current-loop time
 constant) are log-uniform, so that their median is the geometric mean of the range ends; offsets
 and quantities known to a percentage are uniform, median at the centre. The high-fidelity plant's
 defaults are these medians. For the built-geometry and encoder-zero errors, whose prior is a
@@ -12,8 +14,8 @@ signs of one fixed pattern per group (:data:`GEOMETRY_SIGNS`). A plant with all 
 the signed median, would be the one robot that is never built.
 
 Two entries are lumped quantities that the paper's own tuning pins down, mapped onto the FMU's
-parameters: ``Mtot`` (estimated by the best Kffc) sets ``M_plate = Mtot - 2 M_forearm``, and ``Itot`` (Kffa)
-sets ``I_arm = Itot - I_act``.
+parameters: ``Mtot`` (estimated by the best Kffc) sets ``M_plate = Mtot - 2 M_forearm``, and ``Itot``
+(Kffa) sets ``I_arm = Itot - I_act``.
 """
 
 from dataclasses import dataclass

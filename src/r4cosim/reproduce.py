@@ -597,13 +597,14 @@ def write_figures(runs, out, results=None, paper=None):
     figs.append(F.plot_torques(g(n0, "dual_space_adaptive"), p("fig29_pnp_noload_adaptive_torques.png"),
                                "P&P no load, 30 G, adaptive: torques (Fig. 29)", paper_band=half))
     mt = sp_pid.metadata.get("plant_Mtot_kg")
+    conv = paper_results()["adaptive_estimates"]["Mtot_converges_to_kg"]
     figs.append(F.plot_estimates({"8 G": g("pnp-8g-load200g", "dual_space_adaptive"),
                                   "12.5 G": g("pnp-12.5g-load200g", "dual_space_adaptive"),
                                   "20 G": g(n1, "dual_space_adaptive"),
                                   "20 G from Itot_hat(0) 0.009": g(n1, "dual_space_adaptive_Itot0_0.009"),
                                   "20 G from Mtot_hat(0) 0.525": g(n1, "dual_space_adaptive_Mtot0_0.525")},
                                  p("fig30_31_estimates_load200g.png"), "Adaptive estimates with 200 g (Figs. 30-31)",
-                                 true_Mtot=None if mt is None else mt + 0.2, paper_Mtot=0.825, first_stop=(trj.PNP_HOLD_S + 0.1, "20 G"),
+                                 true_Mtot=None if mt is None else mt + 0.2, paper_Mtot=conv["load_200g"], first_stop=(trj.PNP_HOLD_S + 0.1, "20 G"),
                                  best_gain=_best_gain(results, n1)))
     figs.append(F.plot_estimates({"12.5 G": g("pnp-12.5g-noload", "dual_space_adaptive"),
                                   "20 G": g("pnp-20g-noload", "dual_space_adaptive"),
@@ -611,7 +612,7 @@ def write_figures(runs, out, results=None, paper=None):
                                   "30 G from Itot_hat(0) 0.009": g(n0, "dual_space_adaptive_Itot0_0.009"),
                                   "30 G from Mtot_hat(0) 0.525": g(n0, "dual_space_adaptive_Mtot0_0.525")},
                                  p("fig32_33_estimates_noload.png"), "Adaptive estimates without payload (Figs. 32-33)",
-                                 true_Mtot=mt, paper_Mtot=0.625, first_stop=(trj.PNP_HOLD_S + 0.08, "30 G"),
+                                 true_Mtot=mt, paper_Mtot=conv["no_load"], first_stop=(trj.PNP_HOLD_S + 0.08, "30 G"),
                                  best_gain=_best_gain(results, n0)))
     s = "pnp-20g-schedule200g"
     figs.append(F.plot_payload_schedule({"FF 0.625": g(s, "dual_space_ff_Kffc_0.625"), "FF 0.825": g(s, "dual_space_ff_Kffc_0.825"),
