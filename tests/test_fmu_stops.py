@@ -51,17 +51,17 @@ def _u(i):
     return np.array([round(math.cos(a)), round(math.sin(a)), 0.0])
 
 
-def leg_ik(X, i):
+def leg_ik(X, i, rb=RB, l_arm=L_ARM, L_fore=L_FORE):
     """Arm angle q of leg i (0-based) at plate position X, closed-form IK (elbow out), and the
     leg's transmission mu = |d . r| / (l L) (d = B - A, r = dA/dq)."""
     u, ez = _u(i), np.array([0.0, 0.0, 1.0])
-    p = np.asarray(X, float) + (RTP - RB) * u
+    p = np.asarray(X, float) + (RTP - rb) * u
     e, f = p @ u, -p[2]
-    g = (p @ p + L_ARM ** 2 - L_FORE ** 2) / (2 * L_ARM)
+    g = (p @ p + l_arm ** 2 - L_fore ** 2) / (2 * l_arm)
     q = math.atan2(f, e) - math.acos(g / math.hypot(e, f))
-    d = np.asarray(X, float) + RTP * u - (RB * u + L_ARM * (math.cos(q) * u - math.sin(q) * ez))
-    r = L_ARM * (-math.sin(q) * u - math.cos(q) * ez)
-    return q, abs(d @ r) / (L_ARM * L_FORE)
+    d = np.asarray(X, float) + RTP * u - (rb * u + l_arm * (math.cos(q) * u - math.sin(q) * ez))
+    r = l_arm * (-math.sin(q) * u - math.cos(q) * ez)
+    return q, abs(d @ r) / (l_arm * L_fore)
 
 
 def q_home_ik(z):
@@ -118,7 +118,10 @@ def test_high_fidelity_falls_onto_its_stops(fmus):
     assert np.linalg.norm(s.get(*V)) < 5e-3                     # nearly at rest
     assert X_end[2] == pytest.approx(-0.715, abs=5e-3)
     assert s.get(*TS) == [0.0] * 4                              # the arms are inside their range:
-    mu = min(leg_ik(X_end, i)[1] for i in range(4))             # an elbow stop holds the plate
+    from r4cosim.prior import median_magnitudes                 # the plant's built geometry (its defaults)
+    g = median_magnitudes()
+    mu = min(leg_ik(X_end, i, RB + g["drb"], L_ARM + g[f"dl_arm[{i + 1}]"], L_FORE + g[f"dL_forearm[{i + 1}]"])[1]
+             for i in range(4))                                 # an elbow stop holds the plate
     assert math.sin(BETA_STOP) - 0.02 < mu < math.sin(BETA_STOP)
 
 
@@ -282,12 +285,14 @@ def _hf_balance(path, h_internal):
 def test_power_balance_with_the_stops_high_fidelity(fmus):
     """The motors' work equals dKE + dPE + the friction's dissipation + the stops' work (spring and
     damper) through impacts at up to 2.5 m/s. The RK4 weights integrate the power through the
-    contact's kinks (onset, end of the damper's ramp, release) to O(h^2): 3e-5 of the power flow
-    at h_internal = 0.1 ms, 100 times less at 0.01 ms (so the balance itself is exact)."""
+    contact's kinks (onset, end of the damper's ramp, release) to O(h^2) or better: 1.1e-4 of the
+    power flow at h_internal = 0.1 ms with the default built geometry (which decides where in a step
+    the kinks fall; 3e-5 with an earlier one), 250 times less at 0.01 ms (so the balance itself is
+    exact)."""
     work, dE, diss, stop, scale = _hf_balance(fmus["R4HighFidelity"], 1e-4)
     assert stop > 100.0 and scale > 500.0                       # the stops took real energy
     err = abs(work - dE - diss - stop)
-    assert err < 1e-4 * scale, (work, dE, diss, stop, scale)
+    assert err < 2e-4 * scale, (work, dE, diss, stop, scale)
     work, dE, diss, stop, scale = _hf_balance(fmus["R4HighFidelity"], 1e-5)
     assert abs(work - dE - diss - stop) < err / 50, (work, dE, diss, stop, scale)
 
