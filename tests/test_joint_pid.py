@@ -16,8 +16,10 @@ def demo():
 def test_joint_pid_internal_torque_grows(demo):
     j = demo["joint-pid"]["tau_internal"]
     assert demo["joint-pid"]["run"].completed
-    # the integral winds up linearly: monotone growth in magnitude, > 0.03 N.m over 1 s
-    assert abs(j[-1]) > abs(j[0]) + 0.03
+    # the integral winds up linearly: monotone growth in magnitude, over 1 s more than 10 times the
+    # Cartesian PID's largest internal torque (the claim's threshold; the rate itself scales with
+    # the size of the plant's default geometry errors: 0.013 N.m/s at the prior's median sizes)
+    assert abs(j[-1]) > abs(j[0]) + 10 * np.max(np.abs(demo["pid"]["tau_internal"]))
     assert np.all(np.diff(np.abs(j)) > 0)
 
 
