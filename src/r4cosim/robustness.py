@@ -36,8 +36,10 @@ __all__ = ["RobustnessStudy", "run_sample", "summarize", "wilson", "render_robus
 
 MAX_SAMPLES = 100_000
 #: Dask settings of our local cluster: the statistical profiler samples the worker thread every
-#: 10 ms and costs throughput, as a run holds the GIL in compiled code
-_DASK_CONFIG = {"distributed.worker.profile.enabled": False, "distributed.logging.distributed": "error"}
+#: 10 ms and costs throughput, as a run holds the GIL in compiled code. Workers log nothing below
+#: CRITICAL: when the cluster shuts down, a worker whose heartbeat meets the closed scheduler logs
+#: an ERROR traceback that is no error of the study (a failed task reaches us through its future)
+_DASK_CONFIG = {"distributed.worker.profile.enabled": False, "distributed.logging.distributed": "critical"}
 
 
 def wilson(k, n, confidence=0.95):
@@ -110,7 +112,7 @@ class RobustnessStudy:
         with warnings.catch_warnings(), dask.config.set({**_DASK_CONFIG, "distributed.nanny.pre-spawn-environ": env}):
             warnings.simplefilter("ignore")
             self._cluster = distributed.LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                                     dashboard_address=None, silence_logs=logging.ERROR)
+                                                     dashboard_address=None, silence_logs=logging.CRITICAL)
             self._client = distributed.Client(self._cluster)
         self._futures = self._client.map(run_sample, range(self.n), self.params, [self.path] * self.n, pure=False)
 
