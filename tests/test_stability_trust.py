@@ -136,7 +136,9 @@ def test_verify_from_rest_on_highfidelity(controller):
     if controller == "adaptive":     # no integral: its plate starts at the reference, and is held
         assert v["hold_steps"] > 0 and v["plate_at_probe_start_m"] < 0.05 * v["perturbation_m"][0]
     else:
-        assert v["rest"]["integral_preloaded"][2] == pytest.approx(12.0 / 600, rel=0.02)   # F*_z / Ki
+        # about F*_z / Ki (12 N of weight at home over Ki = 600); the encoder offsets' rest error
+        # times Kp takes a few per cent of F*, so the integral holds the rest
+        assert v["rest"]["integral_preloaded"][2] == pytest.approx(12.0 / 600, rel=0.05)
 
 
 # ------------------------------------------------------------------ the controller model (M4)
