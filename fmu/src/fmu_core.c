@@ -309,6 +309,7 @@ int fmu_enter_initialization(ModelInstance *c)
 int fmu_exit_initialization(ModelInstance *c, const char *fn)
 {
     double x[NX];
+    int st;
     c->s.params_dirty = 1;
     if (ensure_parameters(c) != FMU_OK) {
         fmu_log_error(c, "%s: initialization failed (see the previous message): fix that parameter", fn);
@@ -320,7 +321,12 @@ int fmu_exit_initialization(ModelInstance *c, const char *fn)
     }
     model_start_states(c, x);
     model_set_states(c, x);
-    if (model_eval(c) != 0) {
+    st = model_check_start(c);
+    if (st < 0) {
+        fmu_log_error(c, "%s: initialization failed at the start state x_start (see the previous message)", fn);
+        return FMU_ERROR;
+    }
+    if (st > 0 || model_eval(c) != 0) {
         fmu_log_error(c, "%s: initialization failed at the start state (see the previous message): choose x_start "
                          "inside the reachable workspace", fn);
         return FMU_ERROR;

@@ -99,6 +99,10 @@ const char *fmu_var_name(unsigned vr);
 fmi2Status model_validate_parameters(ModelInstance *c);
 /* check inputs before a step or an evaluation; log the variable and value if one is bad */
 fmi2Status model_check_inputs(ModelInstance *c);
+/* at fmi2ExitInitializationMode, after the start state is set: the start state is one the model
+ * accepts. Returns 0; 1 after logging that the model cannot be evaluated there (x_start to
+ * change); -1 after logging which limit it lies beyond and what to change. */
+int model_check_start(ModelInstance *c);
 /* the state set by the start parameters (plate at rest at x_start), into x */
 void model_start_states(const ModelInstance *c, double x[NX]);
 void model_get_states(const ModelInstance *c, double x[NX]);

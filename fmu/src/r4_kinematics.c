@@ -7,34 +7,82 @@
 static const double UX[R4_NLEGS] = {1.0, 0.0, -1.0, 0.0};
 static const double UY[R4_NLEGS] = {0.0, 1.0, 0.0, -1.0};
 
-int r4_leg_ik(const R4Geometry *g, int i, const double X[3], double *cq, double *sq)
+/* E, F, G of leg i at X (r4_kinematics.h) and P = X + (rtp - rb) u_i */
+static void leg_efg(const R4Geometry *g, int i, const double X[3], double *E, double *F, double *G, double P[3])
 {
     const double ux = UX[i], uy = UY[i], dr = g->rtp - g->rb;
     const double px = X[0] + dr * ux, py = X[1] + dr * uy, pz = X[2];
-    const double E = px * ux + py * uy;
-    const double F = -pz;
-    const double G = (px * px + py * py + pz * pz + g->l * g->l - g->L * g->L) / (2.0 * g->l);
-    const double R2 = E * E + F * F;
-    const double S2 = R2 - G * G;
-    if (!(S2 >= 0.0) || !(R2 > 0.0)) /* also catches NaN */
+    *E = px * ux + py * uy;
+    *F = -pz;
+    *G = (px * px + py * py + pz * pz + g->l * g->l - g->L * g->L) / (2.0 * g->l);
+    P[0] = px;
+    P[1] = py;
+    P[2] = pz;
+}
+
+/* the IK of leg i, continued below the reach margin S2 = s_ext2 (0: not continued) with G clamped
+ * to |G| <= sqrt(R2 - s_ext2), up to twice the leg's length from its base joint (farther, the state
+ * has diverged: an error that says so is more use than a force): R4_KIN_OK, R4_KIN_EXTENDED or
+ * R4_KIN_UNREACHABLE; *S2 the leg's reach margin E^2 + F^2 - G^2 */
+static int leg_ik_ext(const R4Geometry *g, int i, const double X[3], double s_ext2, double *cq, double *sq,
+                      double *S2_out)
+{
+    double E, F, G, P[3], R2, S2;
+    leg_efg(g, i, X, &E, &F, &G, P);
+    R2 = E * E + F * F;
+    S2 = R2 - G * G;
+    *S2_out = S2;
+    if (!(R2 > 0.0)) /* also catches NaN */
         return R4_KIN_UNREACHABLE;
-    {
+    if (S2 >= s_ext2 && S2 >= 0.0) {
         const double S = sqrt(S2), inv = 1.0 / R2;
         *cq = (E * G + F * S) * inv;
         *sq = (F * G - E * S) * inv;
+        return R4_KIN_OK;
     }
-    return R4_KIN_OK;
+    if (s_ext2 > 0.0 && S2 < s_ext2 && R2 > s_ext2 && /* false for NaN */
+        P[0] * P[0] + P[1] * P[1] + P[2] * P[2] <= 4.0 * (g->l + g->L) * (g->l + g->L)) {
+        /* the arm where the elbow would be if the leg's margin were s_ext2: continuous with the
+         * IK at S2 = s_ext2, and d . r = l sqrt(s_ext2) > 0 however far X lies beyond */
+        const double S = sqrt(s_ext2), Gc = copysign(sqrt(R2 - s_ext2), G), inv = 1.0 / R2;
+        *cq = (E * Gc + F * S) * inv;
+        *sq = (F * Gc - E * S) * inv;
+        return R4_KIN_EXTENDED;
+    }
+    return R4_KIN_UNREACHABLE;
+}
+
+int r4_leg_ik(const R4Geometry *g, int i, const double X[3], double *cq, double *sq)
+{
+    double S2;
+    return leg_ik_ext(g, i, X, 0.0, cq, sq, &S2);
+}
+
+double r4_leg_reach(const R4Geometry *g, int i, const double X[3], double grad[3])
+{
+    double E, F, G, P[3];
+    int k;
+    leg_efg(g, i, X, &E, &F, &G, P);
+    for (k = 0; k < 3; k++) /* dE/dX = u, dF/dX = -e_z, dG/dX = P / l */
+        grad[k] = -2.0 * G * P[k] / g->l;
+    grad[0] += 2.0 * E * UX[i];
+    grad[1] += 2.0 * E * UY[i];
+    grad[2] -= 2.0 * F;
+    return E * E + F * F - G * G;
 }
 
 /* leg i at (X, V): q (as cos, sin), its row of Jm, its speed and (Jm_dot V)_i into k; d = B - A,
  * r = dA/dq and s = d2A/dq2 into the caller's arrays */
-static int leg_kinematics(const R4Geometry *g, int i, const double X[3], const double V[3], R4Kinematics *k,
-                          double d[3], double r[3], double sv[3])
+static int leg_kinematics(const R4Geometry *g, int i, const double X[3], const double V[3], double mu_ext,
+                          R4Kinematics *k, double d[3], double r[3], double sv[3])
 {
-    const double ux = UX[i], uy = UY[i];
+    const double ux = UX[i], uy = UY[i], s_ext = mu_ext * g->L;
     double cq, sq, dr_, inv, qd, dd[3];
-    if (r4_leg_ik(g, i, X, &cq, &sq) != R4_KIN_OK)
+    const int ik = leg_ik_ext(g, i, X, s_ext * s_ext, &cq, &sq, &k->S2[i]);
+    if (ik == R4_KIN_UNREACHABLE)
         return R4_KIN_UNREACHABLE;
+    if (ik == R4_KIN_EXTENDED)
+        k->ext |= 1u << i;
     /* d = B - A = X + rtp u - (rb + l cos q) u + l sin q e_z */
     {
         const double radial = g->rtp - g->rb - g->l * cq;
@@ -67,12 +115,14 @@ static int leg_kinematics(const R4Geometry *g, int i, const double X[3], const d
     return R4_KIN_OK;
 }
 
-int r4_kinematics(const R4Geometry *g, const double X[3], const double V[3], R4Kinematics *k, int *bad_leg)
+int r4_kinematics(const R4Geometry *g, const double X[3], const double V[3], double mu_ext, R4Kinematics *k,
+                  int *bad_leg)
 {
     int i, st;
     double d[3], r[3], sv[3];
+    k->ext = 0;
     for (i = 0; i < R4_NLEGS; i++) {
-        st = leg_kinematics(g, i, X, V, k, d, r, sv);
+        st = leg_kinematics(g, i, X, V, mu_ext, k, d, r, sv);
         if (st != R4_KIN_OK) {
             *bad_leg = i + 1;
             return st;
@@ -105,12 +155,13 @@ int r4_leg_transmission(const R4Geometry *g, int i, const double X[3], double cq
     return 0;
 }
 
-int r4_kinematics_legs(const R4Geometry g[R4_NLEGS], const double X[3], const double V[3], R4KinematicsLegs *kl,
-                       int *bad_leg)
+int r4_kinematics_legs(const R4Geometry g[R4_NLEGS], const double X[3], const double V[3], double mu_ext,
+                       R4KinematicsLegs *kl, int *bad_leg)
 {
     int i, st;
+    kl->k.ext = 0;
     for (i = 0; i < R4_NLEGS; i++) {
-        st = leg_kinematics(&g[i], i, X, V, &kl->k, kl->d[i], kl->r[i], kl->s[i]);
+        st = leg_kinematics(&g[i], i, X, V, mu_ext, &kl->k, kl->d[i], kl->r[i], kl->s[i]);
         if (st != R4_KIN_OK) {
             *bad_leg = i + 1;
             return st;

@@ -15,6 +15,17 @@
  * s_i = d2A_i/dq_i2 = l (-cos q u_i + sin q e_z). Jm row i = d_i^T / (d_i . r_i),
  * qdot_i = d_i . v / (d_i . r_i), ddot_i = v - r_i qdot_i,
  * (Jm_dot Xdot)_i = (|ddot_i|^2 - (d_i . s_i) qdot_i^2) / (d_i . r_i).
+ *
+ * Reach margin: S2 = R2 - G^2 (m^2), a polynomial in X defined everywhere; the leg reaches X iff
+ * S2 >= 0, and on the constraint d . r = l S, so the leg's transmission is mu = S / L (0 where
+ * the leg stretches or folds, Jm's row infinite).
+ *
+ * Continuation (mu_ext > 0): a variable-step solver evaluates trial states beyond what the plant
+ * reaches (beyond the stretched legs during an elbow-stop impact). Where S2 < (mu_ext L)^2 the leg
+ * is evaluated with G clamped to |G| <= sqrt(R2 - (mu_ext L)^2), which is the IK's value at the
+ * margin's edge: cos q, sin q, Jm's row, w and Jm_dot Xdot are continuous in X there, finite
+ * beyond (d . r = l mu_ext L), and identical where S2 >= (mu_ext L)^2. Such a leg's bit is set in
+ * R4Kinematics.ext; its elbow stop continues its penalty in S2 (r4_plant.h).
  */
 #ifndef R4_KINEMATICS_H
 #define R4_KINEMATICS_H
@@ -33,18 +44,27 @@ typedef struct {
     double Jm[R4_NLEGS][3];          /* inverse Jacobian, qdot = Jm Xdot */
     double w[R4_NLEGS];              /* arm speeds qdot = Jm v, rad/s */
     double jdv[R4_NLEGS];            /* (Jm_dot Xdot)_i, rad/s2 */
+    double S2[R4_NLEGS];             /* reach margin R2 - G^2, m^2 */
+    unsigned ext;                    /* bit i: leg i evaluated by the continuation (mu < mu_ext) */
 } R4Kinematics;
 
-enum { R4_KIN_OK = 0, R4_KIN_UNREACHABLE = 1, R4_KIN_SINGULAR = 2 };
+enum { R4_KIN_OK = 0, R4_KIN_UNREACHABLE = 1, R4_KIN_SINGULAR = 2, R4_KIN_EXTENDED = 3 };
 
 /* cos q, sin q of leg i (0-based) at plate position X; R4_KIN_UNREACHABLE if |G| > sqrt(E^2+F^2)
  * or X is not finite. */
 int r4_leg_ik(const R4Geometry *g, int i, const double X[3], double *cq, double *sq);
 
-/* IK of all legs, Jm, w = Jm V and Jm_dot V at (X, V). On failure returns R4_KIN_UNREACHABLE
- * or R4_KIN_SINGULAR (d_i . r_i = 0: forearm tangent to the arm's circle) and *bad_leg = the
- * 1-based leg. */
-int r4_kinematics(const R4Geometry *g, const double X[3], const double V[3], R4Kinematics *k, int *bad_leg);
+/* The reach margin S2 of leg i at X (m^2) and its gradient dS2/dX (m), defined for every X. */
+double r4_leg_reach(const R4Geometry *g, int i, const double X[3], double grad[3]);
+
+/* IK of all legs, Jm, w = Jm V and Jm_dot V at (X, V), continued where a leg's transmission is
+ * below mu_ext (0: never; 0 < mu_ext < 1). On failure returns R4_KIN_UNREACHABLE or
+ * R4_KIN_SINGULAR (d_i . r_i = 0: forearm tangent to the arm's circle) and *bad_leg = the
+ * 1-based leg; with mu_ext > 0 only where the continuation ends: the plate joint more than
+ * 2 (l + L) from the base joint (a diverged state), or R2 = E^2 + F^2 <= (mu_ext L)^2 (within
+ * mu_ext L of the base joint's horizontal axis), or X not finite. */
+int r4_kinematics(const R4Geometry *g, const double X[3], const double V[3], double mu_ext, R4Kinematics *k,
+                  int *bad_leg);
 
 /* the arm angle q from cos q, sin q */
 double r4_angle(double cq, double sq);
@@ -69,7 +89,7 @@ typedef struct {
 } R4KinematicsLegs;
 
 /* as r4_kinematics, with leg i of geometry g[i] */
-int r4_kinematics_legs(const R4Geometry g[R4_NLEGS], const double X[3], const double V[3], R4KinematicsLegs *k,
-                       int *bad_leg);
+int r4_kinematics_legs(const R4Geometry g[R4_NLEGS], const double X[3], const double V[3], double mu_ext,
+                       R4KinematicsLegs *k, int *bad_leg);
 
 #endif /* R4_KINEMATICS_H */

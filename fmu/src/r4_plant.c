@@ -54,6 +54,73 @@ static fmi2Status check_min(const ModelInstance *c, const R4ParamMin *p, size_t 
     return fmi2OK;
 }
 
+/* RK4's amplification factor |R(z)|, R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24, at z = h lambda */
+static double rk4_gain(double zr, double zi)
+{
+    /* Horner in complex arithmetic */
+    double pr = 1.0 / 24.0, pi_ = 0.0, t;
+    static const double coef[4] = {1.0 / 6.0, 0.5, 1.0, 1.0};
+    int k;
+    for (k = 0; k < 4; k++) {
+        t = pr * zr - pi_ * zi + coef[k];
+        pi_ = pr * zi + pi_ * zr;
+        pr = t;
+    }
+    return sqrt(pr * pr + pi_ * pi_);
+}
+
+/* RK4 at step h is stable on the contact I s^2 + rho d s + k = 0 (the stop's spring-damper on an
+ * inertia I) for every damper ramp rho in [0, 1]: both roots' h lambda inside RK4's region */
+static int rk4_stable_contact(double k, double d, double I_, double h)
+{
+    int j;
+    for (j = 0; j <= 20; j++) {
+        const double b = 0.05 * j * d / I_, w2 = k / I_, disc = 0.25 * b * b - w2; /* s = -b/2 +- sqrt(disc) */
+        if (disc < 0.0) {
+            if (rk4_gain(-0.5 * b * h, sqrt(-disc) * h) > 1.0 + 1e-12) /* 1e-12: |R| rounds above 1 at tiny h */
+                return 0;
+        } else if (rk4_gain((-0.5 * b - sqrt(disc)) * h, 0.0) > 1.0 + 1e-12 ||
+                   rk4_gain((-0.5 * b + sqrt(disc)) * h, 0.0) > 1.0 + 1e-12)
+            return 0;
+    }
+    return 1;
+}
+
+/* The stops' contact must be stable under the RK4 of h_internal (else the first impact blows up, and
+ * the step fails later far from its cause). The contact's fastest mode, an inertia I on the spring
+ * k and the damper d: the arm stops on I = Itot, a lower bound of the inertia an arm stop meets
+ * however many arms touch (M >= Itot Jm^T Jm); the elbow stops on Itot / c^2 with
+ * c = (L + l) / (L cos beta_stop), because dbeta/dX = (r + J (s . d - l^2)) / (l L cos beta) is
+ * mostly c J, the direction in which the arm's inertia resists (c = 1.43 at the defaults; the
+ * stiffest pose measured, four elbow stops at once under the centred plate, has 1.36).
+ * elbow: 0 arm stops (k_stop, d_stop), 1 elbow stops (k_stop_elbow, d_stop_elbow). */
+static fmi2Status check_stop_stiffness(const ModelInstance *c, int elbow)
+{
+    const double Itot = R(VR_I_act) + R(VR_I_arm), h = R(VR_h_internal);
+    const double cf = elbow ? (R(VR_L_forearm) + R(VR_l_arm)) / (R(VR_L_forearm) * cos(R(VR_beta_stop))) : 1.0;
+    const double I_ = Itot / (cf * cf), k = R(elbow ? VR_k_stop_elbow : VR_k_stop), d = R(elbow ? VR_d_stop_elbow : VR_d_stop);
+    double lo, hi;
+    int n;
+    if (rk4_stable_contact(k, d, I_, h))
+        return fmi2OK;
+    /* the largest stable stiffness at this h, and the longest stable h at this stiffness */
+    for (lo = 0.0, hi = k, n = 0; n < 60; n++)
+        if (rk4_stable_contact(0.5 * (lo + hi), d, I_, h)) lo = 0.5 * (lo + hi); else hi = 0.5 * (lo + hi);
+    {
+        const double k_max = lo;
+        for (lo = 0.0, hi = h, n = 0; n < 60; n++)
+            if (rk4_stable_contact(k, d, I_, 0.5 * (lo + hi))) lo = 0.5 * (lo + hi); else hi = 0.5 * (lo + hi);
+        fmu_log_error(c, "parameters %s = %g N.m/rad, %s = %g N.m.s/rad and h_internal = %g s: the %s stops' contact "
+                         "(frequency sqrt(%s / I) = %.3g rad/s, I = %.3g kg m2) is unstable under RK4 at h_internal "
+                         "(h sqrt(k / I) = %.3g; RK4 needs at most 2.83 undamped): the first impact would blow up; "
+                         "choose %s <= %.3g or h_internal <= %.3g s (or stops_on = 0)",
+                      elbow ? "k_stop_elbow" : "k_stop", k, elbow ? "d_stop_elbow" : "d_stop", d, h,
+                      elbow ? "elbow" : "arm", elbow ? "k_stop_elbow" : "k_stop", sqrt(k / I_), I_, h * sqrt(k / I_),
+                      elbow ? "k_stop_elbow" : "k_stop", 0.99 * k_max, 0.99 * lo);
+    }
+    return fmi2Error;
+}
+
 fmi2Status r4_plant_check_parameters(const ModelInstance *c, const R4ParamMin *extra, size_t n_extra,
                                      const ValueReference *switches, size_t n_switches)
 {
@@ -90,6 +157,8 @@ fmi2Status r4_plant_check_parameters(const ModelInstance *c, const R4ParamMin *e
         fmu_log_error(c, "parameters I_act + I_arm = 0: the total arm inertia must be > 0");
         return fmi2Error;
     }
+    if (I(VR_stops_on) && (check_stop_stiffness(c, 0) != fmi2OK || check_stop_stiffness(c, 1) != fmi2OK))
+        return fmi2Error;
     return fmi2OK;
 }
 
@@ -103,6 +172,9 @@ void r4_plant_update_parameters(ModelInstance *c)
     c->s.d.stop_trig[2] = cos(R(VR_q_stop_max));
     c->s.d.stop_trig[3] = sin(R(VR_q_stop_max));
     c->s.d.stop_trig[4] = sin(R(VR_beta_stop));
+    c->s.d.stop_trig[7] = 0.5 * R(VR_beta_stop);
+    c->s.d.stop_trig[5] = sin(c->s.d.stop_trig[7]);
+    c->s.d.stop_trig[6] = cos(c->s.d.stop_trig[7]);
 }
 
 void r4_plant_start_states(const ModelInstance *c, double x[6])
@@ -158,13 +230,66 @@ int r4_plant_kin_error(const ModelInstance *c, const R4Geometry *g, int n_geomet
         }
         if (n > 0)
             legs[2 * n - 1] = '\0';
-        fmu_log_error(c, "plate position x = (%.6g, %.6g, %.6g) m: %s %s cannot reach it (outside the reachable "
-                         "workspace, or not finite)", X[0], X[1], X[2], n > 1 ? "legs" : "leg", legs);
+        if (I(VR_stops_on) && isfinite(X[0]) && isfinite(X[1]) && isfinite(X[2]))
+            /* with the stops every state near the workspace is evaluable (r4_kinematics.h): this one
+             * was reached by an integration that diverged on the stiff contact */
+            fmu_log_error(c, "plate position x = (%.6g, %.6g, %.6g) m: %s %s cannot reach it, far outside the "
+                             "robot (the integration diverged: the stops' contact, sqrt(k_stop / Itot) = %.3g rad/s, "
+                             "needs an implicit solver or explicit steps well below 1 / that)",
+                          X[0], X[1], X[2], n > 1 ? "legs" : "leg", legs, sqrt(R(VR_k_stop) / R(VR_Itot)));
+        else
+            fmu_log_error(c, "plate position x = (%.6g, %.6g, %.6g) m: %s %s cannot reach it (outside the reachable "
+                             "workspace, or not finite)", X[0], X[1], X[2], n > 1 ? "legs" : "leg", legs);
         return -1;
     }
     fmu_log_error(c, "plate position x = (%.6g, %.6g, %.6g) m: leg %d is singular there (forearm tangent to the "
                      "arm's circle)", X[0], X[1], X[2], bad_leg);
     return -1;
+}
+
+int r4_plant_check_start(const ModelInstance *c, const R4Geometry *g, int n_geometry)
+{
+    const double X[3] = {R(VR_X_START[0]), R(VR_X_START[1]), R(VR_X_START[2])}, V0[3] = {0.0, 0.0, 0.0};
+    R4Kinematics k;
+    int i, leg = 0, st;
+    if (n_geometry > 1) {
+        R4KinematicsLegs kl;
+        st = r4_kinematics_legs(g, X, V0, 0.0, &kl, &leg);
+        k = kl.k;
+    } else
+        st = r4_kinematics(g, X, V0, 0.0, &k, &leg);
+    if (st != R4_KIN_OK) {
+        r4_plant_kin_error(c, g, n_geometry, X, st, leg);
+        return 1;
+    }
+    if (!I(VR_stops_on))
+        return 0;
+    for (i = 0; i < 4; i++) {
+        const R4Geometry *gi = &g[n_geometry > 1 ? i : 0];
+        double F[3] = {0.0, 0.0, 0.0}, P = 0.0, tau;
+        unsigned flags = 0;
+        tau = r4_stop_torque(c, i, k.c[i], k.s[i], 0.0, &flags);
+        if (flags) {
+            const int upper = tau > 0.0;
+            fmu_log_error(c, "parameter %s = %g rad: arm %d starts beyond its stop, at q = %g rad (x_start = (%g, %g, %g) "
+                             "m; the arms' range is [q_stop_min, q_stop_max] = [%g, %g] rad): choose a range that "
+                             "contains the start state, or another x_start", upper ? "q_stop_min" : "q_stop_max",
+                          R(upper ? VR_q_stop_min : VR_q_stop_max), i + 1, r4_angle(k.c[i], k.s[i]), X[0], X[1], X[2],
+                          R(VR_q_stop_min), R(VR_q_stop_max));
+            return -1;
+        }
+        r4_elbow_stop(c, gi, i, X, V0, k.c[i], k.s[i], k.Jm[i], 0, F, &P, &flags);
+        if (flags) {
+            double mu, grad[3];
+            r4_leg_transmission(gi, i, X, k.c[i], k.s[i], &mu, grad);
+            fmu_log_error(c, "parameter beta_stop = %g rad: leg %d starts beyond its elbow stop, at a transmission "
+                             "angle of %g rad (x_start = (%g, %g, %g) m): choose a smaller beta_stop, or an x_start "
+                             "where every leg's transmission angle is at least beta_stop", R(VR_beta_stop), i + 1,
+                          asin(mu < 1.0 ? mu : 1.0), X[0], X[1], X[2]);
+            return -1;
+        }
+    }
+    return 0;
 }
 
 void r4_plant_write_outputs(ModelInstance *c, const double X[3], const double V[3], const double A[3],

@@ -143,25 +143,42 @@ static inline double r4_stop_torque(const ModelInstance *c, int i, double cq, do
  * a generalized force f dbeta/dX on the plate (the gradient of the stop's potential along the
  * constraint), never pulling. It adds that force to F and -F.V (the power it takes) to *P_stop.
  * The test mu >= sin(beta_stop) costs one dot product: mu = 1 / (l |J|) with J the leg's row of
- * Jm (|d| = L). */
+ * Jm (|d| = L).
+ * A leg evaluated by the kinematics' continuation (ext: its transmission below mu_ext =
+ * sin(beta_stop / 2), r4_kinematics.h; no state a torque drives the plant to, only a
+ * variable-step solver's trial states beyond the stretched legs) continues beta linearly in the
+ * leg's reach margin S2 = (mu L)^2 from that edge, with the slope dbeta/dS2 = 1 / (2 L^2 mu_ext
+ * cos beta_ext) it has there: p and dbeta/dX are continuous across the edge and the penalty keeps
+ * growing (S2 falls without bound beyond the stretched leg), so the trial state gets a strong
+ * restoring force instead of an error. */
 static inline void r4_elbow_stop(const ModelInstance *c, const R4Geometry *g, int i, const double X[3],
-                                 const double V[3], double cq, double sq, const double J[3], double F[3],
+                                 const double V[3], double cq, double sq, const double J[3], int ext, double F[3],
                                  double *P_stop, unsigned *flags)
 {
     const double s_min = c->s.d.stop_trig[4] * g->l; /* sin(beta_stop) l */
     double mu, grad[3], cb, beta, p, pdot, ramp, f, gb[3];
     int k;
-    if (!c->s.d.i[VR_stops_on] || (J[0] * J[0] + J[1] * J[1] + J[2] * J[2]) * s_min * s_min <= 1.0)
+    if (!c->s.d.i[VR_stops_on])
         return;
-    if (r4_leg_transmission(g, i, X, cq, sq, &mu, grad) || !(mu < 1.0))
-        return;
-    beta = asin(mu);
-    cb = sqrt(1.0 - mu * mu);
-    p = c->s.d.r[VR_beta_stop] - beta;
-    if (!(p > 0.0)) /* at the limit up to rounding */
-        return;
-    for (k = 0; k < 3; k++)
-        gb[k] = grad[k] / cb; /* dbeta/dX */
+    if (ext) {
+        const double mu_e = c->s.d.stop_trig[5], slope = 1.0 / (2.0 * g->L * g->L * mu_e * c->s.d.stop_trig[6]);
+        const double S2 = r4_leg_reach(g, i, X, grad);
+        p = c->s.d.r[VR_beta_stop] - c->s.d.stop_trig[7] + (mu_e * mu_e * g->L * g->L - S2) * slope;
+        for (k = 0; k < 3; k++)
+            gb[k] = grad[k] * slope; /* dbeta/dX */
+    } else {
+        if ((J[0] * J[0] + J[1] * J[1] + J[2] * J[2]) * s_min * s_min <= 1.0)
+            return;
+        if (r4_leg_transmission(g, i, X, cq, sq, &mu, grad) || !(mu < 1.0))
+            return;
+        beta = asin(mu);
+        cb = sqrt(1.0 - mu * mu);
+        p = c->s.d.r[VR_beta_stop] - beta;
+        if (!(p > 0.0)) /* at the limit up to rounding */
+            return;
+        for (k = 0; k < 3; k++)
+            gb[k] = grad[k] / cb; /* dbeta/dX */
+    }
     pdot = -(gb[0] * V[0] + gb[1] * V[1] + gb[2] * V[2]);
     ramp = p < c->s.d.r[VR_dq_stop_ramp] ? p / c->s.d.r[VR_dq_stop_ramp] : 1.0;
     f = c->s.d.r[VR_k_stop_elbow] * p + c->s.d.r[VR_d_stop_elbow] * ramp * pdot;
@@ -172,6 +189,20 @@ static inline void r4_elbow_stop(const ModelInstance *c, const R4Geometry *g, in
     *P_stop += f * pdot;
     *flags |= 16u << i;
 }
+
+/* mu_ext of the kinematics (r4_kinematics.h): sin(beta_stop / 2) with the stops on (continued
+ * trial states meet the elbow stops' growing penalty), 0 with them off (the plant then fails where
+ * a leg cannot reach, as it always did) */
+static inline double r4_plant_mu_ext(const ModelInstance *c)
+{
+    return c->s.d.i[VR_stops_on] ? c->s.d.stop_trig[5] : 0.0;
+}
+
+/* at the start state (fmi2ExitInitializationMode): every leg reaches x_start without the
+ * continuation (else logs and returns 1) and, with the stops on, no arm and no elbow starts beyond
+ * its stop (else logs, naming the parameter, and returns -1). g: n_geometry 1 or 4 as in
+ * r4_plant_kin_error. */
+int r4_plant_check_start(const ModelInstance *c, const R4Geometry *g, int n_geometry);
 
 /* the contract outputs: q[1..4] = q, w[1..4] = k->w, tau_applied = tau_app, n_clipped and n_at_stop
  * = the number of motors / arms flagged in flags, x = der(x) = X, v = V, a = der(v) = A; and the

@@ -103,7 +103,7 @@ static int evaluate(const ModelInstance *c, const double x[NX], R4KinematicsLegs
         *k = c->s.d.kin;
         st = R4_KIN_OK;
     } else
-        st = r4_kinematics_legs(g, X, V, k, &leg);
+        st = r4_kinematics_legs(g, X, V, r4_plant_mu_ext(c), k, &leg);
     if (st != R4_KIN_OK)
         return r4_plant_kin_error(c, g, 4, X, st, leg);
 
@@ -145,7 +145,7 @@ static int evaluate(const ModelInstance *c, const double x[NX], R4KinematicsLegs
         e->P_motor += ta * w;
         e->tau_stop[i] = r4_stop_torque(c, i, k->k.c[i], k->k.s[i], w, flags);
         e->P_stop -= e->tau_stop[i] * w;
-        r4_elbow_stop(c, &g[i], i, X, V, k->k.c[i], k->k.s[i], J, Fe, &e->P_stop, flags);
+        r4_elbow_stop(c, &g[i], i, X, V, k->k.c[i], k->k.s[i], J, (k->k.ext >> i) & 1u, Fe, &e->P_stop, flags);
         /* generalized force Q_i and velocity term Itot jdv_i: f = Q_i - Itot jdv_i */
         f = ta - tf - Itot * jdv + e->tau_stop[i];
         if (grav)
@@ -305,6 +305,13 @@ fmi2Status model_validate_parameters(ModelInstance *c)
                                ? (1.0 - R(VR_tau_peak) / R(VR_tau_stall_voltage)) * R(VR_w_noload)
                                : 0.0;
     return fmi2OK;
+}
+
+int model_check_start(ModelInstance *c)
+{
+    R4Geometry g[4];
+    built_geometry(c, g);
+    return r4_plant_check_start(c, g, 4);
 }
 
 fmi2Status model_check_inputs(ModelInstance *c)

@@ -21,8 +21,8 @@ typedef struct {
     R4KinematicsLegs kin;
     double kin_x[6];
     int kin_valid;
-    double stop_trig[5]; /* cos, sin of q_stop_min and q_stop_max, sin of beta_stop (r4_plant.h), set with the
-                            parameters */
+    double stop_trig[8]; /* cos, sin of q_stop_min and q_stop_max, sin of beta_stop, then sin, cos of
+                            beta_ext = beta_stop / 2 and beta_ext (r4_plant.h), set with the parameters */
 } ModelData;
 
 #endif /* R4HIGHFIDELITY_CONFIG_H */

@@ -38,7 +38,7 @@ static int plate_acceleration(const ModelInstance *c, const double X[3], const d
         *k = c->s.d.kin;
         st = R4_KIN_OK;
     } else
-        st = r4_kinematics(&g, X, V, k, &leg);
+        st = r4_kinematics(&g, X, V, r4_plant_mu_ext(c), k, &leg);
     if (st != R4_KIN_OK)
         return r4_plant_kin_error(c, &g, 1, X, st, leg);
     double Fe[3] = {0.0, 0.0, 0.0};
@@ -50,7 +50,7 @@ static int plate_acceleration(const ModelInstance *c, const double X[3], const d
             *flags |= 1u << i;
         aux[4 + i] = r4_stop_torque(c, i, k->c[i], k->s[i], k->w[i], flags);
         aux[8] -= aux[4 + i] * k->w[i];
-        r4_elbow_stop(c, &g, i, X, V, k->c[i], k->s[i], k->Jm[i], Fe, aux + 8, flags);
+        r4_elbow_stop(c, &g, i, X, V, k->c[i], k->s[i], k->Jm[i], (k->ext >> i) & 1u, Fe, aux + 8, flags);
     }
     /* M = Mtot I + Itot Jm^T Jm, b = Jm^T (tau_applied + tau_stop - Itot Jm_dot Xdot) */
     for (i = 0; i < 3; i++) {
@@ -103,6 +103,12 @@ fmi2Status model_validate_parameters(ModelInstance *c)
         return fmi2Error;
     r4_plant_update_parameters(c);
     return fmi2OK;
+}
+
+int model_check_start(ModelInstance *c)
+{
+    const R4Geometry g = {R(VR_rb), R(VR_rtp), R(VR_l_arm), R(VR_L_forearm)};
+    return r4_plant_check_start(c, &g, 1);
 }
 
 fmi2Status model_check_inputs(ModelInstance *c)
