@@ -19,6 +19,7 @@ process when a process was killed before it could remove them.
 import atexit
 import ctypes
 import math
+import operator
 import os
 import re
 import shutil
@@ -369,6 +370,23 @@ class ParameterInfo:
     vr: int
 
 
+def _whole_int32(name, value):
+    """``value`` as an FMI Integer: a whole number in int32's range, or ConfigError naming the
+    parameter (int() would truncate 0.9 to 0, and ctypes wraps 2**32 to 0, silently)."""
+    try:
+        v = operator.index(value)                    # int, bool, numpy integers
+    except TypeError:
+        try:
+            f = float(str(value).strip()) if isinstance(value, str) else float(value)
+        except (TypeError, ValueError):
+            f = math.nan
+        v = int(f) if math.isfinite(f) and f.is_integer() else None
+    if v is None or not -2 ** 31 <= v < 2 ** 31:
+        raise ConfigError(f"plant parameter '{name}' needs a whole number from -2147483648 to 2147483647 "
+                          f"(an FMI Integer), got '{value}'")
+    return v
+
+
 @dataclass
 class Plant:
     """One instantiated plant FMU, ready for the loop.
@@ -480,8 +498,10 @@ class Plant:
         except Exception:  # fmpy's exception says only the status; the FMU's log says why
             raise PlantError(f"plant FMU '{self.path}': fmi2Instantiate failed{self.last_message(': ')}") from None
 
-    def last_message(self, prefix=""):
-        """The FMU's last error or warning message, for error reports."""
+    def last_message(self, prefix="", cause_only=False):
+        """The FMU's last error or warning message, for error reports. ``cause_only``: without the
+        last message when it only points back at the cause (a failed step's "(see the previous
+        message)" and its advice to FMI importers, which the host's own line replaces)."""
         errs = [msg for status, cat, msg in self.log if status >= 1]
         if errs:
             # "... (see the previous message)", "... named above": the earlier message holds the
@@ -490,6 +510,8 @@ class Plant:
             while (len(chain) < 3 and len(errs) > len(chain)
                    and any(ref in chain[0] for ref in ("previous message", "named above"))):
                 chain.insert(0, errs[-1 - len(chain)])
+            if cause_only and len(chain) > 1:
+                chain = chain[:-1]
             return prefix + "; ".join([m.rstrip(". ") for m in chain[:-1]] + [chain[-1]])
         return prefix + self.log[-1][2] if self.log else ""
 
@@ -512,17 +534,15 @@ class Plant:
                     st = (self.slave.fmi3SetFloat64(self.slave.component, vr, 1, v, 1) if self.fmi3
                           else self.slave.fmi2SetReal(self.slave.component, vr, 1, v))
                     self._check(st, f"setting {name} = {val}")
-                elif info.type == "Integer":
-                    self.slave.setInteger([info.vr], [int(value)])
-                elif info.type == "Int32":
-                    self.slave.setInt32([info.vr], [int(value)])
+                elif info.type in ("Integer", "Int32"):
+                    (self.slave.setInt32 if self.fmi3 else self.slave.setInteger)([info.vr], [_whole_int32(name, value)])
                 elif info.type == "Boolean":
                     self.slave.setBoolean([info.vr], [str(value).lower() in ("1", "true", "yes")])
                 else:
                     raise ConfigError(f"plant parameter '{name}' has type {info.type}, which --param does not set")
             except (ValueError, TypeError):
                 raise ConfigError(f"plant parameter '{name}' needs a finite number, got '{value}'") from None
-            except PlantError:
+            except (PlantError, ConfigError):
                 raise
             except Exception:  # the FMU's log says why
                 raise ConfigError(f"plant refused parameter {name} = {value}{self.last_message(': ')}") from None

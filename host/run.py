@@ -799,7 +799,7 @@ def _loop_why(status, k, p, spec, trip, n_pre, raw):
         return (f"emergency stop at t = {t_trip:.4f} s: guard {gname} tripped (value {trip[1]:.6g}, "
                 f"bound {gvals[gname]:.6g}); zero torque for {(k - int(trip[3])) * h * 1e3:.1f} ms, run ended")
     return f"{STATUS[status].format(raw=status_text(raw, p.fmi3), **p.call_names)} at t = {k * h:.4f} s" \
-           f"{p.last_message(': ')}"
+           f"{p.last_message(': ', cause_only=True)}"
 
 
 def _run_isolated(spec, rec, stop, step_timeout_s, show):

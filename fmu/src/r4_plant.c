@@ -1,5 +1,7 @@
 /* r4_plant.c: the code the R4 plant models share around their common contract variables
  * (r4_plant.h). Compiled with the model's config.h, like the glue. */
+#include <stdio.h>
+
 #include "r4_plant.h"
 
 #define R(vr) (c->s.d.r[(vr)])
@@ -108,15 +110,20 @@ static fmi2Status check_stop_stiffness(const ModelInstance *c, int elbow)
         if (rk4_stable_contact(0.5 * (lo + hi), d, I_, h)) lo = 0.5 * (lo + hi); else hi = 0.5 * (lo + hi);
     {
         const double k_max = lo;
+        const char *kn = elbow ? "k_stop_elbow" : "k_stop", *dn = elbow ? "d_stop_elbow" : "d_stop";
+        char advice[160];
         for (lo = 0.0, hi = h, n = 0; n < 60; n++)
             if (rk4_stable_contact(k, d, I_, 0.5 * (lo + hi))) lo = 0.5 * (lo + hi); else hi = 0.5 * (lo + hi);
+        if (k_max > 1e-6 * k)
+            snprintf(advice, sizeof advice, "%s <= %.3g or h_internal <= %.3g s", kn, 0.99 * k_max, 0.99 * lo);
+        else /* the damper alone (rate d / I) is too fast for this h, whatever the spring */
+            snprintf(advice, sizeof advice, "h_internal <= %.3g s (the damper alone, %s / I = %.3g 1/s, needs it)",
+                     0.99 * lo, dn, d / I_);
         fmu_log_error(c, "parameters %s = %g N.m/rad, %s = %g N.m.s/rad and h_internal = %g s: the %s stops' contact "
                          "(frequency sqrt(%s / I) = %.3g rad/s, I = %.3g kg m2) is unstable under RK4 at h_internal "
                          "(h sqrt(k / I) = %.3g; RK4 needs at most 2.83 undamped): the first impact would blow up; "
-                         "choose %s <= %.3g or h_internal <= %.3g s (or stops_on = 0)",
-                      elbow ? "k_stop_elbow" : "k_stop", k, elbow ? "d_stop_elbow" : "d_stop", d, h,
-                      elbow ? "elbow" : "arm", elbow ? "k_stop_elbow" : "k_stop", sqrt(k / I_), I_, h * sqrt(k / I_),
-                      elbow ? "k_stop_elbow" : "k_stop", 0.99 * k_max, 0.99 * lo);
+                         "choose %s (or stops_on = 0)",
+                      kn, k, dn, d, h, elbow ? "elbow" : "arm", kn, sqrt(k / I_), I_, h * sqrt(k / I_), advice);
     }
     return fmi2Error;
 }
@@ -232,11 +239,12 @@ int r4_plant_kin_error(const ModelInstance *c, const R4Geometry *g, int n_geomet
             legs[2 * n - 1] = '\0';
         if (I(VR_stops_on) && isfinite(X[0]) && isfinite(X[1]) && isfinite(X[2]))
             /* with the stops every state near the workspace is evaluable (r4_kinematics.h): this one
-             * was reached by an integration that diverged on the stiff contact */
+             * lies beyond what the stops hold back */
             fmu_log_error(c, "plate position x = (%.6g, %.6g, %.6g) m: %s %s cannot reach it, far outside the "
-                             "robot (the integration diverged: the stops' contact, sqrt(k_stop / Itot) = %.3g rad/s, "
-                             "needs an implicit solver or explicit steps well below 1 / that)",
-                          X[0], X[1], X[2], n > 1 ? "legs" : "leg", legs, sqrt(R(VR_k_stop) / R(VR_Itot)));
+                             "robot: the state diverged (torques far beyond what the stops hold, or an explicit "
+                             "integration with steps too long for the stops' contact, sqrt(k_stop / Itot) = %.3g "
+                             "rad/s)", X[0], X[1], X[2], n > 1 ? "legs" : "leg", legs,
+                          sqrt(R(VR_k_stop) / R(VR_Itot)));
         else
             fmu_log_error(c, "plate position x = (%.6g, %.6g, %.6g) m: %s %s cannot reach it (outside the reachable "
                              "workspace, or not finite)", X[0], X[1], X[2], n > 1 ? "legs" : "leg", legs);
