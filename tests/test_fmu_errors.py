@@ -339,3 +339,57 @@ def test_percent_signs_in_user_strings_are_safe(fmu):
     r = subprocess.run([sys.executable, "-c", code, str(fmu)], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and "refused" in r.stdout, (r.returncode, r.stderr[-300:])
     assert "log%s%n%s" in r.stdout
+
+
+# ---------------------------------------------------------------- Integer parameters
+
+@pytest.mark.parametrize("value", [2 ** 32, 2 ** 31, -2 ** 31 - 1, 0.9, 1.9, -0.5, math.nan, math.inf, "0.9",
+                                   "4294967296", "one", None])
+def test_integer_parameter_needs_a_whole_int32(fmu, value):
+    """The host refuses, naming the parameter, any value of an Integer parameter that is not a whole
+    number inside int32, before the FMU sees it: int() would truncate 0.9 to 0 and ctypes would wrap
+    2**32 to 0 (stops off!) and 2**31 to -2**31, silently."""
+    from r4cosim.host.errors import ConfigError
+    from r4cosim.host.plant import Plant
+    p = Plant.open(fmu)
+    try:
+        with pytest.raises(ConfigError, match=r"plant parameter 'stops_on' needs a whole number from -2147483648 "
+                                              r"to 2147483647 \(an FMI Integer\), got '"):
+            p.set_parameters({"stops_on": value})
+        for ok in (1, 1.0, "1", np.int64(1), True):                    # whole numbers, however written
+            p.set_parameters({"stops_on": ok})
+        p.initialize()
+        assert p.slave.getInteger([p.vr["stops_on"]]) == [1]
+    finally:
+        p.close()
+
+
+@pytest.mark.parametrize("value", [-1, 2, 2 ** 31 - 1, -2 ** 31])
+def test_the_fmu_refuses_switches_other_than_0_and_1(fmu, value):
+    """The FMU's own side: every int32 but 0 and 1 is refused for a switch, naming it."""
+    s = open_instance(fmu, initialize=False, start={})
+    s.fmu.setInteger([s.vr["stops_on"]], [value])
+    refused(s, s.fmu.exitInitializationMode, match=f"parameter stops_on = {value} is invalid: a switch is 0 (off) or 1")
+
+
+def test_a_failed_steps_line_carries_the_fmus_cause_only(fmu):
+    """The host's one-line error for a failed step is the FMU's cause (the state, the legs), without
+    the failed call's follow-up and its advice to FMI importers (fmi2SetFMUstate, fmi2Reset), which
+    the FMU's log keeps."""
+    from r4cosim.controllers import Controller
+    from r4cosim.host import trajectories as trj
+    from r4cosim.host.run import run
+
+    class Push(Controller):
+        name = "push"
+
+        def step(self, k, t, q, ref, tau, sig):
+            tau[:] = [120.0] * 4
+            return 0
+    r = run(trj.spiral(t_end=1.0), Push(), plant=fmu, params={"stops_on": 0}, isolate=False,
+            guards={"workspace_radius_m": 0, "z_min_m": -math.inf, "z_max_m": math.inf, "tracking_error_m": 0})
+    assert not r.completed
+    assert "fmi2DoStep returned an error at t = " in r.status and "cannot reach it" in r.status
+    assert "fmi2Reset" not in r.status and "see the previous message" not in r.status
+    log = "\n".join(r.metadata["fmu_messages"])
+    assert "restore a state with fmi2SetFMUstate or call fmi2Reset" in log

@@ -42,10 +42,18 @@ def _ident(name):
 
 # ---------------------------------------------------------------- default experiments
 
+#: output intervals an importer picks (None: fmpy's default); in model exchange fmpy's CVODE takes
+#: its own steps between them, and its trial states during an elbow-stop impact lie beyond the
+#: stretched legs (the plant must evaluate them: the kinematics' continuation, r4_kinematics.h)
+INTERVALS = (None, 1.23e-3, 0.01, 0.0123, 0.05)
+
+
+@pytest.mark.parametrize("interval", INTERVALS, ids=[f"out{i}" for i in INTERVALS])
 @pytest.mark.parametrize("model,fmi", ALL, ids=[f"{m}-fmi{v[0]}" for m, v in ALL])
-def test_default_experiment_completes_and_shows_the_plant(built, model, fmi):
-    """simulate_fmu with nothing but the FMU, as an importer runs it: CS and ME (CVODE) reach the
-    stop time, agree, and end with the plate held by a stop after moving a long way."""
+def test_default_experiment_completes_and_shows_the_plant(built, model, fmi, interval):
+    """simulate_fmu with nothing but the FMU (and an output interval), as an importer runs it: CS
+    and ME (CVODE) reach the stop time, agree, and end with the plate held by a stop after moving
+    a long way."""
     path = built[(model, fmi)]
     md = read_model_description(path)
     stop = float(md.defaultExperiment.stopTime)
@@ -53,15 +61,34 @@ def test_default_experiment_completes_and_shows_the_plant(built, model, fmi):
     out = ["x[1]", "x[2]", "x[3]", "n_at_stop"]
     ends = {}
     for kind in ("CoSimulation", "ModelExchange"):
-        r = simulate_fmu(path, fmi_type=kind, output=out)
+        r = simulate_fmu(path, fmi_type=kind, output=out, output_interval=interval)
         assert r["time"][-1] >= stop - 1e-9, kind
         xs = np.stack([r[v] for v in X3], axis=1)
         assert np.all(np.isfinite(xs))
         assert np.max(np.linalg.norm(xs - xs[0], axis=1)) > 0.1, kind       # it travels 0.1 m or more
         assert r["n_at_stop"][-1] >= 1, kind                                # and ends on a stop
         ends[kind] = xs[-1]
-    # the two interfaces agree to the ME solver's default tolerance after a dozen impacts
+    # the two interfaces agree to the ME solver's default tolerance after a dozen impacts (and the
+    # CS to its step's impact error at 1.23 ms: 6e-4 m measured)
     assert np.max(np.abs(ends["CoSimulation"] - ends["ModelExchange"])) < 2e-3
+
+
+@pytest.mark.parametrize("fmi", FMI)
+def test_explicit_euler_on_the_stops(built, fmi, capfd):
+    """fmpy's fixed-step Euler (which steps at the output interval) on the simplified default
+    experiment: at 0.1 ms it completes and ends on the stop; at 1 ms it is unstable on the arm
+    stop's contact (explicit Euler needs h < 2 zeta / omega = 0.74 ms there: omega = sqrt(k_stop /
+    Itot) = 1291 rad/s, zeta = d_stop / (2 sqrt(k_stop Itot)) = 0.48), and the FMU says that the
+    state diverged rather than only which legs cannot reach it."""
+    path = built[("R4Simplified", fmi)]
+    r = simulate_fmu(path, fmi_type="ModelExchange", solver="Euler", step_size=1e-4, output_interval=1e-4,
+                     output=X3 + ["n_at_stop"])
+    assert r["time"][-1] >= 1.0 - 1e-9 and r["n_at_stop"][-1] >= 1
+    assert r["x[1]"][-1] == pytest.approx(-0.309, abs=0.03)
+    capfd.readouterr()
+    with pytest.raises(Exception):
+        simulate_fmu(path, fmi_type="ModelExchange", solver="Euler", step_size=1e-3, output_interval=1e-3)
+    assert "far outside the robot: the state diverged" in capfd.readouterr().out
 
 
 # ---------------------------------------------------------------- model exchange with CVODE

@@ -212,6 +212,120 @@ def test_elbow_stop_force_by_hand(fmus, beyond, vz):
     assert m.get("P_stop")[0] == pytest.approx(-(F @ V_), rel=1e-6, abs=1e-9)
 
 
+# ---------------------------------------------------------------- beyond the reachable set
+
+MTOT, ITOT = 0.625, 0.012
+BETA_EXT = BETA_STOP / 2                       # the kinematics' continuation starts there
+
+
+def reach_margin(X_, i):
+    """S2 = E^2 + F^2 - G^2 of leg i at X (m^2): >= 0 where the leg reaches X; mu = sqrt(S2) / L."""
+    u = _u(i)
+    p = np.asarray(X_, float) + (RTP - RB) * u
+    e, f = p @ u, -p[2]
+    g = (p @ p + L_ARM ** 2 - L_FORE ** 2) / (2 * L_ARM)
+    return e * e + f * f - g * g, e, f, g
+
+
+def continued_plant_acceleration(X_):
+    """The plate's acceleration at rest (V = 0, tau = 0) beyond the stretched legs, by this test's
+    own reading of the continuation (fmu/README.md): each leg whose transmission is below
+    sin(beta_stop / 2) is evaluated with G clamped to sqrt(R2 - (L sin(beta_stop / 2))^2), its
+    elbow stop's angle continued linearly in S2 from that edge; dS2/dX by central differences.
+    Returns (acceleration, the number of legs continued)."""
+    s_ext2 = (L_FORE * math.sin(BETA_EXT)) ** 2
+    slope = 1.0 / (2.0 * L_FORE ** 2 * math.sin(BETA_EXT) * math.cos(BETA_EXT))      # dbeta/dS2 at the edge
+    M, F, n_ext = MTOT * np.eye(3), np.zeros(3), 0
+    for i in range(4):
+        S2, e, f, g = reach_margin(X_, i)
+        assert S2 < s_ext2                                    # the test is about continued legs only
+        n_ext += 1
+        gc = math.copysign(math.sqrt(e * e + f * f - s_ext2), g)
+        cq, sq = (e * gc + f * math.sqrt(s_ext2)) / (e * e + f * f), (f * gc - e * math.sqrt(s_ext2)) / (e * e + f * f)
+        u, ez = _u(i), np.array([0.0, 0.0, 1.0])
+        d = np.asarray(X_) + RTP * u - (RB * u + L_ARM * (cq * u - sq * ez))
+        r = L_ARM * (-sq * u - cq * ez)
+        J = d / (d @ r)
+        q = math.atan2(sq, cq)
+        assert Q_MIN < q < Q_MAX                              # no arm stop: the elbow's force alone
+        M += ITOT * np.outer(J, J)
+        grad = np.array([(reach_margin(X_ + h, i)[0] - reach_margin(X_ - h, i)[0]) / 2e-7 for h in np.eye(3) * 1e-7])
+        p = BETA_STOP - BETA_EXT + (s_ext2 - S2) * slope
+        F += K_STOP * p * slope * grad
+    return np.linalg.solve(M, F), n_ext
+
+
+def test_trial_states_beyond_the_stretched_legs_are_evaluable(fmus):
+    """Model exchange: states below the stretched legs, where no leg reaches the plate (CVODE tries
+    (-0.0047, 0.0144, -0.738) m during the high-fidelity default experiment's impact, and failed
+    there before), are evaluated without an error. The derivatives are finite, the four elbow stops
+    push the plate back up, harder the deeper the state (a strong restoring force, by this test's
+    own reading of the continuation within 1e-9), and without the stops the same state is still
+    refused."""
+    a_prev = 0.0
+    for z in (-0.738, -0.75, -0.8, -0.9, -1.1):
+        X_ = np.array([0.0, 0.0, z])
+        assert all(reach_margin(X_, i)[0] < 0 for i in range(4))       # out of every leg's reach
+        m = _me_at(fmus["R4Simplified"], X_, (0.0, 0.0, 0.0))
+        m.set(TAU, [0.0] * 4)                                           # (tau[1] starts at 2 N.m)
+        a = np.array(m.get("a[1]", "a[2]", "a[3]"))
+        expect, n_ext = continued_plant_acceleration(X_)
+        assert n_ext == 4 and m.fmu.getInteger([m.vr["n_at_stop"]])[0] == 4
+        assert_allclose(a, expect, rtol=1e-9, atol=1e-9 * abs(expect[2]))
+        assert a[2] > max(a_prev, 100.0)                                # up, and harder deeper down
+        a_prev = a[2]
+    for path, nx in ((fmus["R4Simplified"], 6), (fmus["R4HighFidelity"], 10)):
+        m = open_cs(path, kind="me")
+        m.fmu.enterContinuousTimeMode()
+        m.fmu.setContinuousStates(_arr([-0.0047, 0.0144, -0.738, 0.01, -0.02, -0.7] + [0.0] * (nx - 6)), nx)
+        dx = _derivatives(m, nx)
+        assert all(math.isfinite(v) for v in dx) and dx[5] > 100.0
+        off = open_cs(path, integers={"stops_on": 0}, kind="me")
+        off.fmu.enterContinuousTimeMode()
+        with pytest.raises(Exception):
+            off.fmu.setContinuousStates(_arr([-0.0047, 0.0144, -0.738] + [0.0] * (nx - 3)), nx)
+            _derivatives(off, nx)
+        assert "cannot reach it" in off.messages()
+
+
+def test_the_continuation_is_continuous_and_starts_at_half_beta_stop(fmus):
+    """Across the continuation's edge (transmission angle beta_stop / 2, 7.5 deg: no torque drives
+    the plant there; 1 s of full torque reaches 12.2 deg at the worst) the derivatives are
+    continuous; above it they are the uncontinued plant's (the elbow stop by hand, as in
+    test_elbow_stop_force_by_hand, at 7.6 deg)."""
+    from r4cosim.controllers.kinematics import jacobian
+
+    def beta(X_, i):
+        return math.asin(math.sqrt(max(reach_margin(X_, i)[0], 0.0)) / L_FORE)
+    x0, y0 = -0.03, -0.02                                      # leg 1 (along +x) stretches first
+    z_e = _on_line(lambda z: beta([x0, y0, z], 0) - BETA_EXT, -0.74, -0.6)
+    assert all(beta([x0, y0, z_e], i) > BETA_EXT + 0.01 for i in range(1, 4))
+    V_ = (0.1, -0.2, -0.5)
+    acc = {}
+    for dz in (-1e-9, 1e-9, -1e-7, 1e-7):
+        m = _me_at(fmus["R4Simplified"], [x0, y0, z_e + dz], V_)
+        acc[dz] = np.array(_derivatives(m, 6)[3:])
+    scale = np.abs(acc[1e-9]).max()
+    assert scale > 100.0
+    jump9, jump7 = np.abs(acc[1e-9] - acc[-1e-9]).max(), np.abs(acc[1e-7] - acc[-1e-7]).max()
+    assert jump9 < 1e-5 * scale and jump9 < jump7                      # it shrinks with the gap
+    # just above the edge: the plant as without the continuation (elbow stop of leg 1 by hand)
+    z = _on_line(lambda z: beta([x0, y0, z], 0) - math.radians(7.6), -0.74, -0.6)
+    X_, V0 = np.array([x0, y0, z]), np.zeros(3)
+    F = np.zeros(3)
+    for i in range(4):
+        p = BETA_STOP - beta(X_, i)
+        if p > 0:
+            grad = np.array([(beta(X_ + e, i) - beta(X_ - e, i)) / 2e-8 for e in np.eye(3) * 1e-8])
+            F += K_STOP * p * grad
+    m = _me_at(fmus["R4Simplified"], X_, V0)
+    off = _me_at(fmus["R4Simplified"], X_, V0, integers={"stops_on": 0})
+    a_on, a_off = np.array(m.get("a[1]", "a[2]", "a[3]")), np.array(off.get("a[1]", "a[2]", "a[3]"))
+    jm = jacobian(X_)
+    expect = np.linalg.solve(MTOT * np.eye(3) + ITOT * jm.T @ jm, F)
+    assert_allclose(a_on - a_off, expect, rtol=1e-6, atol=1e-6 * np.abs(expect).max())
+
+
 def test_stops_are_exactly_zero_inside_the_workspace(fmus):
     """At random states in the paper's workspace (the cylinder r <= 0.3 m, z in [-0.6, -0.5] m) the
     derivatives and outputs with the stops on are those with the stops off, bit for bit (so every
@@ -363,3 +477,61 @@ def test_bad_stop_switch(fmus):
     with pytest.raises(Exception):
         s.fmu.exitInitializationMode()
     assert "stops_on = 2 is invalid: a switch is 0 (off) or 1 (on)" in s.messages()
+
+
+@pytest.mark.parametrize("model", ["R4Simplified", "R4HighFidelity"])
+@pytest.mark.parametrize("start,name,match", [
+    ({"q_stop_min": 1.0}, "q_stop_min", "parameter q_stop_min = 1 rad: arm 1 starts beyond its stop, at q = 0.46"),
+    ({"q_stop_max": 0.1}, "q_stop_max", "parameter q_stop_max = 0.1 rad: arm 1 starts beyond its stop, at q = 0.46"),
+    ({"beta_stop": 0.7, "x_start[3]": -0.7}, "beta_stop", "parameter beta_stop = 0.7 rad: leg 1 starts beyond its "
+                                                          "elbow stop, at a transmission angle of 0.58"),
+])
+def test_start_state_beyond_a_stop_is_refused(fmus, model, start, name, match):
+    """A start state beyond a stop (the arms start 0.5 rad inside their range's end, or the legs
+    below the elbow stops' transmission angle) would start with a spring at thousands of N.m: it
+    is refused at initialization, naming the parameter and the arm or leg; the same start with the
+    stops off is accepted."""
+    s = open_instance(fmus[model], initialize=False, start=start)
+    with pytest.raises(Exception):
+        s.fmu.exitInitializationMode()
+    assert match in s.messages() and "initialization failed at the start state x_start" in s.messages()
+    s = open_instance(fmus[model], initialize=False, start=start)
+    s.fmu.setInteger([s.vr["stops_on"]], [0])
+    s.fmu.exitInitializationMode()
+
+
+def _rk4_gain(z):
+    return abs(1 + z + z ** 2 / 2 + z ** 3 / 6 + z ** 4 / 24)
+
+
+@pytest.mark.parametrize("name,value,h,kind", [
+    ("k_stop", 1e8, 1e-4, "arm"), ("k_stop_elbow", 1e8, 1e-4, "elbow"), ("k_stop", 2e4, 1e-2, "arm"),
+    ("k_stop_elbow", 2e4, 2e-3, "elbow")])
+def test_stops_too_stiff_for_h_internal_are_refused(fmus, name, value, h, kind):
+    """A stop's contact that RK4 at h_internal cannot integrate stably is refused at initialization,
+    naming the stiffness, its damper and h_internal, with the largest stable values; the advice is
+    accepted. RK4's stability limit, independently: |R(h lambda)| <= 1 on the contact's roots
+    lambda of I s^2 + d s + k (I = Itot for the arm stops, whose effective inertia is at least
+    that), undamped hw <= 2 sqrt 2."""
+    import re
+    s = open_instance(fmus["R4Simplified"], initialize=False, start={name: value, "h_internal": h})
+    with pytest.raises(Exception):
+        s.fmu.exitInitializationMode()
+    msg = s.messages()
+    assert f"parameters {name} = {value:g} N.m/rad" in msg and f"h_internal = {h:g} s" in msg
+    assert f"the {kind} stops' contact" in msg and "unstable under RK4" in msg
+    k_max = re.search(rf"choose {name} <= ([0-9.e+-]+)", msg)
+    h_max = float(re.search(r"h_internal <= ([0-9.e+-]+) s", msg).group(1))
+    if kind == "arm":                         # the undamped contact at the advised limit, by hand
+        lam = lambda k, d: np.roots([ITOT, d, k])                      # noqa: E731
+        assert max(_rk4_gain(h_max * z) for z in lam(value, 15.0)) <= 1 + 1e-9
+        assert max(_rk4_gain(h_max * 1.05 * z) for z in lam(value, 0.0)) > 1 or \
+            max(_rk4_gain(h_max * 1.05 * z) for z in lam(value, 15.0)) > 1
+    for advice in ([(name, float(k_max.group(1)))] if k_max else []) + [("h_internal", h_max)]:
+        ok = open_instance(fmus["R4Simplified"], initialize=False, start={name: value, "h_internal": h, advice[0]: advice[1]})
+        try:
+            ok.fmu.exitInitializationMode()
+        except Exception:                     # then for the other kind of stop, whose limit is lower
+            assert f"the {kind} stops' contact" not in ok.messages() and "stops' contact" in ok.messages()
+    if k_max is None:                         # the damper alone is too fast
+        assert "the damper alone" in msg
