@@ -23,15 +23,13 @@ static void leg_efg(const R4Geometry *g, int i, const double X[3], double *E, do
 /* the IK of leg i, continued below the reach margin S2 = s_ext2 (0: not continued) with G clamped
  * to |G| <= sqrt(R2 - s_ext2), up to twice the leg's length from its base joint (farther, the state
  * has diverged: an error that says so is more use than a force): R4_KIN_OK, R4_KIN_EXTENDED or
- * R4_KIN_UNREACHABLE; *S2 the leg's reach margin E^2 + F^2 - G^2 */
-static int leg_ik_ext(const R4Geometry *g, int i, const double X[3], double s_ext2, double *cq, double *sq,
-                      double *S2_out)
+ * R4_KIN_UNREACHABLE */
+static int leg_ik_ext(const R4Geometry *g, int i, const double X[3], double s_ext2, double *cq, double *sq)
 {
     double E, F, G, P[3], R2, S2;
     leg_efg(g, i, X, &E, &F, &G, P);
     R2 = E * E + F * F;
     S2 = R2 - G * G;
-    *S2_out = S2;
     if (!(R2 > 0.0)) /* also catches NaN */
         return R4_KIN_UNREACHABLE;
     if (S2 >= s_ext2 && S2 >= 0.0) {
@@ -54,8 +52,7 @@ static int leg_ik_ext(const R4Geometry *g, int i, const double X[3], double s_ex
 
 int r4_leg_ik(const R4Geometry *g, int i, const double X[3], double *cq, double *sq)
 {
-    double S2;
-    return leg_ik_ext(g, i, X, 0.0, cq, sq, &S2);
+    return leg_ik_ext(g, i, X, 0.0, cq, sq);
 }
 
 double r4_leg_reach(const R4Geometry *g, int i, const double X[3], double grad[3])
@@ -78,7 +75,7 @@ static int leg_kinematics(const R4Geometry *g, int i, const double X[3], const d
 {
     const double ux = UX[i], uy = UY[i], s_ext = mu_ext * g->L;
     double cq, sq, dr_, inv, qd, dd[3];
-    const int ik = leg_ik_ext(g, i, X, s_ext * s_ext, &cq, &sq, &k->S2[i]);
+    const int ik = leg_ik_ext(g, i, X, s_ext * s_ext, &cq, &sq);
     if (ik == R4_KIN_UNREACHABLE)
         return R4_KIN_UNREACHABLE;
     if (ik == R4_KIN_EXTENDED)

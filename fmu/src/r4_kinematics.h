@@ -44,7 +44,6 @@ typedef struct {
     double Jm[R4_NLEGS][3];          /* inverse Jacobian, qdot = Jm Xdot */
     double w[R4_NLEGS];              /* arm speeds qdot = Jm v, rad/s */
     double jdv[R4_NLEGS];            /* (Jm_dot Xdot)_i, rad/s2 */
-    double S2[R4_NLEGS];             /* reach margin R2 - G^2, m^2 */
     unsigned ext;                    /* bit i: leg i evaluated by the continuation (mu < mu_ext) */
 } R4Kinematics;
 
