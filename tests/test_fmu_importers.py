@@ -74,7 +74,7 @@ def test_default_experiment_completes_and_shows_the_plant(built, model, fmi, int
 
 
 @pytest.mark.parametrize("fmi", FMI)
-def test_explicit_euler_on_the_stops(built, fmi, capfd):
+def test_explicit_euler_on_the_stops(built, fmi):
     """fmpy's fixed-step Euler (which steps at the output interval) on the simplified default
     experiment: at 0.1 ms it completes and ends on the stop; at 1 ms it is unstable on the arm
     stop's contact (explicit Euler needs h < 2 zeta / omega = 0.74 ms there: omega = sqrt(k_stop /
@@ -85,10 +85,11 @@ def test_explicit_euler_on_the_stops(built, fmi, capfd):
                      output=X3 + ["n_at_stop"])
     assert r["time"][-1] >= 1.0 - 1e-9 and r["n_at_stop"][-1] >= 1
     assert r["x[1]"][-1] == pytest.approx(-0.309, abs=0.03)
-    capfd.readouterr()
+    log = []                                  # the FMU's messages (FMI 2 and 3 loggers: the message last)
     with pytest.raises(Exception):
-        simulate_fmu(path, fmi_type="ModelExchange", solver="Euler", step_size=1e-3, output_interval=1e-3)
-    assert "far outside the robot: the state diverged" in capfd.readouterr().out
+        simulate_fmu(path, fmi_type="ModelExchange", solver="Euler", step_size=1e-3, output_interval=1e-3,
+                     logger=lambda *args: log.append(args[-1].decode()))
+    assert any("far outside the robot: the state diverged" in m for m in log), log
 
 
 # ---------------------------------------------------------------- model exchange with CVODE
