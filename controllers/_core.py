@@ -2,15 +2,43 @@
 
 Each period a controller that reads only encoders computes X = FK(q) (Gauss-Newton warm-started
 from its previous estimate), Jm at that measured configuration and H = pinv(Jm) (eq. 2).
+The laws' small matrices and vectors are :func:`local_array`\ s: on the stack, since an
+``np.empty`` costs about 20 ns, and a law needs five of them every 0.1 ms period.
 """
 
-import numpy as np
-from numba import njit
+import math
 
-from r4cosim.controllers.kinematics import fk_into, ik_into, jacobian_into, jdot_xdot_into, solve3_sym
+import numpy as np
+from numba import carray, njit, types
+from numba.core import cgutils
+from numba.extending import intrinsic
+
+from r4cosim.controllers.kinematics import fk_jacobian_into, ik_into, jacobian_into, jdot_xdot_into, solve3_sym
 
 FK_ITER = 20
 FK_TOL = 1e-12
+
+
+@intrinsic(prefer_literal=True)
+def _stack_float64(typingctx, shape):
+    """Pointer to room for prod(shape) float64 in the calling function's stack frame (its entry
+    block: one slot per call site, however often the site runs); shape: literal ints."""
+    dims = shape.types if isinstance(shape, types.BaseTuple) else (shape,)
+    if not all(isinstance(d, types.IntegerLiteral) for d in dims):
+        return None
+    size = math.prod(d.literal_value for d in dims)
+
+    def codegen(context, builder, sig, args):
+        return cgutils.alloca_once(builder, context.get_value_type(types.float64), size=size)
+    return types.CPointer(types.float64)(shape), codegen
+
+
+@njit(inline="always")
+def local_array(shape):
+    """An uninitialized float64 array of a literal ``shape``, like np.empty(shape), living in the
+    frame of the function that calls this (inlined there): valid until that function returns,
+    which a law never outlives. No allocation, no reference count."""
+    return carray(_stack_float64(shape), shape)
 
 
 @njit(cache=True, nogil=True)
@@ -19,9 +47,8 @@ def measure(q, geo, X_est, Jm, H):
 
     Returns 0, or 1 if FK did not converge, 3 if Jm^T Jm is singular.
     """
-    if fk_into(q, geo, X_est, X_est, FK_ITER, FK_TOL) < 0:
+    if fk_jacobian_into(q, geo, X_est, X_est, Jm, FK_ITER, FK_TOL) < 0:
         return 1
-    jacobian_into(X_est, q, geo, Jm)
     a00 = a01 = a02 = a11 = a12 = a22 = 0.0
     for i in range(4):
         a00 += Jm[i, 0] * Jm[i, 0]
@@ -50,7 +77,7 @@ def joint_reference(ref, geo, qd, qdd_d):
     Xd = ref[0:3]
     if ik_into(Xd, geo, qd) != 0:
         return 2
-    Jd = np.empty((4, 3))
+    Jd = local_array((4, 3))
     jacobian_into(Xd, qd, geo, Jd)
     jdot_xdot_into(Xd, qd, ref[3:6], geo, qdd_d)
     for i in range(4):

@@ -23,7 +23,7 @@ import math
 import numpy as np
 from numba import cfunc, carray, njit
 
-from r4cosim.controllers._core import backward_difference, measure, transpose_times
+from r4cosim.controllers._core import backward_difference, local_array, measure, transpose_times
 from r4cosim.controllers.base import Controller, GainError, N_REF, STEP_SIGNATURE
 
 __all__ = ["DualSpaceAdaptive", "projection_rate"]
@@ -51,19 +51,19 @@ def adaptive_law(k, t, q, ref, params, state, tau, sig):
     h, Kp, Kd, lambda0 = params[4], params[5], params[6], params[7]
     gamma, delta, a, b = params[8:10], params[10], params[11:13], params[13:15]
     X_est, ec_prev, theta = state[0:3], state[3:6], state[7:9]
-    Jm = np.empty((4, 3)); H = np.empty((3, 4))
+    Jm = local_array((4, 3)); H = local_array((3, 4))
     st = measure(q, geo, X_est, Jm, H)
     if st:
         return st
     qdd_d = ref[13:17]                  # Jm(Xd) Xdd_d + Jm_dot(Xd, Xd_dot) Xd_dot, with the reference
     Xdd_d = ref[6:9]
-    ec = np.empty(3)
+    ec = local_array(3)
     for i in range(3):
         ec[i] = ref[i] - X_est[i]
-    ec_dot = np.empty(3)
+    ec_dot = local_array(3)
     backward_difference(ec, ec_prev, state[6] != 0.0, h, ec_dot)
     state[6] = 0.0
-    F = np.empty(3)
+    F = local_array(3)
     for i in range(3):
         F[i] = theta[0] * Xdd_d[i] + Kp * ec[i] + Kd * ec_dot[i]
     transpose_times(H, F, tau)

@@ -13,7 +13,7 @@ lag on the simplified plant (docs/interpretation.md). Reported as an addition wh
 import numpy as np
 from numba import cfunc, carray, njit
 
-from r4cosim.controllers._core import transpose_times
+from r4cosim.controllers._core import local_array, transpose_times
 from r4cosim.controllers.base import Controller, N_REF, REF_WIDTH, STEP_SIGNATURE
 from r4cosim.controllers.pid import CartesianPID, pid_force, N_PARAMS as N_PID_PARAMS, N_STATE
 
@@ -27,7 +27,7 @@ N_SIG = 3
 @njit(cache=True, nogil=True)
 def ff_law(k, t, q, ref, params, state, tau, sig):
     Kffc, Kffa, midstep = params[8], params[9], params[10]
-    Jm = np.empty((4, 3)); H = np.empty((3, 4)); F = np.empty(3); ec = np.empty(3)
+    Jm = local_array((4, 3)); H = local_array((3, 4)); F = local_array(3); ec = local_array(3)
     st = pid_force(q, ref, params, state, Jm, H, F, ec)
     if st:
         return st

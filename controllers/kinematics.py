@@ -24,7 +24,7 @@ __all__ = [
     "GEOMETRY_NOMINAL", "GEOMETRY_FIELDS", "geometry", "WorkspaceError",
     "inverse_kinematics", "forward_kinematics", "jacobian", "jacobian_dot_times",
     "pseudo_inverse", "min_singular_value", "cartesian_mass_matrix",
-    "ik_into", "solve3_sym", "jacobian_into", "jdot_xdot_into", "fk_into", "check_pose", "internal_torque",
+    "ik_into", "solve3_sym", "jacobian_into", "jdot_xdot_into", "fk_into", "fk_jacobian_into", "check_pose", "internal_torque",
 ]
 
 #: Field order of a geometry vector: base radius, plate radius, arm length, forearm length (m).
@@ -144,15 +144,50 @@ def fk_into(q, geo, X_guess, X_out, max_iter, tol):
     exactly consistent (encoder noise, geometry errors), as on the real robot.
     Returns the number of iterations used, or -1 if it did not converge.
     """
-    rb, rtp, l, L = geo[0], geo[1], geo[2], geo[3]
+    lc, ls = _arm_terms(q, geo)
+    return _fk_solve(lc, ls, geo, X_guess, X_out, max_iter, tol)
+
+
+@njit(cache=True, nogil=True)
+def fk_jacobian_into(q, geo, X_guess, X_out, Jm_out, max_iter, tol):
+    """fk_into, then Jm (4 x 3) at the solution as jacobian_into gives it, with the arms'
+    sines and cosines computed once for both (the controllers' measurement, every period)."""
+    lc, ls = _arm_terms(q, geo)
+    n = _fk_solve(lc, ls, geo, X_guess, X_out, max_iter, tol)
+    if n < 0:
+        return n
+    rb, rtp = geo[0], geo[1]
+    for i in range(4):
+        radial = rtp - rb - lc[i]
+        d0, d1, d2 = X_out[0] + radial * _CA[i], X_out[1] + radial * _SA[i], X_out[2] + ls[i]
+        r0, r1, r2 = -ls[i] * _CA[i], -ls[i] * _SA[i], -lc[i]
+        dr = d0 * r0 + d1 * r1 + d2 * r2
+        Jm_out[i, 0] = d0 / dr
+        Jm_out[i, 1] = d1 / dr
+        Jm_out[i, 2] = d2 / dr
+    return n
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _arm_terms(q, geo):
+    """(l cos q_i, l sin q_i) of the four arms, as two 4-tuples."""
+    l = geo[2]
+    return ((l * math.cos(q[0]), l * math.cos(q[1]), l * math.cos(q[2]), l * math.cos(q[3])),
+            (l * math.sin(q[0]), l * math.sin(q[1]), l * math.sin(q[2]), l * math.sin(q[3])))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _fk_solve(lc, ls, geo, X_guess, X_out, max_iter, tol):
+    """The Gauss-Newton iterations of fk_into, given the arms' terms of _arm_terms."""
+    rb, rtp, L = geo[0], geo[1], geo[3]
     # the elbow-to-plate offsets d_i - X do not depend on X: computed once, outside the iterations
-    r0 = rtp - rb - l * math.cos(q[0])
-    r1 = rtp - rb - l * math.cos(q[1])
-    r2 = rtp - rb - l * math.cos(q[2])
-    r3 = rtp - rb - l * math.cos(q[3])
+    r0 = rtp - rb - lc[0]
+    r1 = rtp - rb - lc[1]
+    r2 = rtp - rb - lc[2]
+    r3 = rtp - rb - lc[3]
     ox = (r0 * _CA[0], r1 * _CA[1], r2 * _CA[2], r3 * _CA[3])
     oy = (r0 * _SA[0], r1 * _SA[1], r2 * _SA[2], r3 * _SA[3])
-    oz = (l * math.sin(q[0]), l * math.sin(q[1]), l * math.sin(q[2]), l * math.sin(q[3]))
+    oz = ls
     x0, x1, x2 = X_guess[0], X_guess[1], X_guess[2]
     LL = L * L
     for it in range(max_iter):

@@ -7,7 +7,7 @@ measured configuration (docs/interpretation.md). Gains of Table III, read as SI 
 import numpy as np
 from numba import cfunc, carray, njit
 
-from r4cosim.controllers._core import backward_difference, measure, transpose_times
+from r4cosim.controllers._core import backward_difference, local_array, measure, transpose_times
 from r4cosim.controllers.base import Controller, N_REF, STEP_SIGNATURE
 
 __all__ = ["CartesianPID", "pid_force"]
@@ -35,7 +35,7 @@ def pid_force(q, ref, params, state, Jm, H, F, ec):
     for r in range(3):                                  # eq. 2: ec = H (qd - q)
         ec[r] = (H[r, 0] * (qd[0] - q[0]) + H[r, 1] * (qd[1] - q[1])
                  + H[r, 2] * (qd[2] - q[2]) + H[r, 3] * (qd[3] - q[3]))
-    dec = np.empty(3)
+    dec = local_array(3)
     backward_difference(ec, ec_prev, state[9] != 0.0, h, dec)
     state[9] = 0.0
     for i in range(3):
@@ -46,7 +46,7 @@ def pid_force(q, ref, params, state, Jm, H, F, ec):
 
 @njit(cache=True, nogil=True)
 def pid_law(k, t, q, ref, params, state, tau, sig):
-    Jm = np.empty((4, 3)); H = np.empty((3, 4)); F = np.empty(3); ec = np.empty(3)
+    Jm = local_array((4, 3)); H = local_array((3, 4)); F = local_array(3); ec = local_array(3)
     st = pid_force(q, ref, params, state, Jm, H, F, ec)
     if st:
         return st

@@ -3,9 +3,10 @@
 One numba function steps the FMU through its C entry points and calls the controller's C step
 (a compiled cfunc, or a ctypes callback wrapping a Python controller: the same loop serves
 both). It logs nothing and records into arrays the caller owns (memory-mapped files of the
-run's folder, see :mod:`r4cosim.host.recording`); the only allocation is the singularity guard's
-eigenvalue call every SIGMA_EVERY steps. Recorded rows: X, q and w at t_k, the commanded torque
-of sample k, and tau_applied as the plant's mean over [t_k, t_k+1].
+run's folder, see :mod:`r4cosim.host.recording`) and allocates nothing per step (the singularity
+guard's eigenvalue call runs only when a cheaper test every SIGMA_EVERY steps fails). Recorded
+rows: X, q and w at t_k, the commanded torque of sample k, and tau_applied as the plant's mean
+over [t_k, t_k+1].
 
 The caller runs it in chunks bounded by wall time (``ctl[CTL_DEADLINE]``, about 10 ms), so that
 progress is shown and signals are honoured between chunks; a stop request in ``ctl[CTL_STOP]``
@@ -139,9 +140,10 @@ def step_chunk(k0, k1, h, comp, set_real, get_real, do_step, get_int,
                 g, val = 4, e
             elif guards[5] > 0.0 and k % SIGMA_EVERY == 0:
                 jacobian_into(X_meas, y[0:4], geo, Jm)
-                smin = np.sqrt(max(np.linalg.eigvalsh(Jm.T @ Jm)[0], 0.0))
-                if not (smin >= guards[5]):
-                    g, val = 5, smin
+                if not _sigma_min_above(Jm, guards[5]):
+                    smin = np.sqrt(max(np.linalg.eigvalsh(Jm.T @ Jm)[0], 0.0))   # the value, for the report
+                    if not (smin >= guards[5]):
+                        g, val = 5, smin
         # -- control law
         if not stopping and g < 0:
             st = ctrl(k, t, y.ctypes, ref[k].ctypes, params.ctypes, state.ctypes, tau.ctypes, sig.ctypes)
@@ -224,6 +226,29 @@ def step_chunk(k0, k1, h, comp, set_real, get_real, do_step, get_int,
             if now >= deadline:
                 return 0, k + 1
     return 0, k1
+
+
+@njit(cache=True, inline="always")
+def _sigma_min_above(Jm, bound):
+    """True when Jm's smallest singular value is above ``bound``: Jm^T Jm - bound^2 I is positive
+    definite, i.e. its three leading principal minors are > 0 (Sylvester's criterion): exact up to
+    rounding and allocation-free, where an eigenvalue call cost 2 us; False (also for NaN) sends the loop to
+    the eigenvalue call, which decides and gives the value."""
+    a00 = a01 = a02 = a11 = a12 = a22 = 0.0
+    for i in range(4):
+        a00 += Jm[i, 0] * Jm[i, 0]
+        a01 += Jm[i, 0] * Jm[i, 1]
+        a02 += Jm[i, 0] * Jm[i, 2]
+        a11 += Jm[i, 1] * Jm[i, 1]
+        a12 += Jm[i, 1] * Jm[i, 2]
+        a22 += Jm[i, 2] * Jm[i, 2]
+    b2 = bound * bound
+    a00 -= b2
+    a11 -= b2
+    a22 -= b2
+    m2 = a00 * a11 - a01 * a01
+    m3 = a00 * (a11 * a22 - a12 * a12) - a01 * (a01 * a22 - a02 * a12) + a02 * (a01 * a12 - a02 * a11)
+    return a00 > 0.0 and m2 > 0.0 and m3 > 0.0
 
 
 @njit(cache=True)
