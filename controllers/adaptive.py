@@ -21,10 +21,10 @@ theta_hat(0) = (0.725, 0.012) in every scenario unless configured.
 import math
 
 import numpy as np
-from numba import cfunc, carray, njit
+from numba import carray, njit
 
 from r4cosim.controllers._core import backward_difference, local_array, measure, transpose_times
-from r4cosim.controllers.base import Controller, GainError, N_REF, STEP_SIGNATURE
+from r4cosim.controllers.base import Controller, GainError, N_REF, step_cfunc
 
 __all__ = ["DualSpaceAdaptive", "projection_rate"]
 
@@ -91,7 +91,7 @@ def adaptive_law(k, t, q, ref, params, state, tau, sig):
     return 0
 
 
-@cfunc(STEP_SIGNATURE, cache=True)
+@step_cfunc
 def adaptive_step(k, t, q, ref, params, state, tau, sig):
     return adaptive_law(k, t, carray(q, 4), carray(ref, N_REF), carray(params, N_PARAMS),
                         carray(state, N_STATE), carray(tau, 4), carray(sig, N_SIG))

@@ -35,7 +35,7 @@ from numba import types
 from r4cosim.controllers.kinematics import GEOMETRY_NOMINAL, inverse_kinematics
 
 __all__ = ["Controller", "STEP_SIGNATURE", "STEP_PROTOTYPE", "N_REF", "REF_WIDTH", "GainError",
-           "STATUS_MESSAGES"]
+           "STATUS_MESSAGES", "step_cfunc"]
 
 _p = types.CPointer(types.float64)
 #: numba signature of a compiled controller step (see the module docstring).
@@ -58,6 +58,29 @@ STATUS_MESSAGES = {
 }
 
 
+class step_cfunc:
+    """Decorator: the controller step ``py_func`` as a numba cfunc of :data:`STEP_SIGNATURE`,
+    compiled (or loaded from numba's on-disk cache) on first use of ``address``, not when its
+    module is imported: a run loads its own law only (each cfunc costs 20-70 ms to load)."""
+
+    def __init__(self, py_func):
+        self.py_func = py_func
+        self.__name__ = py_func.__name__
+        self._cfunc = None
+
+    @property
+    def cfunc(self):
+        if self._cfunc is None:
+            from numba import cfunc
+            self._cfunc = cfunc(STEP_SIGNATURE, cache=True)(self.py_func)
+        return self._cfunc
+
+    @property
+    def address(self):
+        """The C function's address (compiles or loads it)."""
+        return self.cfunc.address
+
+
 class GainError(ValueError):
     """A gain name or value the controller does not accept."""
 
@@ -66,7 +89,7 @@ class Controller:
     """Base class: gains by the paper's names, validated once, then a fixed-size params array.
 
     Subclasses set ``name``, ``GAINS`` (name -> (default, unit, description)), ``signal_names``
-    and either ``compiled_step`` (a numba cfunc) or override :meth:`step`; they fill
+    and either ``compiled_step`` (a :class:`step_cfunc`) or override :meth:`step`; they fill
     ``self.params`` and ``self.state`` in :meth:`reset`.
     """
 

@@ -11,10 +11,10 @@ lag on the simplified plant (docs/interpretation.md). Reported as an addition wh
 """
 
 import numpy as np
-from numba import cfunc, carray, njit
+from numba import carray, njit
 
 from r4cosim.controllers._core import local_array, transpose_times
-from r4cosim.controllers.base import Controller, N_REF, REF_WIDTH, STEP_SIGNATURE
+from r4cosim.controllers.base import Controller, N_REF, REF_WIDTH, step_cfunc
 from r4cosim.controllers.pid import CartesianPID, pid_force, N_PARAMS as N_PID_PARAMS, N_STATE
 
 __all__ = ["DualSpaceFeedforward"]
@@ -44,7 +44,7 @@ def ff_law(k, t, q, ref, params, state, tau, sig):
     return 0
 
 
-@cfunc(STEP_SIGNATURE, cache=True)
+@step_cfunc
 def ff_step(k, t, q, ref, params, state, tau, sig):
     return ff_law(k, t, carray(q, 4), carray(ref, N_REF), carray(params, N_PARAMS),
                   carray(state, N_STATE), carray(tau, 4), carray(sig, N_SIG))

@@ -12,9 +12,9 @@ Cartesian PID's x-y stiffness there (docs/interpretation.md, The controllers).
 """
 
 import numpy as np
-from numba import cfunc, carray, njit
+from numba import carray, njit
 
-from r4cosim.controllers.base import Controller, N_REF, STEP_SIGNATURE
+from r4cosim.controllers.base import Controller, N_REF, step_cfunc
 
 __all__ = ["JointPID"]
 
@@ -42,7 +42,7 @@ def joint_pid_law(k, t, q, ref, params, state, tau, sig):
     return 0
 
 
-@cfunc(STEP_SIGNATURE, cache=True)
+@step_cfunc
 def joint_pid_step(k, t, q, ref, params, state, tau, sig):
     return joint_pid_law(k, t, carray(q, 4), carray(ref, N_REF), carray(params, N_PARAMS),
                          carray(state, N_STATE), carray(tau, 4), carray(sig, N_SIG))

@@ -24,7 +24,8 @@ __all__ = [
     "GEOMETRY_NOMINAL", "GEOMETRY_FIELDS", "geometry", "WorkspaceError",
     "inverse_kinematics", "forward_kinematics", "jacobian", "jacobian_dot_times",
     "pseudo_inverse", "min_singular_value", "cartesian_mass_matrix",
-    "ik_into", "solve3_sym", "jacobian_into", "jdot_xdot_into", "fk_into", "fk_jacobian_into", "check_pose", "internal_torque",
+    "ik_into", "solve3_sym", "jacobian_into", "jdot_xdot_into", "fk_into", "fk_jacobian_into",
+    "sigma_min_above", "first_unfit_pose", "check_pose", "internal_torque",
 ]
 
 #: Field order of a geometry vector: base radius, plate radius, arm length, forearm length (m).
@@ -304,6 +305,48 @@ def _transmission(X, q, geo):
         den = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) * math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
         worst = min(worst, num / den)
     return worst
+
+
+@njit(cache=True, nogil=True, inline="always")
+def sigma_min_above(Jm, bound):
+    """True when Jm's smallest singular value is above ``bound``: Jm^T Jm - bound^2 I is positive
+    definite, i.e. its three leading principal minors are > 0 (Sylvester's criterion): exact up to
+    rounding and allocation-free, where an SVD or eigenvalue call costs 2 us; False also for NaN, so that a
+    caller that must be sure (and give the value) asks the SVD only then."""
+    a00 = a01 = a02 = a11 = a12 = a22 = 0.0
+    for i in range(4):
+        a00 += Jm[i, 0] * Jm[i, 0]
+        a01 += Jm[i, 0] * Jm[i, 1]
+        a02 += Jm[i, 0] * Jm[i, 2]
+        a11 += Jm[i, 1] * Jm[i, 1]
+        a12 += Jm[i, 1] * Jm[i, 2]
+        a22 += Jm[i, 2] * Jm[i, 2]
+    b2 = bound * bound
+    a00 -= b2
+    a11 -= b2
+    a22 -= b2
+    m2 = a00 * a11 - a01 * a01
+    m3 = a00 * (a11 * a22 - a12 * a12) - a01 * (a01 * a22 - a02 * a12) + a02 * (a01 * a12 - a02 * a11)
+    return a00 > 0.0 and m2 > 0.0 and m3 > 0.0
+
+
+@njit(cache=True, nogil=True)
+def first_unfit_pose(Xd, rows, geo, sigma_min_bound, transmission_bound):
+    """Index into ``rows`` of the first sample of Xd (N, 3) that check_pose might refuse (not
+    reachable, transmission or singular value below the bound, not finite), or -1: the
+    compiled scan of a whole trajectory, which check_pose then words."""
+    q = np.empty(4)
+    Jm = np.empty((4, 3))
+    for j in range(rows.size):
+        X = Xd[rows[j]]
+        if not (np.isfinite(X[0]) and np.isfinite(X[1]) and np.isfinite(X[2])):
+            return j
+        if ik_into(X, geo, q) != 0 or not (_transmission(X, q, geo) >= transmission_bound):
+            return j
+        jacobian_into(X, q, geo, Jm)
+        if not sigma_min_above(Jm, sigma_min_bound):
+            return j
+    return -1
 
 
 def check_pose(X, geo=None, sigma_min_bound=SIGMA_MIN_BOUND, transmission_bound=TRANSMISSION_BOUND):

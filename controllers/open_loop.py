@@ -1,14 +1,14 @@
 """Open-loop 'controllers': zero torque, and a recorded torque sequence played back."""
 
 import numpy as np
-from numba import cfunc, carray
+from numba import carray
 
-from r4cosim.controllers.base import Controller, STEP_SIGNATURE
+from r4cosim.controllers.base import Controller, step_cfunc
 
 __all__ = ["ZeroTorque", "TorqueReplay"]
 
 
-@cfunc(STEP_SIGNATURE, cache=True)
+@step_cfunc
 def zero_step(k, t, q, ref, params, state, tau, sig):
     out = carray(tau, 4)
     for i in range(4):
@@ -28,7 +28,7 @@ class ZeroTorque(Controller):
         self.state = np.zeros(1)
 
 
-@cfunc(STEP_SIGNATURE, cache=True)
+@step_cfunc
 def replay_step(k, t, q, ref, params, state, tau, sig):
     n = int(carray(params, 1)[0])
     if k >= n:

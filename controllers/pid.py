@@ -5,10 +5,10 @@ measured configuration (docs/interpretation.md). Gains of Table III, read as SI 
 """
 
 import numpy as np
-from numba import cfunc, carray, njit
+from numba import carray, njit
 
 from r4cosim.controllers._core import backward_difference, local_array, measure, transpose_times
-from r4cosim.controllers.base import Controller, N_REF, STEP_SIGNATURE
+from r4cosim.controllers.base import Controller, N_REF, step_cfunc
 
 __all__ = ["CartesianPID", "pid_force"]
 
@@ -55,7 +55,7 @@ def pid_law(k, t, q, ref, params, state, tau, sig):
     return 0
 
 
-@cfunc(STEP_SIGNATURE, cache=True)
+@step_cfunc
 def pid_step(k, t, q, ref, params, state, tau, sig):
     return pid_law(k, t, carray(q, 4), carray(ref, N_REF), carray(params, N_PARAMS),
                    carray(state, N_STATE), carray(tau, 4), carray(sig, N_SIG))

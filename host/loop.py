@@ -28,7 +28,7 @@ import numpy as np
 from numba import njit
 from numba.extending import overload
 
-from r4cosim.controllers.kinematics import fk_into, jacobian_into
+from r4cosim.controllers.kinematics import fk_into, jacobian_into, sigma_min_above
 
 __all__ = ["step_chunk", "bind", "compiled", "STATUS", "GUARD_NAMES", "monotonic_clock", "CTL_STOP", "CTL_DONE",
            "CTL_DEADLINE", "CTL_RAW_STATUS"]
@@ -140,7 +140,7 @@ def step_chunk(k0, k1, h, comp, set_real, get_real, do_step, get_int,
                 g, val = 4, e
             elif guards[5] > 0.0 and k % SIGMA_EVERY == 0:
                 jacobian_into(X_meas, y[0:4], geo, Jm)
-                if not _sigma_min_above(Jm, guards[5]):
+                if not sigma_min_above(Jm, guards[5]):
                     smin = np.sqrt(max(np.linalg.eigvalsh(Jm.T @ Jm)[0], 0.0))   # the value, for the report
                     if not (smin >= guards[5]):
                         g, val = 5, smin
@@ -226,29 +226,6 @@ def step_chunk(k0, k1, h, comp, set_real, get_real, do_step, get_int,
             if now >= deadline:
                 return 0, k + 1
     return 0, k1
-
-
-@njit(cache=True, inline="always")
-def _sigma_min_above(Jm, bound):
-    """True when Jm's smallest singular value is above ``bound``: Jm^T Jm - bound^2 I is positive
-    definite, i.e. its three leading principal minors are > 0 (Sylvester's criterion): exact up to
-    rounding and allocation-free, where an eigenvalue call cost 2 us; False (also for NaN) sends the loop to
-    the eigenvalue call, which decides and gives the value."""
-    a00 = a01 = a02 = a11 = a12 = a22 = 0.0
-    for i in range(4):
-        a00 += Jm[i, 0] * Jm[i, 0]
-        a01 += Jm[i, 0] * Jm[i, 1]
-        a02 += Jm[i, 0] * Jm[i, 2]
-        a11 += Jm[i, 1] * Jm[i, 1]
-        a12 += Jm[i, 1] * Jm[i, 2]
-        a22 += Jm[i, 2] * Jm[i, 2]
-    b2 = bound * bound
-    a00 -= b2
-    a11 -= b2
-    a22 -= b2
-    m2 = a00 * a11 - a01 * a01
-    m3 = a00 * (a11 * a22 - a12 * a12) - a01 * (a01 * a22 - a02 * a12) + a02 * (a01 * a12 - a02 * a11)
-    return a00 > 0.0 and m2 > 0.0 and m3 > 0.0
 
 
 @njit(cache=True)

@@ -652,8 +652,11 @@ def _loop_args(comp, fns, vr_in, u, vr_out, y, vr_int, yi, n_int, fn_ctrl, ref, 
 def _warm_loop(spec, rec):
     """Compile (or load from the cache) here what the plant side of the run compiles: the loop
     for this run's argument types (with stand-in FMU functions) and, for a plant without an x
-    output, the forward kinematics. A forked child inherits them; returns compiled()'s entry."""
+    output, the forward kinematics, and the controller's compiled step (loaded on first use). A
+    forked child inherits them; returns compiled()'s entry."""
     import ctypes
+    if spec.ctrl.compiled_step is not None:
+        spec.ctrl.compiled_step.address
     fns = stand_in_entry_points(spec.fmi3)
     fn_ctrl = STEP_PROTOTYPE(ctypes.cast(fns[0], ctypes.c_void_p).value)
     z, u32 = np.zeros, np.uint32

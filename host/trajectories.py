@@ -12,11 +12,10 @@ import math
 
 import numpy as np
 
-from r4cosim.controllers.kinematics import GEOMETRY_NOMINAL, check_pose
 from r4cosim.host.errors import R4Error
 
 __all__ = ["Trajectory", "TrajectoryError", "spiral", "pick_and_place", "vertical",
-           "from_csv", "build", "check_workspace", "kmod", "NAMES", "G", "PNP_MOVE_TIMES_S"]
+           "from_csv", "build", "check_name", "check_workspace", "kmod", "NAMES", "G", "PNP_MOVE_TIMES_S"]
 
 G = 9.81  # m/s^2, for quoting accelerations in G
 HOME = (0.0, 0.0, -0.55)
@@ -284,7 +283,14 @@ def build(name, h=1e-4, t_move=None, t_end=None, payload_schedule_kg=None, check
         if t_end is not None:
             raise TrajectoryError("--t-end does not apply to a CSV trajectory: its last time sets the end")
         return tr
-    raise TrajectoryError(f"unknown trajectory '{name}': choose one of {', '.join(NAMES)} or a CSV file (t,x,y,z)")
+    check_name(name)
+
+
+def check_name(name):
+    """Refuse (TrajectoryError) a name that is neither a built-in trajectory nor a CSV file name."""
+    if not (name in (*NAMES, "pnp", "pick-and-place") or name.lower().endswith(".csv")):
+        raise TrajectoryError(f"unknown trajectory '{name}': choose one of {', '.join(NAMES)} or a CSV file "
+                              "(t,x,y,z)")
 
 
 #: digests of (Xd, geometry, stride) already checked in this process: a sweep or a reproduction runs
@@ -299,13 +305,25 @@ def check_workspace(traj, geo=None, stride=10):
     offending time and point. A trajectory that passed once (same samples, geometry and stride)
     is not checked again.
     """
+    # imported here: the rest of this module (names, sampling) is what the command line checks
+    # arguments with, before numba is loaded
+    from r4cosim.controllers.kinematics import (GEOMETRY_NOMINAL, SIGMA_MIN_BOUND, TRANSMISSION_BOUND,
+                                                 check_pose, first_unfit_pose)
     key = hashlib.blake2b(np.ascontiguousarray(traj.Xd, dtype=np.float64).tobytes()
                           + np.asarray(GEOMETRY_NOMINAL if geo is None else geo, dtype=np.float64).tobytes()
                           + str(stride).encode(), digest_size=16).digest()
     if key in _CHECKED:
         return
     idx = np.unique(np.r_[np.arange(0, traj.t.size, stride), traj.t.size - 1])
-    for i in idx:
+    Xd = np.ascontiguousarray(traj.Xd, dtype=np.float64)
+    g = np.asarray(GEOMETRY_NOMINAL if geo is None else geo, dtype=np.float64)
+    j = 0
+    while j < idx.size:
+        # the compiled scan finds the first sample check_pose might refuse; check_pose decides and words it
+        bad = first_unfit_pose(Xd, idx[j:], g, SIGMA_MIN_BOUND, TRANSMISSION_BOUND)
+        if bad < 0:
+            break
+        i, j = idx[j + bad], j + bad + 1
         why = check_pose(traj.Xd[i], geo)
         if why:
             p = ", ".join(f"{v:.4f}" for v in traj.Xd[i])

@@ -7,7 +7,7 @@ from numba import njit
 
 from r4cosim.controllers import kinematics as kin
 from r4cosim.controllers._core import local_array
-from r4cosim.host.loop import _sigma_min_above
+from r4cosim.controllers.kinematics import sigma_min_above as _sigma_min_above
 
 
 def test_singularity_guard_test_agrees_with_eigenvalues():
@@ -63,3 +63,33 @@ def test_local_arrays_hold_their_values_and_shape():
     np.testing.assert_array_equal(out, np.arange(5) * 10.0 + 5 + 9)
     with pytest.raises(Exception):
         njit(lambda n: local_array(n))(3)       # a shape known only at run time is refused
+
+
+def test_compiled_workspace_scan_flags_what_check_pose_refuses():
+    rng = np.random.default_rng(11)
+    X = np.column_stack([rng.uniform(-0.45, 0.45, 3000), rng.uniform(-0.45, 0.45, 3000), rng.uniform(-0.8, -0.2, 3000)])
+    X[7] = np.nan
+    refused = np.array([kin.check_pose(x) is not None for x in X])
+    assert 100 < refused.sum() < 2900          # both kinds are there
+    geo = kin.GEOMETRY_NOMINAL
+    for i in range(X.shape[0]):
+        flagged = kin.first_unfit_pose(X, np.array([i]), geo, kin.SIGMA_MIN_BOUND, kin.TRANSMISSION_BOUND) == 0
+        assert flagged == refused[i], (i, X[i], kin.check_pose(X[i]))
+    rows = np.arange(X.shape[0])
+    assert kin.first_unfit_pose(X, rows, geo, kin.SIGMA_MIN_BOUND, kin.TRANSMISSION_BOUND) == np.argmax(refused)
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["run", "--help"], ["run", "spiral", "--nope"], ["run", "spirl"],
+                                  ["run", "spiral", "--controller", "nope"], ["run", "spiral", "--plant", "/no.fmu"],
+                                  ["bogus"]])
+def test_help_and_argument_errors_import_nothing_heavy(argv):
+    import subprocess
+    import sys
+    code = ("import sys\nfrom r4cosim.cli import main\n"
+            "try:\n    rc = main(sys.argv[1:])\nexcept SystemExit as e:\n    rc = e.code\n"
+            "heavy = [m for m in ('numba', 'dask', 'distributed', 'matplotlib', 'control', 'scipy', 'fmpy') "
+            "if m in sys.modules]\nprint('HEAVY', heavy, rc)")
+    p = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True, timeout=60)
+    line = [ln for ln in p.stdout.splitlines() if ln.startswith("HEAVY")][-1]
+    assert line.startswith("HEAVY []"), (line, p.stderr[-500:])
+    assert line.split()[-1] == ("0" if argv[-1] == "--help" else "2" if argv[-1] in ("--nope", "bogus") else "1")

@@ -67,8 +67,9 @@ CORE_COMMANDS = ("fmu", "run", "reproduce", "bench")
 
 
 def _build_parser(argv=None):
-    """The parser; the modules of COMMAND_MODULES are imported only when their command (or the
-    full help) is asked for: `r4 run` must not pay for python-control and matplotlib (5 s)."""
+    """The parser. A module of COMMAND_MODULES is imported only when its own command is asked
+    for: ``r4 --help``, ``r4 run`` and their errors pay for none of python-control, matplotlib,
+    Dask or numba (the controllers' registry lists names without importing them)."""
     from r4cosim.controllers import CONTROLLERS
     p = _Parser(prog="r4", description="R4 parallel robot co-simulation (plant FMU + 10 kHz host + controllers)")
     sub = p.add_subparsers(dest="cmd", parser_class=_Parser)
@@ -121,17 +122,17 @@ def _build_parser(argv=None):
     rp.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
     first = next((a for a in argv or () if not a.startswith("-")), None)
-    lazy = first in CORE_COMMANDS
-    for name, mod in _command_modules(None if not lazy else ()):
+    for name, mod in _command_modules(only=(first,)):
         try:
             if isinstance(mod, Exception):
                 raise mod
             mod.register(sub)
         except Exception as e:  # noqa: BLE001 - a broken subcommand module must not break `r4 run`
             _register_unavailable(sub, name.rsplit(".", 1)[-1], e)
-    if lazy:
-        for name in COMMAND_MODULES:
-            sub.add_parser(name.rsplit(".", 1)[-1], help=f"see r4 {name.rsplit('.', 1)[-1]} --help")
+    for name, line in COMMAND_MODULES.items():
+        cmd = name.rsplit(".", 1)[-1]
+        if cmd not in sub.choices:             # listed in the help by its line, parsed by its module
+            sub.add_parser(cmd, help=line)
 
     b = sub.add_parser("bench", help="speed of the 10 kHz loop, side by side in one process")
     b.add_argument("--t-end", type=_finite, default=2.0, metavar="S", help="simulated seconds per row (default 2)")
@@ -161,7 +162,23 @@ EXIT_STOPPED = 3
 EXIT_NOT_SAVED = 4
 
 
+def _check_run_names(args):
+    """The controller's and trajectory's names and a plant file, refused before the run's modules
+    (numba, the compiled code) load: a typo costs a tenth of a second, not a second."""
+    from r4cosim.controllers import unknown_controller
+    from r4cosim.host.errors import ConfigError
+    from r4cosim.host.plant import PLANTS, PLANTS_FMI3, resolve_plant
+    from r4cosim.host.trajectories import check_name
+    why = unknown_controller(args.controller)
+    if why:
+        raise ConfigError(why)
+    check_name(args.trajectory)
+    if args.plant not in PLANTS and args.plant not in PLANTS_FMI3:
+        resolve_plant(args.plant)
+
+
 def _cmd_run(args):
+    _check_run_names(args)
     from r4cosim.host.errors import RunInterrupted, SaveError
     from r4cosim.host.run import run, _jsonable
     from r4cosim.host.stopping import SIGNAL_EXIT_CODES
@@ -281,20 +298,19 @@ def _on_sigterm(signum, frame):
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
     from r4cosim.host.errors import R4Error
-    from r4cosim.controllers.kinematics import WorkspaceError
     import signal
     import threading
     old_term = None
     if threading.current_thread() is threading.main_thread():
         old_term = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
-        return _main(argv, R4Error, WorkspaceError)
+        return _main(argv, R4Error)
     finally:
         if old_term is not None:
             signal.signal(signal.SIGTERM, old_term)
 
 
-def _main(argv, R4Error, WorkspaceError):
+def _main(argv, R4Error):
     try:
         parser = _build_parser(argv)
         if argv and argv[0] in _UNAVAILABLE:
@@ -311,7 +327,7 @@ def _main(argv, R4Error, WorkspaceError):
     except _UsageError as e:
         print(f"r4: error: {e}", file=sys.stderr)
         return 2
-    except (R4Error, WorkspaceError) as e:
+    except R4Error as e:
         print(f"r4: error: {e}", file=sys.stderr)
         return 1
     except _Terminated:
@@ -321,6 +337,9 @@ def _main(argv, R4Error, WorkspaceError):
         print("r4: interrupted", file=sys.stderr)
         return 130
     except Exception as e:  # noqa: BLE001 - the brief: one line, no traceback
+        if _is_workspace_error(e):
+            print(f"r4: error: {e}", file=sys.stderr)
+            return 1
         if os.environ.get("R4_DEBUG"):
             raise
         msg = str(e).strip().splitlines()[0] if str(e).strip() else ""
@@ -328,9 +347,21 @@ def _main(argv, R4Error, WorkspaceError):
         return 1
 
 
-#: modules that add subcommands: each has ``register(subparsers)``, which adds its parser(s)
-#: and sets ``handler`` (a function of the parsed args returning the exit code) as a default
-COMMAND_MODULES = ("r4cosim.stability", "r4cosim.sweep")
+def _is_workspace_error(e):
+    """A kinematics WorkspaceError (a user's error, one line); only raised once that module is
+    imported, which the command line itself does not do."""
+    kin = sys.modules.get("r4cosim.controllers.kinematics")
+    return kin is not None and isinstance(e, kin.WorkspaceError)
+
+
+#: modules that add subcommands, with the line ``r4 --help`` shows for each: a module has
+#: ``register(subparsers)``, which adds its parser(s) and sets ``handler`` (a function of the parsed
+#: args returning the exit code) as a default
+COMMAND_MODULES = {
+    "r4cosim.stability": "linearized stability of a controller on the plant FMU: poles, margins, Theorem 1, "
+                         "maps, a co-simulation check",
+    "r4cosim.sweep": "many runs on Dask: grids (--vary), Monte Carlo (--random), standard figures",
+}
 
 
 def _command_modules(only=None):
