@@ -2,7 +2,7 @@
 
 Each period a controller that reads only encoders computes X = FK(q) (Gauss-Newton warm-started
 from its previous estimate), Jm at that measured configuration and H = pinv(Jm) (eq. 2).
-The laws' small matrices and vectors are :func:`local_array`\ s: on the stack, since an
+The laws' small matrices and vectors live on the stack (:func:`local_array`), since an
 ``np.empty`` costs about 20 ns, and a law needs five of them every 0.1 ms period.
 """
 
@@ -13,7 +13,7 @@ from numba import carray, njit, types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
-from r4cosim.controllers.kinematics import fk_jacobian_into, ik_into, jacobian_into, jdot_xdot_into, solve3_sym
+from r4cosim.controllers.kinematics import fk_jacobian_into, ik_into, jacobian_jdot_into, solve3_sym
 
 FK_ITER = 20
 FK_TOL = 1e-12
@@ -78,8 +78,7 @@ def joint_reference(ref, geo, qd, qdd_d):
     if ik_into(Xd, geo, qd) != 0:
         return 2
     Jd = local_array((4, 3))
-    jacobian_into(Xd, qd, geo, Jd)
-    jdot_xdot_into(Xd, qd, ref[3:6], geo, qdd_d)
+    jacobian_jdot_into(Xd, qd, ref[3:6], geo, Jd, qdd_d)
     for i in range(4):
         qdd_d[i] += Jd[i, 0] * ref[6] + Jd[i, 1] * ref[7] + Jd[i, 2] * ref[8]
     return 0

@@ -143,6 +143,9 @@ class DualSpaceAdaptive(Controller):
         Only the rows where the law ran count: after an emergency stop the host applies zero
         torque without calling the controller, and records its signals there as NaN."""
         ran = np.isfinite(result.signals["Mtot_hat"])
+        k = int(np.count_nonzero(ran))
+        if ran[:k].all():
+            ran = slice(0, k)        # the first k rows (all, or up to a stop): views instead of copies
         Mh, Ih = result.signals["Mtot_hat"][ran], result.signals["Itot_hat"][ran]
         if Mh.size == 0:
             return {}

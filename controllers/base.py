@@ -28,6 +28,7 @@ neither the host nor fmpy: each law is testable on arrays alone.
 
 import ctypes
 import math
+import weakref
 
 import numpy as np
 from numba import types
@@ -56,6 +57,21 @@ STATUS_MESSAGES = {
     4: "the recorded torque sequence has ended",
     9: "the Python controller raised an exception",
 }
+
+
+#: joint-space reference rows of read-only trajectories, by the arrays' identity and the
+#: geometry: a sweep, a reproduction or a benchmark runs the same trajectory many times, and the
+#: rows of a 20 s spiral cost 40 ms (Controller.reference_rows)
+_ROWS = {}
+
+
+def _frozen_key(Xd, Xd_dot, Xd_ddot, geometry):
+    """The cache key of three arrays nobody can change under us (read-only, owning their data),
+    else None."""
+    arrays = (Xd, Xd_dot, Xd_ddot)
+    if not all(isinstance(a, np.ndarray) and a.base is None and not a.flags.writeable for a in arrays):
+        return None
+    return tuple(id(a) for a in arrays) + (np.asarray(geometry, dtype=np.float64).tobytes(),)
 
 
 class step_cfunc:
@@ -159,16 +175,27 @@ class Controller:
         return np.hstack([rows, np.vstack([rows[1:], rows[-1:]])])
 
     def reference_rows(self, Xd, Xd_dot, Xd_ddot):
-        """(N, REF_WIDTH) rows: the Cartesian reference and its joint-space image (qd, qdd_d)."""
+        """(N, REF_WIDTH) rows: the Cartesian reference and its joint-space image (qd, qdd_d).
+
+        For read-only arrays (a built-in trajectory's, see r4cosim.host.trajectories.build) the
+        rows are computed once per process and geometry, and returned read-only."""
+        key = _frozen_key(Xd, Xd_dot, Xd_ddot, self.geometry)
+        hit = _ROWS.get(key) if key is not None else None
+        if hit is not None and all(ref() is a for ref, a in zip(hit[0], (Xd, Xd_dot, Xd_ddot))):
+            return hit[1]
         from r4cosim.controllers._core import joint_reference_rows
-        cart = np.ascontiguousarray(np.hstack([Xd, Xd_dot, Xd_ddot]), dtype=np.float64)
-        rows = np.empty((cart.shape[0], REF_WIDTH))
-        rows[:, :9] = cart
-        bad = joint_reference_rows(cart, self.geometry, rows)
+        rows = np.empty((np.shape(Xd)[0], REF_WIDTH))
+        rows[:, 0:3], rows[:, 3:6], rows[:, 6:9] = Xd, Xd_dot, Xd_ddot
+        bad = joint_reference_rows(rows, self.geometry, rows)
         if bad >= 0:
             from r4cosim.controllers.kinematics import WorkspaceError
-            raise WorkspaceError(f"reference sample {bad} at X = {tuple(float(v) for v in cart[bad, :3])} m "
+            raise WorkspaceError(f"reference sample {bad} at X = {tuple(float(v) for v in rows[bad, :3])} m "
                                  f"is out of reach of controller '{self.name}''s model")
+        if key is not None:
+            rows.flags.writeable = False
+            if len(_ROWS) >= 4:
+                _ROWS.pop(next(iter(_ROWS)))
+            _ROWS[key] = (tuple(weakref.ref(a) for a in (Xd, Xd_dot, Xd_ddot)), rows)
         return rows
 
     def config(self):

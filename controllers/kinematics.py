@@ -24,7 +24,7 @@ __all__ = [
     "GEOMETRY_NOMINAL", "GEOMETRY_FIELDS", "geometry", "WorkspaceError",
     "inverse_kinematics", "forward_kinematics", "jacobian", "jacobian_dot_times",
     "pseudo_inverse", "min_singular_value", "cartesian_mass_matrix",
-    "ik_into", "solve3_sym", "jacobian_into", "jdot_xdot_into", "fk_into", "fk_jacobian_into",
+    "ik_into", "solve3_sym", "jacobian_into", "jdot_xdot_into", "jacobian_jdot_into", "fk_into", "fk_jacobian_into",
     "sigma_min_above", "first_unfit_pose", "check_pose", "internal_torque",
 ]
 
@@ -112,6 +112,26 @@ def jdot_xdot_into(X, q, V, geo, out):
         c, s = math.cos(q[i]), math.sin(q[i])
         ds = (d0 * _CA[i] + d1 * _SA[i]) * (-l * c) + d2 * (l * s)
         out[i] = (e0 * e0 + e1 * e1 + e2 * e2 - ds * qd * qd) / dr
+
+
+@njit(cache=True, nogil=True)
+def jacobian_jdot_into(X, q, V, geo, Jm_out, jdx_out):
+    """jacobian_into and jdot_xdot_into at once, each leg's vectors computed once for both (the
+    reference's joint-space image, for every sample of a trajectory)."""
+    l = geo[2]
+    for i in range(4):
+        d0, d1, d2, r0, r1, r2 = _leg_vectors(X, q, geo, i)
+        dr = d0 * r0 + d1 * r1 + d2 * r2
+        Jm_out[i, 0] = d0 / dr
+        Jm_out[i, 1] = d1 / dr
+        Jm_out[i, 2] = d2 / dr
+        qd = (d0 * V[0] + d1 * V[1] + d2 * V[2]) / dr
+        e0 = V[0] - r0 * qd
+        e1 = V[1] - r1 * qd
+        e2 = V[2] - r2 * qd
+        c, s = math.cos(q[i]), math.sin(q[i])
+        ds = (d0 * _CA[i] + d1 * _SA[i]) * (-l * c) + d2 * (l * s)
+        jdx_out[i] = (e0 * e0 + e1 * e1 + e2 * e2 - ds * qd * qd) / dr
 
 
 @njit(cache=True, nogil=True, inline="always")

@@ -169,24 +169,30 @@ def _nan_fill(dtype):
 
 class Recording:
     """The arrays of one run: per-row arrays of ``capacity`` rows and a few fixed ones, in files
-    of ``live_dir`` (memory-mapped, blocks reserved) or in one anonymous shared mapping.
+    of ``live_dir`` (memory-mapped, blocks reserved), in one anonymous shared mapping, or, with
+    ``shared`` False and no ``live_dir`` (a run in one process), in private memory.
 
     ``arrays`` maps a name to ``(shape, dtype)``; float arrays start as NaN, the rest as 0.
     The control array ``ctl`` (int64, CTL_LEN) is always there. Every array is a plain
     C-contiguous, writable ndarray (what the compiled loop takes), shared with a forked child.
     """
 
-    def __init__(self, arrays, live_dir=None, layout=None):
+    def __init__(self, arrays, live_dir=None, layout=None, shared=True):
         self.live_dir = live_dir
         self.spec = {name: (tuple(int(d) for d in shape), np.dtype(dtype).str) for name, (shape, dtype)
                      in arrays.items()}
         self.spec["ctl"] = ((CTL_LEN,), np.dtype(np.int64).str)
         self.arrays = {}
         self._maps = []
-        if live_dir is None:
+        if live_dir is not None:
+            self._files(layout or {})
+        elif shared:
             self._anonymous()
         else:
-            self._files(layout or {})
+            # no file and no other process: this process's own memory, which its allocator
+            # hands back warm to the next run (a shared mapping's pages fault in afresh)
+            for name, (shape, dtype) in self.spec.items():
+                self.arrays[name] = np.full(shape, _nan_fill(dtype), dtype=dtype)
         self.ctl = self.arrays["ctl"]
         self.ctl[CTL_STATUS] = -1
 

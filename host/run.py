@@ -268,6 +268,20 @@ def parse_param_values(params):
     return out
 
 
+#: built-in plant name -> its FMU file, once ensure_fmu has checked it in this process (the
+#: up-to-date check regenerates the model's C header: 8 ms of every run)
+_RESOLVED = {}
+
+
+def _resolve_plant(plant):
+    if isinstance(plant, str) and (plant in PLANTS or plant in PLANTS_FMI3):
+        path = _RESOLVED.get(plant)
+        if path is None or not os.path.isfile(path):
+            path = _RESOLVED[plant] = resolve_plant(plant)
+        return path
+    return resolve_plant(plant)
+
+
 def _builtin_paths():
     """The FMU files of the built-in plants (what `r4 fmu build` writes), resolved."""
     from r4cosim.fmu.build import default_build_dir, fmu_file_name
@@ -361,7 +375,7 @@ def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.
             raise ConfigError(f"out must be a folder path, got {type(out).__name__}")
         out = os.fspath(out)
         _check_writable(out)
-    path = resolve_plant(plant)                 # a missing or special file is refused at once
+    path = _resolve_plant(plant)                # a missing or special file is refused at once
     if isinstance(controller, Controller):
         ctrl = controller
     elif isinstance(controller, str):
@@ -398,7 +412,7 @@ def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.
     # -- the run: its folder, its recording, then the plant side here or in a child process
     folder = OutputFolder.acquire(out, f"r4 run {traj.name} --controller {ctrl.name}") if out is not None else None
     try:
-        rec = _new_recording(spec, folder)
+        rec = _new_recording(spec, folder, shared=isolate)
         with StopRequests(rec.ctl, time_limit_s) as stop:
             show = _Progress(traj.name, rec.ctl, progress)
             t0 = time.perf_counter()
@@ -596,7 +610,7 @@ def _prepare_spec(path, md, plant_arg, traj, ctrl, payload_kg, pvals, delay, gva
                            ref_traj=ref_traj, metadata=metadata)
 
 
-def _new_recording(spec, folder):
+def _new_recording(spec, folder, shared=True):
     cap = spec.traj.t.size + N_PREPOSITION
     f8, n_sig = np.float64, len(spec.ctrl.signal_names)
     arrays = {"Xd": ((cap, 3), f8), "X": ((cap, 3), f8), "q": ((cap, 4), f8), "tau_cmd": ((cap, 4), f8),
@@ -606,7 +620,7 @@ def _new_recording(spec, folder):
         arrays["latency"] = ((cap,), f8)
     layout = {"capacity": cap, "step_s": H_S, "signal_names": list(spec.ctrl.signal_names),
               "metadata": _jsonable(spec.metadata)}
-    rec = Recording(arrays, live_dir=None if folder is None else folder.file(LIVE_DIR), layout=layout)
+    rec = Recording(arrays, live_dir=None if folder is None else folder.file(LIVE_DIR), layout=layout, shared=shared)
     rec.arrays["trip"][:] = (-1.0, 0.0, -1.0, -1.0)
     return rec
 
@@ -633,6 +647,14 @@ class _Progress:
         self.ctl = self.ctl.copy()        # let go of the recording's mapping
         if self.shown and self.tty:
             print("\r" + " " * 60 + "\r", end="", file=sys.stderr, flush=True)
+
+
+def _read_only(a):
+    """``a`` itself when read-only, else a read-only view of it."""
+    if a.flags.writeable:
+        a = a.view()
+        a.flags.writeable = False
+    return a
 
 
 def _loop_args(comp, fns, vr_in, u, vr_out, y, vr_int, yi, n_int, fn_ctrl, ref, params, state, tau, sig, pl,
@@ -667,7 +689,7 @@ def _warm_loop(spec, rec):
         X = spec.traj.Xd[0]
         forward_kinematics(inverse_kinematics(X, geo), X, geo)
     return compiled(*_loop_args(0, fns, z(1, u32), z(5), z(1, u32), z(15), z(1, u32), z(1, np.int32), 0, fn_ctrl,
-                                z((2, REF_WIDTH)), z(1), z(1), z(4), z(1), z(2), 0, z((1, 4)), -1, -1, -1, geo, z(3),
+                                _read_only(z((2, REF_WIDTH))), z(1), z(1), z(4), z(1), z(2), 0, z((1, 4)), -1, -1, -1, geo, z(3),
                                 z(6), A["trip"], A, monotonic_clock(), np.full(1, -1.0), z(2, dtype=np.int64), lat,
                                 rec.ctl))
 
@@ -730,8 +752,8 @@ def _step_plant(p, spec, rec, between, entry=None):
             raise RunError(str(e)) from None
         Xd = np.vstack([Xp, traj.Xd])
     ctrl.reset(h, ctrl.geometry, X0)
-    ref = np.vstack([ref, ref[-1:]])            # the step may read sample k+1
-    n = ref.shape[0] - 2                          # steps: from t_0 to t_n over the trajectory grid
+    ref = _read_only(ref)                         # the loop only reads it (one compiled signature)
+    n = ref.shape[0] - 1                          # steps: from t_0 to t_n; step k reads rows k and k+1
     pl = np.full(n + 1, spec.payload_kg)
     if traj.payload_kg is not None:
         pl[n_pre:n_pre + traj.payload_kg.size] = spec.payload_kg + traj.payload_kg

@@ -6,9 +6,11 @@ pick-and-place, an optional payload schedule. User trajectories come from CSV fi
 derivatives are computed by a smoothing differentiator (Savitzky-Golay) and flagged as such.
 """
 
+import dataclasses
 from dataclasses import dataclass, field
 import hashlib
 import math
+import weakref
 
 import numpy as np
 
@@ -43,7 +45,8 @@ class Trajectory:
 
     @property
     def peak_accel_G(self):
-        return float(np.max(np.linalg.norm(self.Xd_ddot, axis=1)) / G)
+        A = np.asarray(self.Xd_ddot, dtype=np.float64)
+        return float(np.sqrt(np.max(np.einsum("ij,ij->i", A, A))) / G)    # one pass, no (N, 3) temporary
 
     @property
     def start(self):
@@ -269,8 +272,32 @@ def _is_number_row(line):
         return False
 
 
+#: built-in trajectories already sampled in this process, by build()'s arguments: a sweep, a
+#: reproduction or a benchmark runs the same ones again and again (a 20 s spiral costs 25 ms)
+_BUILT = {}
+
+
 def build(name, h=1e-4, t_move=None, t_end=None, payload_schedule_kg=None, check_steps=None):
-    """Trajectory by command-line name (one of :data:`NAMES`) or a path to a CSV file."""
+    """Trajectory by command-line name (one of :data:`NAMES`) or a path to a CSV file.
+
+    A built-in trajectory's arrays are read-only and shared by every Trajectory this returns for
+    the same arguments (each call returns its own Trajectory object)."""
+    if not isinstance(name, str) or name.lower().endswith(".csv"):
+        return _build(name, h, t_move, t_end, payload_schedule_kg, check_steps)
+    key = (name, h, t_move, t_end, payload_schedule_kg)
+    tr = _BUILT.get(key)
+    if tr is None:
+        tr = _build(name, h, t_move, t_end, payload_schedule_kg, check_steps)
+        for a in (tr.t, tr.Xd, tr.Xd_dot, tr.Xd_ddot, tr.payload_kg):
+            if a is not None:
+                a.flags.writeable = False
+        if len(_BUILT) >= 8:
+            _BUILT.pop(next(iter(_BUILT)))
+        _BUILT[key] = tr
+    return dataclasses.replace(tr, info=dict(tr.info))
+
+
+def _build(name, h, t_move, t_end, payload_schedule_kg, check_steps):
     if name == "spiral":
         return spiral(h, t_end=20.0 if t_end is None else t_end)
     if name == "vertical":
@@ -296,6 +323,8 @@ def check_name(name):
 #: digests of (Xd, geometry, stride) already checked in this process: a sweep or a reproduction runs
 #: the same trajectories many times, and the pose-by-pose check costs more than a 20 s HF run's loop
 _CHECKED = set()
+#: the same for read-only samples, by identity: (id, geometry, stride) -> weak reference
+_CHECKED_FROZEN = {}
 
 
 def check_workspace(traj, geo=None, stride=10):
@@ -309,14 +338,22 @@ def check_workspace(traj, geo=None, stride=10):
     # arguments with, before numba is loaded
     from r4cosim.controllers.kinematics import (GEOMETRY_NOMINAL, SIGMA_MIN_BOUND, TRANSMISSION_BOUND,
                                                  check_pose, first_unfit_pose)
-    key = hashlib.blake2b(np.ascontiguousarray(traj.Xd, dtype=np.float64).tobytes()
-                          + np.asarray(GEOMETRY_NOMINAL if geo is None else geo, dtype=np.float64).tobytes()
-                          + str(stride).encode(), digest_size=16).digest()
-    if key in _CHECKED:
-        return
-    idx = np.unique(np.r_[np.arange(0, traj.t.size, stride), traj.t.size - 1])
-    Xd = np.ascontiguousarray(traj.Xd, dtype=np.float64)
     g = np.asarray(GEOMETRY_NOMINAL if geo is None else geo, dtype=np.float64)
+    Xd = traj.Xd
+    frozen = isinstance(Xd, np.ndarray) and Xd.base is None and not Xd.flags.writeable
+    if frozen:
+        # a built-in trajectory's samples (read-only, see build): known by identity, no digest
+        key = (id(Xd), g.tobytes(), stride)
+        ref = _CHECKED_FROZEN.get(key)
+        if ref is not None and ref() is Xd:
+            return
+    else:
+        key = hashlib.blake2b(np.ascontiguousarray(Xd, dtype=np.float64).tobytes() + g.tobytes()
+                              + str(stride).encode(), digest_size=16).digest()
+        if key in _CHECKED:
+            return
+    idx = np.unique(np.r_[np.arange(0, traj.t.size, stride), traj.t.size - 1])
+    Xd = np.ascontiguousarray(Xd, dtype=np.float64)
     j = 0
     while j < idx.size:
         # the compiled scan finds the first sample check_pose might refuse; check_pose decides and words it
@@ -329,6 +366,11 @@ def check_workspace(traj, geo=None, stride=10):
             p = ", ".join(f"{v:.4f}" for v in traj.Xd[i])
             raise TrajectoryError(f"trajectory {traj.name} leaves the workspace at t = {traj.t[i]:.4f} s, "
                                   f"X = ({p}) m: {why}")
+    if frozen:
+        if len(_CHECKED_FROZEN) > 256:
+            _CHECKED_FROZEN.clear()
+        _CHECKED_FROZEN[key] = weakref.ref(traj.Xd)
+        return
     if len(_CHECKED) > 256:
         _CHECKED.clear()
     _CHECKED.add(key)

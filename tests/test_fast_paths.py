@@ -93,3 +93,66 @@ def test_help_and_argument_errors_import_nothing_heavy(argv):
     line = [ln for ln in p.stdout.splitlines() if ln.startswith("HEAVY")][-1]
     assert line.startswith("HEAVY []"), (line, p.stderr[-500:])
     assert line.split()[-1] == ("0" if argv[-1] == "--help" else "2" if argv[-1] in ("--nope", "bogus") else "1")
+
+
+def _numpy_metrics(t, Xd, X, tau_cmd, tau_applied, w, clipped, window, crest, q, geo):
+    """The metrics the plain numpy way (masks, copies, one reduction each): the reference."""
+    from r4cosim.host.metrics import measured_positions
+
+    def err(e, sfx):
+        ms, lo, hi = np.mean(e ** 2, axis=0), 1e3 * e.min(axis=0), 1e3 * e.max(axis=0)
+        return {f"rmse_mm{sfx}": 1e3 * np.sqrt(ms.sum()), f"rmse_axis{sfx}": 1e3 * np.sqrt(ms),
+                f"lo{sfx}": lo, f"hi{sfx}": hi}
+    sel = (t >= window[0] - 1e-12) & (t <= window[1] + 1e-12)
+    e = Xd[sel] - X[sel]
+    Xm = measured_positions(q[sel], geo, X[sel])
+    out = {**err(e, ""), **err(Xd[sel] - Xm, "_measured"),
+           "tau_peak": np.abs(tau_applied[sel]).max(axis=0), "tau_cmd_peak": np.abs(tau_cmd[sel]).max(axis=0),
+           "tau_rms": np.sqrt(np.mean(tau_applied[sel] ** 2, axis=0)), "clipped": np.count_nonzero(clipped[sel]),
+           "mt": 1e3 * np.sqrt(np.mean(np.sum((Xm - X[sel]) ** 2, axis=1)))}
+    if np.all(np.isfinite(w[sel])):
+        out["speed"] = np.abs(w[sel]).max(axis=0) * 60 / (2 * np.pi)
+    cs = (t >= crest[0] - 1e-12) & (t <= crest[1] + 1e-12)
+    ec = Xd[cs] - X[cs]
+    out["crest"] = 1e3 * np.sqrt(np.sum(np.mean(ec ** 2, axis=0)))
+    out["crest_xy"] = 1e3 * np.array([ec[:, :2].min(), ec[:, :2].max()])
+    return out
+
+
+@pytest.mark.parametrize("case", ["plain", "fk_fails", "no_speeds"])
+def test_compiled_metrics_against_numpy(case):
+    from r4cosim.host.metrics import compute_metrics
+    rng = np.random.default_rng(2)
+    n, geo = 5000, kin.GEOMETRY_NOMINAL
+    t = np.arange(n) * 1e-3 - 0.5
+    X = np.column_stack([0.1 * np.sin(t), 0.1 * np.cos(3 * t), -0.55 + 0.02 * np.sin(5 * t)])
+    q = np.array([kin.inverse_kinematics(x) for x in X]) + rng.normal(scale=2e-5, size=(n, 4))
+    Xd = X + rng.normal(scale=1e-3, size=(n, 3))
+    tau_c, tau_a, w = rng.normal(size=(n, 4)) * 30, rng.normal(size=(n, 4)) * 30, rng.normal(size=(n, 4))
+    clipped = (rng.random(n) < 0.01).astype(np.int32)
+    if case == "fk_fails":
+        q[2100] = np.nan                        # FK cannot converge: its row is NaN
+    if case == "no_speeds":
+        w[:] = np.nan
+    window, crest = (0.2, 3.9), (4.1, 4.3)     # the crest lies outside the window, on purpose
+    m = compute_metrics(t, Xd, X, tau_c, tau_a, w, clipped, window, crest, q=q, geo=geo)
+    ref = _numpy_metrics(t, Xd, X, tau_c, tau_a, w, clipped, window, crest, q, geo)
+    close = dict(rtol=1e-12, atol=0)
+    assert m["samples"] == 3701
+    for sfx in ("", "_measured"):
+        np.testing.assert_allclose(m[f"rmse_mm{sfx}"], ref[f"rmse_mm{sfx}"], **close)
+        np.testing.assert_allclose([m[f"rmse_axis_mm{sfx}"][a] for a in "xyz"], ref[f"rmse_axis{sfx}"], **close)
+        np.testing.assert_allclose([m[f"peaks_mm{sfx}"][a] for a in "xyz"], np.column_stack([ref[f"lo{sfx}"],
+                                                                                          ref[f"hi{sfx}"]]), **close)
+    np.testing.assert_allclose(m["tau_peak_Nm"], ref["tau_peak"], **close)
+    np.testing.assert_allclose(m["tau_cmd_peak_Nm"], ref["tau_cmd_peak"], **close)
+    np.testing.assert_allclose(m["tau_rms_Nm"], ref["tau_rms"], **close)
+    np.testing.assert_allclose(m["measured_minus_true_rms_mm"], ref["mt"], **close)
+    np.testing.assert_allclose([m["crest_rmse_mm"], *m["crest_peaks_xy_mm"]], [ref["crest"], *ref["crest_xy"]],
+                               **close)
+    assert m["clipped_steps"] == ref["clipped"] > 0
+    assert ("speed_peak_rpm" in m) == ("speed" in ref)
+    if "speed" in ref:
+        np.testing.assert_allclose(m["speed_peak_rpm"], ref["speed"], **close)
+    if case == "fk_fails":
+        assert np.isnan(m["rmse_mm_measured"]) and np.isnan(m["peaks_mm_measured"]["x"][0])
