@@ -48,7 +48,8 @@ from r4cosim.host.recording import (CTL_DEADLINE, CTL_DONE, CTL_N, CTL_NPRE, CTL
                                     LIVE_DIR, OutputFolder, Recording, read_live)
 from r4cosim.host.stopping import StopRequests
 
-__all__ = ["run", "RunResult", "DEFAULT_GUARDS", "PREPOSITION_MOVE_S", "PREPOSITION_SETTLE_S", "ENDINGS"]
+__all__ = ["run", "RunResult", "DEFAULT_GUARDS", "PREPOSITION_MOVE_S", "PREPOSITION_SETTLE_S", "ENDINGS",
+           "REALTIME_FACTOR_COVERS"]
 
 H_S = 1e-4
 #: duration of the quintic that brings the plate to the trajectory's start when the FMU has no
@@ -60,6 +61,9 @@ DEFAULT_GUARDS = {"torque_limit_Nm": 127.0, "workspace_radius_m": 0.4, "z_min_m"
                   "z_max_m": -0.3, "tracking_error_m": 0.1, "min_singular_value": 1.0}
 #: wall time of one call into the compiled loop: signals and progress are seen between calls
 CHUNK_S = 0.01
+#: what the summary's realtime_factor (simulated time / wall_time_s) measures; run_wall_time_s
+#: beside it is the whole run() call
+REALTIME_FACTOR_COVERS = "the stepping loop: controller, FMU steps and recording (not loading, reference, metrics)"
 #: how a run can end (``RunResult.ending["cause"]``)
 ENDINGS = ("completed", "emergency_stop", "fmu_error", "controller_error", "plant_crashed", "plant_exited",
            "plant_hung", "time_limit", "interrupted", "host_error")
@@ -82,8 +86,9 @@ class RunResult:
     completed: bool
     metadata: dict
     metrics: dict = field(default_factory=dict)
-    wall_time_s: float = 0.0
+    wall_time_s: float = 0.0         # the stepping loop's wall time (what realtime_factor covers)
     ending: dict = field(default_factory=dict)
+    run_wall_time_s: float = 0.0     # the whole run() call up to this result (checks, plant, loop, metrics)
 
     @property
     def steps(self):
@@ -108,6 +113,8 @@ class RunResult:
             "sim_time_s": sim,
             "wall_time_s": self.wall_time_s,
             "realtime_factor": sim / self.wall_time_s if self.wall_time_s > 0 else float("inf"),
+            "realtime_factor_covers": REALTIME_FACTOR_COVERS,
+            "run_wall_time_s": self.run_wall_time_s,
             "completed": self.completed,
             "status": self.status,
             "ending": self.ending,
@@ -201,7 +208,8 @@ class RunResult:
                        w=a["w"], payload=a["payload"], clipped=a["clipped"],
                        signals={k[4:]: v for k, v in a.items() if k.startswith("sig_")}, status=s["status"],
                        completed=bool(s["completed"]), metadata=doc["metadata"], metrics=s.get("metrics") or {},
-                       wall_time_s=s.get("wall_time_s") or 0.0, ending=s.get("ending") or {})
+                       wall_time_s=s.get("wall_time_s") or 0.0, ending=s.get("ending") or {},
+                       run_wall_time_s=s.get("run_wall_time_s") or 0.0)
         if not os.path.isdir(live):
             raise ConfigError(f"no run result in '{out_dir}' (no {stem}.json and {stem}.npz, no live recording)")
         layout, a, ctl = read_live(live)
@@ -351,6 +359,7 @@ def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.
         Stop the run after this much wall time (s); it ends as a result, cause ``time_limit``.
     """
     h = H_S
+    t_call = time.perf_counter()
     # -- check everything that can be checked before loading anything
     if isinstance(delay, bool) or not isinstance(delay, (int, np.integer)) or delay < 0 or delay > 100:
         raise ConfigError(f"--delay must be a whole number of samples from 0 to 100, got {delay}")
@@ -427,6 +436,7 @@ def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.
             show.clear()
             result = _finalize(spec, rec, end, child, stop, time.perf_counter() - t0, step_timeout_s,
                                time_limit_s)
+            result.run_wall_time_s = time.perf_counter() - t_call
             if folder is not None:
                 _save_run(result, folder, rec, save_csv)
             else:

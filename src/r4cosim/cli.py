@@ -9,8 +9,22 @@ import json
 import math
 import os
 import sys
+import time
 
 __all__ = ["main"]
+
+_IMPORTED = time.perf_counter()
+
+
+def _process_elapsed_s():
+    """Wall time since this process started (its interpreter's start included: Linux's
+    /proc/self/stat, to 10 ms), else since this module was imported."""
+    try:
+        with open("/proc/self/stat", "rb") as f:
+            start_ticks = int(f.read().rsplit(b")", 1)[1].split()[19])
+        return time.clock_gettime(time.CLOCK_BOOTTIME) - start_ticks / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError, IndexError, AttributeError):
+        return time.perf_counter() - _IMPORTED
 
 
 class _Parser(argparse.ArgumentParser):
@@ -194,6 +208,7 @@ def _cmd_run(args):
     except SaveError as e:
         res, code, error = e.result, EXIT_NOT_SAVED, str(e)
     s = res.summary()
+    s["command_wall_time_s"] = _process_elapsed_s()      # this r4 command so far, end to end
     try:
         print(json.dumps(_jsonable(s)) if args.json else format_summary(s), flush=True)
     except (OSError, ValueError):     # a closed stdout must not hide the reason on stderr
@@ -225,8 +240,10 @@ def format_summary(s):
         + "  (forward kinematics of the encoders, nominal geometry, as the robot measures)",
         "torque      peak " + ", ".join(f"{v:.1f}" for v in s["tau_peak_Nm"]) + " N.m "
         f"({max(m.get('tau_peak_fraction', [0])) * 100:.0f} % of 127 N.m), clipped steps {s['clipped_steps']}",
-        f"speed       {s['steps']} steps, {s['sim_time_s']:.3f} s simulated in {s['wall_time_s']:.3f} s "
-        f"(real-time factor {s['realtime_factor']:.1f})",
+        f"speed       {s['steps']} steps, {s['sim_time_s']:.3f} s simulated: loop {s['wall_time_s']:.3f} s "
+        f"(real-time factor {s['realtime_factor']:.1f}, the stepping loop only), whole run "
+        f"{s.get('run_wall_time_s', 0.0):.3f} s" + (f", this command {s['command_wall_time_s']:.2f} s end to end"
+                                                   if "command_wall_time_s" in s else ""),
     ]
     if not m.get("samples"):
         # nothing to measure: say why instead of printing nan and empty lists
