@@ -30,8 +30,9 @@ __all__ = ["DualSpaceAdaptive", "projection_rate"]
 
 # params: geometry (4), h, Kp, Kd, lambda0, gamma (2), delta, a (2), b (2)
 N_PARAMS = 15
-# state: X estimate (3), previous ec (3), first flag, theta_hat (2), clamp count
-N_STATE = 10
+# state: X estimate (3), previous ec (3), first flag, theta_hat (2), clamp count, the two X
+# estimates before the last (6, FK's warm start)
+N_STATE = 16
 N_SIG = 3
 
 
@@ -52,7 +53,7 @@ def adaptive_law(k, t, q, ref, params, state, tau, sig):
     gamma, delta, a, b = params[8:10], params[10], params[11:13], params[13:15]
     X_est, ec_prev, theta = state[0:3], state[3:6], state[7:9]
     Jm = local_array((4, 3)); H = local_array((3, 4))
-    st = measure(q, geo, X_est, Jm, H)
+    st = measure(q, geo, X_est, state[10:16], Jm, H)
     if st:
         return st
     qdd_d = ref[13:17]                  # Jm(Xd) Xdd_d + Jm_dot(Xd, Xd_dot) Xd_dot, with the reference
@@ -133,7 +134,7 @@ class DualSpaceAdaptive(Controller):
         self.params = np.r_[self.geometry, self.h, g["Kp"], g["Kd"], g["lambda0"], g["gamma"], g["delta"],
                             a, b].astype(np.float64)
         self.state = np.zeros(N_STATE)
-        self.state[0:3] = self.X0
+        self.state[0:3] = self.state[10:13] = self.state[13:16] = self.X0
         self.state[6] = 1.0
         self.state[7:9] = g["theta0"]
 

@@ -24,7 +24,7 @@ __all__ = [
     "GEOMETRY_NOMINAL", "GEOMETRY_FIELDS", "geometry", "WorkspaceError",
     "inverse_kinematics", "forward_kinematics", "jacobian", "jacobian_dot_times",
     "pseudo_inverse", "min_singular_value", "cartesian_mass_matrix",
-    "ik_into", "solve3_sym", "jacobian_into", "jdot_xdot_into", "jacobian_jdot_into", "fk_into", "fk_jacobian_into",
+    "ik_into", "solve3_sym", "inv3_sym", "jacobian_into", "jdot_xdot_into", "jacobian_jdot_into", "fk_into", "fk_jacobian_into",
     "sigma_min_above", "first_unfit_pose", "check_pose", "internal_torque",
 ]
 
@@ -153,6 +153,24 @@ def solve3_sym(a00, a01, a02, a11, a12, a22, b0, b1, b2):
     r = 1.0 / det
     return ((c00 * b0 + c01 * b1 + c02 * b2) * r, (c01 * b0 + c11 * b1 + c12 * b2) * r,
             (c02 * b0 + c12 * b1 + c22 * b2) * r, det)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def inv3_sym(a00, a01, a02, a11, a12, a22):
+    """A^-1 of a symmetric 3x3 A given by its upper triangle: its upper triangle and det(A)
+    (i00, i01, i02, i11, i12, i22, det); all 0 when A is singular or not finite. Scalars only, as
+    solve3_sym; for several right-hand sides (H = (Jm^T Jm)^-1 Jm^T) once instead of per column."""
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    if det == 0.0 or not math.isfinite(det):
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    r = 1.0 / det
+    return c00 * r, c01 * r, c02 * r, c11 * r, c12 * r, c22 * r, det
 
 
 @njit(cache=True, nogil=True)

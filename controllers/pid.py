@@ -14,8 +14,9 @@ __all__ = ["CartesianPID", "pid_force"]
 
 # params: geometry (4), h, Kp, Ki, Kd
 N_PARAMS = 8
-# state: X estimate (3), integral of ec (3), previous ec (3), first-sample flag
-N_STATE = 10
+# state: X estimate (3), integral of ec (3), previous ec (3), first-sample flag, the two X
+# estimates before the last (6, FK's warm start)
+N_STATE = 16
 N_SIG = 3
 
 
@@ -23,12 +24,12 @@ N_SIG = 3
 def pid_force(q, ref, params, state, Jm, H, F, ec):
     """The PID part shared by eqs. 3 and 8: fills Jm, H (measured), ec (eq. 2) and F (eq. 3).
 
-    params[0:8] and state[0:10] follow this module's layout. Returns a status (0 = ok).
+    params[0:8] and state[0:16] follow this module's layout. Returns a status (0 = ok).
     """
     geo = params[0:4]
     h, Kp, Ki, Kd = params[4], params[5], params[6], params[7]
     X_est, integ, ec_prev = state[0:3], state[3:6], state[6:9]
-    st = measure(q, geo, X_est, Jm, H)
+    st = measure(q, geo, X_est, state[10:16], Jm, H)
     if st:
         return st
     qd = ref[9:13]                                      # IK(Xd), computed with the reference
@@ -77,7 +78,7 @@ class CartesianPID(Controller):
 
     def pid_state(self):
         s = np.zeros(N_STATE)
-        s[0:3] = self.X0
+        s[0:3] = s[10:13] = s[13:16] = self.X0
         s[9] = 1.0
         return s
 

@@ -722,6 +722,22 @@ def _session(spec, rec, send=None, between=None, entry=None):
         set_phase(ctl, PH_DONE)
 
 
+def output_layout(p):
+    """The outputs the loop reads from Plant ``p`` every step: (names, {group: first index}),
+    q first, then x, w and tau_applied when the FMU has them."""
+    names, idx = [f"q[{i}]" for i in range(1, 5)], {}
+    for g, n in (("x", 3), ("w", 4), ("tau_applied", 4)):
+        if p.has(g):
+            idx[g] = len(names)
+            names += [f"{g}[{i}]" for i in range(1, n + 1)]
+    return names, idx
+
+
+def input_names(p):
+    """The inputs the loop sets every step: tau[1..4], then m_payload when the FMU has it."""
+    return [f"tau[{i}]" for i in range(1, 5)] + (["m_payload"] if p.has("m_payload") else [])
+
+
 def _step_plant(p, spec, rec, between, entry=None):
     h = H_S
     ctl, A, ctrl, traj = rec.ctl, rec.arrays, spec.ctrl, spec.traj
@@ -731,21 +747,14 @@ def _step_plant(p, spec, rec, between, entry=None):
     p.initialize(0.0)
     set_phase(ctl, PH_PYTHON)
 
-    # -- output layout: q first, then what the FMU has
-    out_names = [f"q[{i}]" for i in range(1, 5)]
-    idx = {}
-    for g, n in (("x", 3), ("w", 4), ("tau_applied", 4)):
-        if p.has(g):
-            idx[g] = len(out_names)
-            out_names += [f"{g}[{i}]" for i in range(1, n + 1)]
+    out_names, idx = output_layout(p)
     vr_out = np.array([p.vr[n] for n in out_names], dtype=np.uint32)
     y = np.array(p.get_reals(out_names), dtype=np.float64)
     if not np.all(np.isfinite(y)):
         bad = ", ".join(f"{n} = {v}" for n, v in zip(out_names, y.tolist()) if not math.isfinite(v))
         raise RunError(f"plant returned non-finite outputs after initialization: {bad}")
     X0 = y[idx["x"]:idx["x"] + 3].copy() if "x" in idx else forward_kinematics(y[:4], traj.Xd[0], ctrl.geometry)
-    in_names = [f"tau[{i}]" for i in range(1, 5)] + (["m_payload"] if p.has("m_payload") else [])
-    vr_in = np.array([p.vr[n] for n in in_names], dtype=np.uint32)
+    vr_in = np.array([p.vr[n] for n in input_names(p)], dtype=np.uint32)
     n_int = 1 if "n_clipped" in p.vr else 0
     vr_int = np.array([p.vr.get("n_clipped", 0)], dtype=np.uint32)
 

@@ -1,38 +1,64 @@
-"""``r4 bench``: the speed of the 10 kHz loop, every row measured in the same process and run.
+"""``r4 bench``: the speed of the 10 kHz loop on the paper's moving trajectories, every row
+measured in the same process and run, interleaved, best of ``repeats``.
 
-Rows (microseconds per 0.1 ms step and real-time factor = simulated time / wall time):
+Two columns: the whole 20 s spiral (eq. 41, whose plate moves from 3 s to 18 s) and the
+pick-and-place cycle (eqs. 42-43, moving from 0.2 s). Rows, in microseconds per 0.1 ms step
+and real-time factor (simulated time / wall time):
 
-(a) floor      the host's loop playing back the PID's recorded torques (a compiled controller
-               that only reads a table): FMU stepping through the host's own binding and
-               recording along the same motion as (c), nothing else
+(a) floor      the FMU alone: set inputs, doStep, get outputs (the calls and values the host
+               loop makes), replaying the torques and payload that row (f) recorded, from the
+               same start, in a compiled loop that does nothing else: the same motion, bit for bit
 (b) naive      what a user writes first: fmpy's FMU2Slave list API (setReal/doStep/getReal)
                and the numpy Cartesian PID (pinv every step) in a Python for-loop
-(c) host       the host with the compiled Cartesian PID
-(d) python     the host with a plain Python Cartesian PID (numpy + the product's kinematics
-               functions) plugged in through the Python controller path
-(e)-(g)        the same for the feedforward and adaptive laws (host compiled, naive numpy)
+(c) host       the host's loop with the compiled Cartesian PID
+(d) python     the host's loop with a plain Python Cartesian PID (numpy + the product's
+               kinematics functions) plugged in through the Python controller path
+(e), (f)       the host's loop with the compiled dual-space feedforward and adaptive laws
+(g) naive      (b) with the numpy adaptive law
+(h) run()      the whole ``run()`` call of (f): checks, plant loading, reference, loop,
+               metrics (what the loop's real-time factor leaves out)
 
-Machines here are shared and noisy: read the ratios, which are measured side by side, rather
-than the absolute figures. Each row is the best of ``repeats`` runs.
+Rows (c)-(f) are the loop's wall time as the run's summary reports it (its real-time factor);
+every row also has its process CPU time, which other processes on a shared machine do not
+inflate: the ratios (``ratios``) are taken on it. The naive rows run 4000 steps of the spiral
+(the start, where the plate still rests: a Python loop's cost is Python's, the motion barely
+shows) and the whole pick-and-place.
 """
 
 import time
 
 import numpy as np
+from numba import njit
 
 from r4cosim.controllers import make_controller
 from r4cosim.controllers.open_loop import TorqueReplay
 from r4cosim.host import trajectories as trj
-from r4cosim.host.plant import resolve_plant
-from r4cosim.host.run import run
+from r4cosim.host.loop import fmi_do_step, fmi_get, fmi_set
+from r4cosim.host.plant import Plant, resolve_plant
+from r4cosim.host.run import input_names, output_layout, run
 
-__all__ = ["run_bench", "format_bench", "naive_fmpy_loop"]
+__all__ = ["run_bench", "format_bench", "naive_fmpy_loop", "floor_replay", "ROWS", "COLUMNS"]
 
 H = 1e-4
+COLUMNS = ("spiral", "pick_and_place")
+ROWS = {"a": "floor: FMU set/doStep/get alone, (f)'s torques",
+        "b": "naive: fmpy list API + numpy PID",
+        "c": "host + compiled Cartesian PID",
+        "d": "host + plain Python PID controller",
+        "e": "host + compiled dual-space FF",
+        "f": "host + compiled dual-space adaptive",
+        "g": "naive: fmpy list API + numpy adaptive",
+        "h": "whole run() call of (f)"}
+#: row -> controller of the host rows
+HOST = {"c": "pid", "d": "pid-python", "e": "ff", "f": "adaptive"}
+NAIVE = {"b": "pid-numpy", "g": "adaptive-numpy"}
+NAIVE_SPIRAL_STEPS = 4000
+#: the bench's runs trip no guard on a transient (the Python row's first samples)
+GUARDS = {"tracking_error_m": 0.0}
 
 
 def naive_fmpy_loop(fmu_path, controller, traj, n_steps):
-    """The loop a user writes with fmpy's high-level API; returns wall seconds for n_steps."""
+    """The loop a user writes with fmpy's high-level API; returns (wall, CPU) seconds for n_steps."""
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
     md = read_model_description(fmu_path)
@@ -52,93 +78,168 @@ def naive_fmpy_loop(fmu_path, controller, traj, n_steps):
     ref = controller.reference(traj)
     tau, sig = np.zeros(4), np.zeros(max(len(controller.signal_names), 1))
     q = slave.getReal(vr_q)
-    t0 = time.perf_counter()
+    n_steps = min(n_steps, ref.shape[0] - 1)
+    t0, c0 = time.perf_counter(), time.process_time()
     for k in range(n_steps):
         controller.step(k, k * H, np.array(q), ref[k], tau, sig)
         slave.setReal(vr_tau, list(tau))
         slave.doStep(currentCommunicationPoint=k * H, communicationStepSize=H)
         q = slave.getReal(vr_q)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     slave.terminate()
     slave.freeInstance()
-    return wall
+    return wall, cpu, n_steps
 
 
-def _row(label, what, wall, steps):
+@njit(cache=True)
+def _replay(h, comp, set_real, get_real, do_step, get_int, vr_in, U, vr_out, y, vr_int, yi, n_int):
+    """U's rows through set / doStep / get (and the integer output the loop reads): the FMU's
+    own cost along a recorded motion. Returns the steps done (fewer: an FMI call failed)."""
+    flags = np.zeros(3, dtype=np.uint8)
+    last = np.zeros(1)
+    for k in range(U.shape[0]):
+        if fmi_set(set_real, comp, vr_in, vr_in.size, U[k]) > 1:
+            return k
+        if fmi_do_step(do_step, comp, k * h, h, flags, last) > 1:
+            return k
+        if fmi_get(get_real, comp, vr_out, vr_out.size, y) > 1:
+            return k
+        if n_int > 0 and fmi_get(get_int, comp, vr_int, n_int, yi) > 1:
+            return k
+    return U.shape[0]
+
+
+def floor_replay(path, traj, result):
+    """(wall, CPU) seconds of the floor: ``result``'s inputs (torques, payload) replayed into a
+    fresh instance of the FMU at ``path`` started as the run started it, all of the run's steps
+    but the last, which is the end of the motion it checks (the plate at the run's last recorded
+    position, exactly)."""
+    p = Plant.open(path)
+    try:
+        if p.has("x_start") and result.metadata.get("preposition_s", 0.0) == 0.0:
+            p.set_parameters({f"x_start[{i + 1}]": float(traj.Xd[0, i]) for i in range(3)})
+        p.initialize(0.0)
+        out, idx = output_layout(p)
+        vr_out = np.array([p.vr[n] for n in out], dtype=np.uint32)
+        names = input_names(p)
+        vr_in = np.array([p.vr[n] for n in names], dtype=np.uint32)
+        U = result.tau_cmd[:-1]
+        if len(names) == 5:
+            U = np.column_stack([U, result.payload[:-1]])
+        U = np.ascontiguousarray(U, dtype=np.float64)
+        y = np.zeros(len(out))
+        n_int = 1 if "n_clipped" in p.vr else 0
+        vr_int = np.array([p.vr.get("n_clipped", 0)], dtype=np.uint32)
+        yi = np.zeros(1, dtype=np.int32)
+        args = (H, int(p.component), *p.entry_points(), vr_in, U, vr_out, y, vr_int, yi, n_int)
+        _replay(*args[:6], vr_in, U[:0], vr_out, y, vr_int, yi, n_int)       # compiled or loaded: not timed
+        t0, c0 = time.perf_counter(), time.process_time()
+        k = _replay(*args)
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    finally:
+        p.close()
+    if k != U.shape[0]:
+        raise RuntimeError(f"the floor's replay stopped at step {k} of {U.shape[0]}")
+    X = y[idx["x"]:idx["x"] + 3] if "x" in idx else None
+    if X is not None and not np.array_equal(X, result.X[-1]):
+        raise RuntimeError(f"the floor's replay did not follow the run's motion: the plate ends at {X}, the run "
+                           f"recorded {result.X[-1]}")
+    return wall, cpu, U.shape[0]
+
+
+def _row(column, wall, cpu, steps):
     us = wall / steps * 1e6
-    return {"row": label, "what": what, "us_per_step": us, "realtime_factor": H * 1e6 / us, "steps": steps}
+    return {"us_per_step": us, "cpu_us_per_step": cpu / steps * 1e6, "realtime_factor": H * 1e6 / us,
+            "steps": steps, "trajectory": column}
 
 
-def run_bench(t_end=2.0, plant="simplified", repeats=3, naive_steps=4000, trajectory="spiral",
-              rows=("a", "b", "c", "d", "e", "f", "g")):
-    """Measure the rows; returns a list of dicts (row, what, us_per_step, realtime_factor, ...)."""
+def run_bench(t_end=None, plant="simplified", repeats=3, rows=tuple(ROWS), columns=COLUMNS):
+    """Measure the rows on both columns; returns a list of dicts (row, what, us_per_step,
+    cpu_us_per_step, realtime_factor, steps for the spiral, the same under ``pick_and_place``),
+    then a ``ratios`` dict. ``t_end``: the spiral's length (default: the paper's 20 s)."""
     path = resolve_plant(plant)
-    traj = trj.build(trajectory, H, t_end=max(t_end, naive_steps * H + 0.01))
+    trajs = {"spiral": trj.build("spiral", H, t_end=t_end), "pick_and_place": trj.build("pick_and_place", H)}
+    best = {}
 
-    def host(name):
-        best = None
-        for _ in range(repeats):
-            r = run(traj, controller=name, plant=path, guards={"tracking_error_m": 0.0})
-            if not r.completed:
-                raise RuntimeError(f"bench run of {name} stopped: {r.status}")
-            best = r.wall_time_s if best is None else min(best, r.wall_time_s)
-        return best, r.steps
+    def keep(key, column, wall, cpu, steps):
+        b = best.get((key, column))
+        if b is None:
+            best[(key, column)] = [wall, cpu, steps]
+        else:
+            b[0], b[1] = min(b[0], wall), min(b[1], cpu)
 
-    def naive(name):
-        return min(naive_fmpy_loop(path, make_controller(name), traj, naive_steps) for _ in range(max(1, repeats - 1))), naive_steps
+    def host(key, column):
+        traj = trajs[column]
+        t0 = time.perf_counter()
+        r = run(traj, controller=HOST[key], plant=path, guards=GUARDS)
+        whole = time.perf_counter() - t0
+        if not r.completed:
+            raise RuntimeError(f"bench run of {HOST[key]} on {column} stopped: {r.status}")
+        keep(key, column, r.wall_time_s, r.metadata["stepping_cpu_s"], r.steps)
+        return r, whole
 
+    for column in columns:               # every compiled piece loaded (or compiled) before any timing
+        run(trajs[column], controller="adaptive", plant=path, guards=GUARDS)
+    recorded = {}
+    for rep in range(repeats):
+        for column in columns:
+            traj = trajs[column]
+            for key in rows:
+                if key in ("c", "e", "f"):
+                    c0 = time.process_time()
+                    r, whole = host(key, column)
+                    if key == "f":
+                        recorded[column] = r
+                        keep("h", column, whole, time.process_time() - c0, r.steps)
+                elif key == "d" and (rep == 0 or column != "spiral"):    # 6 s on the spiral: once
+                    host(key, column)
+                elif key in NAIVE and rep < max(1, repeats - 1):
+                    n = NAIVE_SPIRAL_STEPS if column == "spiral" else traj.t.size
+                    keep(key, column, *naive_fmpy_loop(path, make_controller(NAIVE[key]), traj, n))
+            if "a" in rows:
+                r = recorded.get(column) or run(traj, controller="adaptive", plant=path, guards=GUARDS)
+                recorded[column] = r
+                keep("a", column, *floor_replay(path, traj, r))
     out = []
-    def floor():
-        # the PID's own torques played back: the same plant motion, no control cost (zero torque
-        # would let the plate fall on a plant with gravity)
-        r = run(traj, "pid", plant=path, guards={"tracking_error_m": 0.0})
-        best = None
-        for _ in range(repeats):
-            rr = run(traj, TorqueReplay(r.tau_cmd), plant=path, guards={"tracking_error_m": 0.0})
-            if not rr.completed:
-                raise RuntimeError(f"bench floor run stopped: {rr.status}")
-            best = rr.wall_time_s if best is None else min(best, rr.wall_time_s)
-        return best, rr.steps
-
-    spec = {"a": ("host loop + replayed torques (floor)", floor),
-            "b": ("naive: fmpy list API + numpy PID", lambda: naive("pid-numpy")),
-            "c": ("host + compiled Cartesian PID", lambda: host("pid")),
-            "d": ("host + plain Python PID controller", lambda: _python_row(traj, path)),
-            "e": ("host + compiled dual-space FF", lambda: host("ff")),
-            "f": ("host + compiled dual-space adaptive", lambda: host("adaptive")),
-            "g": ("naive: fmpy list API + numpy adaptive", lambda: naive("adaptive-numpy"))}
     for key in rows:
-        what, fn = spec[key]
-        wall, steps = fn()
-        out.append(_row(key, what, wall, steps))
-    by = {r["row"]: r for r in out}
-    ratios = {}
-    if "b" in by and "c" in by:
-        ratios["c_vs_b_speedup"] = by["b"]["us_per_step"] / by["c"]["us_per_step"]
-    if "a" in by and "c" in by:
-        ratios["c_over_a"] = by["c"]["us_per_step"] / by["a"]["us_per_step"]
-    if "g" in by and "f" in by:
-        ratios["f_vs_g_speedup"] = by["g"]["us_per_step"] / by["f"]["us_per_step"]
-    for r in out:
-        r["plant"] = plant
-    if ratios:
-        out.append({"row": "ratios", "plant": plant, **ratios})
+        cols = {c: _row(c, *best[(key, c)]) for c in columns if (key, c) in best}
+        main = cols.get(columns[0], {})
+        out.append({"row": key, "what": ROWS[key], **main, **{c: v for c, v in cols.items() if c != columns[0]},
+                    "plant": plant})
+    out.append({"row": "ratios", "plant": plant, **_ratios(best, columns)})
     return out
 
 
-def _python_row(traj, path):
-    # fewer steps: the Python path is ~40x slower and its per-step cost does not depend on length
-    short = trj.Trajectory(traj.name, traj.t[:5001], traj.Xd[:5001], traj.Xd_dot[:5001], traj.Xd_ddot[:5001],
-                           (0.0, 0.5))
-    r = run(short, controller="pid-python", plant=path, guards={"tracking_error_m": 0.0})
-    return r.wall_time_s, r.steps
+def _ratios(best, columns):
+    """Ratios on CPU time, for each column: loop over floor, whole run over loop, compiled over naive."""
+    out = {}
+    for c in columns:
+        us = {k: b[1] / b[2] for (k, col), b in best.items() if col == c}
+        sfx = "" if c == columns[0] else f"_{c}"
+        for num, den, name in (("c", "a", "c_over_a"), ("e", "a", "e_over_a"), ("f", "a", "f_over_a"),
+                               ("h", "f", "h_over_f"), ("b", "c", "c_vs_b_speedup"), ("g", "f", "f_vs_g_speedup")):
+            if num in us and den in us:
+                out[name + sfx] = us[num] / us[den]
+    return out
 
 
 def format_bench(rows):
-    lines = [f"{'row':<4} {'what':<42} {'us/step':>9} {'RTF':>8}"]
+    cols = [c for c in COLUMNS if c == COLUMNS[0] or any(c in r for r in rows)]
+    head = f"{'row':<4} {'what':<44}" + "".join(f" {c + ': us/step':>24} {'RTF':>7}" for c in cols)
+    lines = [head]
     for r in rows:
         if r["row"] == "ratios":
-            lines.append("ratios: " + ", ".join(f"{k} {v:.1f}" for k, v in r.items() if k not in ("row", "plant")))
-        else:
-            lines.append(f"({r['row']})  {r['what']:<42} {r['us_per_step']:9.2f} {r['realtime_factor']:8.1f}")
+            continue
+        cells = []
+        for c in cols:
+            v = r if c == cols[0] else r.get(c)
+            cells.append(f" {v['us_per_step']:24.3f} {v['realtime_factor']:7.1f}" if v and "us_per_step" in v
+                         else f" {'-':>24} {'-':>7}")
+        lines.append(f"({r['row']})  {r['what']:<44}" + "".join(cells))
+    ratios = next((r for r in rows if r["row"] == "ratios"), None)
+    if ratios:
+        lines.append("ratios (process CPU time): " + ", ".join(f"{k} {v:.2f}" for k, v in ratios.items()
+                                                              if k not in ("row", "plant")))
+    lines.append(f"steps: spiral {rows[0].get('steps')}, naive rows on the spiral {NAIVE_SPIRAL_STEPS} (at rest); "
+                 f"us/step and RTF are wall time (the loop's, as a run reports it)")
     return "\n".join(lines)

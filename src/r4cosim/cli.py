@@ -148,8 +148,9 @@ def _build_parser(argv=None):
         if cmd not in sub.choices:             # listed in the help by its line, parsed by its module
             sub.add_parser(cmd, help=line)
 
-    b = sub.add_parser("bench", help="speed of the 10 kHz loop, side by side in one process")
-    b.add_argument("--t-end", type=_finite, default=2.0, metavar="S", help="simulated seconds per row (default 2)")
+    b = sub.add_parser("bench", help="speed of the 10 kHz loop on the moving trajectories, side by side in one process")
+    b.add_argument("--t-end", type=_finite, default=None, metavar="S",
+                   help="length of the spiral column in s (default: the paper's 20 s)")
     b.add_argument("--json", action="store_true")
     _add_plant(b)
     return p
@@ -293,7 +294,7 @@ def _cmd_reproduce(args):
 
 def _cmd_bench(args):
     from r4cosim.bench import run_bench, format_bench
-    if not 0 < args.t_end <= 600:
+    if args.t_end is not None and not 0 < args.t_end <= 600:
         raise _UsageError(f"--t-end must be above 0 and at most 600 s, got {args.t_end}")
     rows = run_bench(t_end=args.t_end, plant=args.plant)
     if args.json:
