@@ -243,17 +243,51 @@ def _step_status(s):
 def compiled(*args):
     """(signature, entry point) of step_chunk compiled for these arguments (all but k0, k1).
 
-    The first call goes through numba's dispatcher (typing the 45 arguments, compiling or
-    loading the cache); the entry point then takes the arguments straight (8 us a call instead
-    of the dispatcher's 0.5 ms), so that chunks can be short in wall time."""
-    step_chunk(0, 0, *args)                      # zero steps: types and compiles only
+    The first call for a signature goes through numba's dispatcher (typing the 45 arguments,
+    compiling or loading the cache); the entry point then takes the arguments straight (8 us a
+    call instead of the dispatcher's 0.5 ms), so that chunks can be short in wall time. Entry
+    points are remembered per signature: a sweep's next run of the same kind skips the
+    dispatcher (2 ms a run)."""
     sig = _signature(args)
-    cres = step_chunk.overloads.get(sig)
-    return sig, (None if cres is None else cres.entry_point)
+    got = _ENTRIES.get(sig)
+    if got is None:
+        step_chunk(0, 0, *args)                  # zero steps: types and compiles only
+        cres = step_chunk.overloads.get(sig)
+        got = _ENTRIES[sig] = (sig, None if cres is None else cres.entry_point)
+    return got
+
+
+#: signature -> (signature, entry point) of the step_chunk versions this process has loaded
+_ENTRIES = {}
+#: numba type of an argument, by a key that determines it (numba's typeof of a ctypes function
+#: or an array costs 10-200 us, and a run passes 45 arguments)
+_TYPES = {}
+
+
+def _type_key(a):
+    if isinstance(a, np.ndarray):
+        f = a.flags
+        return (np.ndarray, a.dtype.str, a.ndim, f.c_contiguous, f.f_contiguous, f.writeable, f.aligned)
+    argtypes = getattr(a, "argtypes", None)
+    if argtypes is not None:                     # a ctypes function: its prototype types it
+        return (type(a), tuple(argtypes), getattr(a, "restype", None))
+    if isinstance(a, (bool, float)):
+        return type(a)
+    return None                                  # an int is typed by its value's range: no key
+
+
+def _typeof(a):
+    key = _type_key(a)
+    if key is None:
+        return step_chunk.typeof_pyval(a)
+    t = _TYPES.get(key)
+    if t is None:
+        t = _TYPES[key] = step_chunk.typeof_pyval(a)
+    return t
 
 
 def _signature(args):
-    return tuple(step_chunk.typeof_pyval(a) for a in (0, 0, *args))
+    return tuple(_typeof(a) for a in (0, 0, *args))
 
 
 def bind(*args, entry=None):

@@ -559,6 +559,20 @@ class Plant:
                 raise PlantError(f"plant FMU '{os.path.basename(self.path)}' failed to initialize: {name} returned "
                                  f"{status_text(st, self.fmi3)}{self.last_message(': ')}")
 
+    def reset(self):
+        """fmi2Reset / fmi3Reset: the instance as just instantiated (parameters at their start
+        values), for a next run without loading and instantiating the FMU again; its log is
+        emptied. Raises PlantError when the FMU refuses."""
+        dll, c = self._live().dll, self.slave.component
+        name = "fmi3Reset" if self.fmi3 else "fmi2Reset"
+        f = dll[name]
+        f.argtypes, f.restype = [_vp], _i32
+        st = f(c)
+        if st not in (0, 1):
+            raise PlantError(f"plant FMU '{os.path.basename(self.path)}': {name} returned "
+                             f"{status_text(st, self.fmi3)}{self.last_message(': ')}")
+        del self.log[:]
+
     def get_reals(self, names):
         slave = self._live()
         try:

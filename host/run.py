@@ -23,6 +23,7 @@ arrays; an FMU call stuck for ``step_timeout_s`` is killed. A sweep runs a point
 ``run(..., isolate=True, step_timeout_s=..., time_limit_s=...)``, from any thread.
 """
 
+import atexit
 import json
 import math
 import os
@@ -429,7 +430,8 @@ def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.
                 if isolate:
                     end, child = _run_isolated(spec, rec, stop, step_timeout_s, show)
                 else:
-                    end, child = _session(spec, rec, between=lambda k: (show(k), stop.check_time())), None
+                    end, child = _session(spec, rec, between=lambda k: (show(k), stop.check_time()),
+                                          warm=is_builtin_plant(plant, path)), None
             except BaseException:
                 rec.close(remove=True)       # stopped before the first step: nothing was recorded
                 raise
@@ -628,8 +630,8 @@ def _new_recording(spec, folder, shared=True):
               "clipped": ((cap,), np.int32), "sig": ((cap, n_sig), f8), "trip": ((4,), f8)}
     if spec.realtime:
         arrays["latency"] = ((cap,), f8)
-    layout = {"capacity": cap, "step_s": H_S, "signal_names": list(spec.ctrl.signal_names),
-              "metadata": _jsonable(spec.metadata)}
+    layout = None if folder is None else {"capacity": cap, "step_s": H_S, "signal_names": list(spec.ctrl.signal_names),
+                                          "metadata": _jsonable(spec.metadata)}     # for the live files
     rec = Recording(arrays, live_dir=None if folder is None else folder.file(LIVE_DIR), layout=layout, shared=shared)
     rec.arrays["trip"][:] = (-1.0, 0.0, -1.0, -1.0)
     return rec
@@ -704,13 +706,16 @@ def _warm_loop(spec, rec):
                                 rec.ctl))
 
 
-def _session(spec, rec, send=None, between=None, entry=None):
+def _session(spec, rec, send=None, between=None, entry=None, warm=False):
     """The plant side of a run (here, or in the isolated child): load, initialize, step.
     Returns the end record (a JSON-able dict; ``send`` gets it before the plant is freed).
-    ``entry``: the compiled loop (see loop.bind)."""
+    ``entry``: the compiled loop (see loop.bind). ``warm``: take the instance from, and give it
+    back to, this process's warm plants (_WARM) when the run completes."""
     ctl = rec.ctl
     set_phase(ctl, PH_LOAD)
-    p = Plant.open(spec.path)
+    p = _warm_plant(spec.path) if warm else None
+    p = p or Plant.open(spec.path)
+    end = None
     try:
         end = _step_plant(p, spec, rec, between, entry)
         if send is not None:
@@ -718,8 +723,39 @@ def _session(spec, rec, send=None, between=None, entry=None):
         return end
     finally:
         set_phase(ctl, PH_CLOSE)
-        p.close()
+        if warm and end is not None and end["status"] == 0 and end["host_error"] is None and \
+                end["k"] == int(ctl[CTL_N]):
+            _WARM.setdefault(spec.path, p)
+            if _WARM[spec.path] is not p:
+                p.close()
+        else:
+            p.close()
         set_phase(ctl, PH_DONE)
+
+
+#: one instance per built-in plant FMU for this process's runs in process, by path: the next run
+#: resets it (fmi2Reset) instead of loading and instantiating the FMU again (a sweep's runs of a
+#: pick-and-place cycle cost 2 ms less each); only an instance whose run completed is kept
+_WARM = {}
+
+
+def _warm_plant(path):
+    """The warm instance of the FMU at ``path``, reset, or None."""
+    p = _WARM.pop(path, None)
+    if p is None:
+        return None
+    try:
+        p.reset()
+        return p
+    except PlantError:
+        p.close()
+        return None
+
+
+@atexit.register
+def _close_warm():
+    while _WARM:
+        _WARM.popitem()[1].close()
 
 
 def output_layout(p):
