@@ -241,63 +241,55 @@ def _step_status(s):
 
 
 def compiled(*args):
-    """(signature, entry point) of step_chunk compiled for these arguments (all but k0, k1).
+    """(key, entry point) of step_chunk compiled for these arguments (all but k0, k1); the key
+    stands for the arguments' numba types.
 
     The first call for a signature goes through numba's dispatcher (typing the 45 arguments,
     compiling or loading the cache); the entry point then takes the arguments straight (8 us a
     call instead of the dispatcher's 0.5 ms), so that chunks can be short in wall time. Entry
-    points are remembered per signature: a sweep's next run of the same kind skips the
-    dispatcher (2 ms a run)."""
-    sig = _signature(args)
-    got = _ENTRIES.get(sig)
+    points are remembered by key: a sweep's next run of the same kind skips the dispatcher and
+    numba's typing (2 ms a run)."""
+    key = _key(args)
+    got = _ENTRIES.get(key)
     if got is None:
         step_chunk(0, 0, *args)                  # zero steps: types and compiles only
-        cres = step_chunk.overloads.get(sig)
-        got = _ENTRIES[sig] = (sig, None if cres is None else cres.entry_point)
+        cres = step_chunk.overloads.get(tuple(step_chunk.typeof_pyval(a) for a in (0, 0, *args)))
+        got = _ENTRIES[key] = (key, None if cres is None else cres.entry_point)
     return got
 
 
-#: signature -> (signature, entry point) of the step_chunk versions this process has loaded
+#: key -> (key, entry point) of the step_chunk versions this process has loaded
 _ENTRIES = {}
-#: numba type of an argument, by a key that determines it (numba's typeof of a ctypes function
-#: or an array costs 10-200 us, and a run passes 45 arguments)
-_TYPES = {}
 
 
 def _type_key(a):
+    """A plain value that determines ``a``'s numba type (numba's own typeof of a ctypes function
+    or an array costs 10-200 us, and a run passes 45 arguments)."""
     if isinstance(a, np.ndarray):
         f = a.flags
-        return (np.ndarray, a.dtype.str, a.ndim, f.c_contiguous, f.f_contiguous, f.writeable, f.aligned)
+        return (a.dtype.str, a.ndim, f.c_contiguous, f.f_contiguous, f.writeable, f.aligned)
     argtypes = getattr(a, "argtypes", None)
     if argtypes is not None:                     # a ctypes function: its prototype types it
-        return (type(a), tuple(argtypes), getattr(a, "restype", None))
+        return (type(a).__mro__[1], tuple(argtypes), getattr(a, "restype", None))
     if isinstance(a, (bool, float)):
         return type(a)
-    return None                                  # an int is typed by its value's range: no key
+    if isinstance(a, int) and -(1 << 63) <= a < (1 << 63):
+        return int                               # int64
+    return step_chunk.typeof_pyval(a)
 
 
-def _typeof(a):
-    key = _type_key(a)
-    if key is None:
-        return step_chunk.typeof_pyval(a)
-    t = _TYPES.get(key)
-    if t is None:
-        t = _TYPES[key] = step_chunk.typeof_pyval(a)
-    return t
-
-
-def _signature(args):
-    return tuple(_typeof(a) for a in (0, 0, *args))
+def _key(args):
+    return tuple(_type_key(a) for a in args)
 
 
 def bind(*args, entry=None):
     """``chunk(k0, k1) -> (status, k)``: step_chunk on these arguments (all but k0, k1).
 
-    ``entry``: a (signature, entry point) of :func:`compiled`, made in this process or in the
-    parent of a forked child; used when the arguments have that signature (a child then never
+    ``entry``: a (key, entry point) of :func:`compiled`, made in this process or in the
+    parent of a forked child; used when the arguments have that key (a child then never
     enters numba's dispatcher or compiler, whose locks another thread of the parent may have
     held when it forked)."""
-    if entry is None or entry[1] is None or _signature(args) != entry[0]:
+    if entry is None or entry[1] is None or _key(args) != entry[0]:
         entry = compiled(*args)
     fn = entry[1]
     if fn is None:                               # never seen: fall back on the dispatcher

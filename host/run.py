@@ -697,9 +697,10 @@ def _warm_loop(spec, rec):
     A = rec.arrays
     lat = A["latency"] if "latency" in A else np.full(1, np.nan)
     geo = np.asarray(spec.ctrl.geometry, dtype=np.float64)
+    X = np.array(spec.traj.Xd[0], dtype=np.float64)
+    q = inverse_kinematics(X, geo)          # the child's ctrl.reset calls it
     if not spec.has_x:
-        X = spec.traj.Xd[0]
-        forward_kinematics(inverse_kinematics(X, geo), X, geo)
+        forward_kinematics(q, X, geo)
     return compiled(*_loop_args(0, fns, z(1, u32), z(5), z(1, u32), z(15), z(1, u32), z(1, np.int32), 0, fn_ctrl,
                                 _read_only(z((2, REF_WIDTH))), z(1), z(1), z(4), z(1), z(2), 0, z((1, 4)), -1, -1, -1, geo, z(3),
                                 z(6), A["trip"], A, monotonic_clock(), np.full(1, -1.0), z(2, dtype=np.int64), lat,

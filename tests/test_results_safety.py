@@ -163,9 +163,11 @@ def test_isolated_runs_from_worker_threads(plant_fmu, bad):
     """What a sweep's worker does: isolated runs from several threads at once, some crashing."""
     from concurrent.futures import ThreadPoolExecutor
 
+    segfault = bad("segfault")      # built here: the fixture's lazy build is not for threads
+
     def one(i):
         return run(trj.pick_and_place(t_move=0.1), ("ff", "adaptive")[i // 4],
-                   plant=bad("segfault") if i % 2 else plant_fmu, isolate=True, time_limit_s=60)
+                   plant=segfault if i % 2 else plant_fmu, isolate=True, time_limit_s=60)
     with ThreadPoolExecutor(4) as ex:
         res = list(ex.map(one, range(8)))
     assert [r.ending["cause"] for r in res] == ["completed", "plant_crashed"] * 4
