@@ -36,7 +36,8 @@ import numpy as np
 
 from r4cosim.controllers import make_controller, Controller, GainError
 from r4cosim.controllers.base import STATUS_MESSAGES, STEP_PROTOTYPE, REF_WIDTH
-from r4cosim.controllers.kinematics import WorkspaceError, forward_kinematics, inverse_kinematics
+from r4cosim.controllers.kinematics import (WorkspaceError, forward_kinematics, inverse_kinematics, jacobian,
+                                            jacobian_dot_times)
 from r4cosim.host import trajectories as trj
 from r4cosim.host.errors import ConfigError, PlantError, RunError, RunInterrupted, SaveError
 from r4cosim.host.isolation import (PHASES, PH_CLOSE, PH_DONE, PH_INIT, PH_LOAD, PH_PARAMS, PH_PYTHON, PH_STEP,
@@ -699,8 +700,11 @@ def _warm_loop(spec, rec):
     geo = np.asarray(spec.ctrl.geometry, dtype=np.float64)
     X = np.array(spec.traj.Xd[0], dtype=np.float64)
     q = inverse_kinematics(X, geo)          # the child's ctrl.reset calls it
-    if not spec.has_x:
+    if not spec.has_x or spec.ctrl.compiled_step is None:
         forward_kinematics(q, X, geo)
+    if spec.ctrl.compiled_step is None:     # a Python controller calls the kinematics in the child
+        jacobian(X, geo)
+        jacobian_dot_times(X, np.zeros(3), geo)
     return compiled(*_loop_args(0, fns, z(1, u32), z(5), z(1, u32), z(15), z(1, u32), z(1, np.int32), 0, fn_ctrl,
                                 _read_only(z((2, REF_WIDTH))), z(1), z(1), z(4), z(1), z(2), 0, z((1, 4)), -1, -1, -1, geo, z(3),
                                 z(6), A["trip"], A, monotonic_clock(), np.full(1, -1.0), z(2, dtype=np.int64), lat,
