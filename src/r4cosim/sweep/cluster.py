@@ -225,9 +225,12 @@ class Cluster:
     def label(self):
         return f"the Dask scheduler at '{self.scheduler}'" if self.scheduler else "the Dask cluster"
 
-    def setup(self, plant_path):
-        """The worker setup (also for workers that join later) and the plant FMU on every worker."""
-        self._plugin = setup_workers(self.client, plant_path, self.local, self.shared_dir)
+    def setup(self, plant_path, controller=None):
+        """The worker setup (also for workers that join later) and the plant FMU on every worker;
+        workers of this machine also load what ``controller``'s runs need (the built-in simplified
+        plant's run loads the same compiled code as any FMI 2 plant's)."""
+        self._plugin = setup_workers(self.client, plant_path, self.local, self.shared_dir,
+                                     warm=controller if self.local else None)
 
     def workers(self):
         """Addresses of the workers the scheduler has now."""
@@ -274,14 +277,14 @@ def _local_processes(client):
     return False
 
 
-def setup_workers(client, plant_path, local, shared_dir=None):
+def setup_workers(client, plant_path, local, shared_dir=None, warm=None):
     """Register the worker setup (:func:`r4cosim.sweep.worker.setup_plugin`) and, for workers that do not see
     the client's files, an upload of the plant FMU. Returns the setup plugin."""
     if not local and not all(client.run(sees_file, plant_path).values()):
         # workers that do not share this file system get their own copy (once per worker)
         from distributed.diagnostics.plugin import UploadFile
         client.register_plugin(UploadFile(plant_path, load=False))
-    plugin = setup_plugin(quiet_stdout=local, shared_dir=shared_dir)
+    plugin = setup_plugin(quiet_stdout=local, shared_dir=shared_dir, warm=warm)
     client.register_plugin(plugin)
     return plugin
 

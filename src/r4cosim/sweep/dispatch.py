@@ -1,7 +1,12 @@
 """Handing the runs of a sweep to the workers, with a time limit per run.
 
-Each run is pinned to a worker, at most :data:`DEPTH` at a time per worker (one running, one
-waiting, so that a worker never idles between runs). The client must know which run each
+Each run is pinned to a worker, at most :data:`DEPTH` tasks at a time per worker (one running,
+one waiting, so that a worker never idles between runs). Workers of this machine get their runs
+in batches, several runs to a task, once the first runs have told how long a run takes
+(:data:`BATCH_S` of runs per task): a Dask task's round trip costs the client and the scheduler
+about 5 ms of CPU, and longer on a loaded machine, the order of a whole pick-and-place run. Each
+run of a batch still marks its start and leaves its row in a file of its own, so that everything
+below holds run by run. The client must know which run each
 worker is running, and since when: a worker stuck in compiled code (a plant's doStep that never
 returns holds the GIL) cannot answer any question, and a worker that dies takes only that run
 down. Workers that are processes of this machine say it themselves: a run marks its start, and
@@ -23,17 +28,23 @@ with its worker makes its run go again.
 
 import collections
 import contextlib
+import math
 import os
+import statistics
 import time
 
 from r4cosim.host.errors import R4Error
 from r4cosim.sweep.cluster import SWEEP_CONFIG
-from r4cosim.sweep.worker import run_point, one_line, row_path, read_row
+from r4cosim.sweep.worker import run_point, run_points, one_line, row_path, read_row
 
 __all__ = ["Dispatcher", "DEPTH", "failed_row"]
 
-#: runs given to a worker at a time (the one running and the next)
+#: tasks given to a worker at a time (the one running and the next)
 DEPTH = 2
+#: wall time of the runs of one batch (s), from the median of the runs done so far; at most
+#: MAX_BATCH runs, and never so many that a worker would idle at the end of the sweep
+BATCH_S = 0.25
+MAX_BATCH = 32
 #: how often (s) the workers' state and the time limits are looked at while waiting for results
 TICK_S = 0.25
 #: a run whose worker died this many times before it started is recorded as failed (a plant
@@ -45,11 +56,12 @@ RESULT_FETCH_S = 10.0
 
 
 class _Task:
-    """A run given to a worker."""
-    __slots__ = ("index", "point", "future", "worker", "row_file", "t_start")
+    """A run given to a worker (``future``: the Dask task, of this run alone or of its batch)."""
+    __slots__ = ("index", "point", "future", "worker", "row_file", "t_start", "key")
 
-    def __init__(self, index, point, future, worker, row_file):
+    def __init__(self, index, point, future, worker, row_file, key):
         self.index, self.point, self.future, self.worker, self.row_file = index, point, future, worker, row_file
+        self.key = key              # the run's own key (its task's, or its task's and its place in the batch)
         self.t_start = None         # when the client saw it start (time.monotonic)
 
     def started(self):
@@ -88,7 +100,8 @@ class Dispatcher:
         self.worker_wait_s = worker_wait_s
         self.queue = collections.deque()
         self.slots = {}                 # worker address -> deque of _Task, in submission order
-        self.by_key = {}                # the runs given out and not dealt with yet
+        self.by_key = {}                # the runs given out and not dealt with yet, by their own key
+        self.walls = collections.deque(maxlen=16)   # wall times of the last completed runs (s)
         self.unusable = set()           # workers that could not be stopped after a timeout
         self.dying = set()              # workers killed or dead, until the scheduler drops them
         # keys of runs that finished on their worker, set from Dask's callback thread as it
@@ -119,7 +132,7 @@ class Dispatcher:
             if now - self._last_refresh >= TICK_S:
                 self._refresh(record, now)
             self._fill()
-            futures = [t.future for t in self.by_key.values()]
+            futures = list({t.future.key: t.future for t in self.by_key.values()}.values())
             if not futures:
                 time.sleep(TICK_S)
                 continue
@@ -132,7 +145,7 @@ class Dispatcher:
 
     def cancel(self):
         """Cancel every run not finished (the sweep ended or was interrupted)."""
-        futures = [t.future for t in self.by_key.values()]
+        futures = list({t.future.key: t.future for t in self.by_key.values()}.values())
         self.by_key.clear()
         self.slots.clear()
         self.queue.clear()
@@ -144,19 +157,31 @@ class Dispatcher:
     def _fill(self):
         for addr in sorted(self.slots):
             slot = self.slots[addr]
-            while self.queue and len(slot) < DEPTH:
-                index, point = self.queue.popleft()
+            while self.queue and len({t.future.key for t in slot}) < DEPTH:
+                items = [self.queue.popleft() for _ in range(min(self._batch_size(), len(self.queue)))]
                 self._n_submitted += 1
                 key = f"r4-sweep-{self._stamp}-{self._n_submitted}"
-                rf = row_path(self.cluster.shared_dir, key)
+                keys = [key] if len(items) == 1 else [f"{key}-{j}" for j in range(len(items))]
+                runs = [(index, point, row_path(self.cluster.shared_dir, k)) for (index, point), k in zip(items, keys)]
                 # earlier runs first on a worker (Dask runs the higher priority first)
-                f = self.cluster.client.submit(run_point, index, point, self.spec, rf, pure=False, key=key,
-                                               workers=[addr], allow_other_workers=False,
-                                               priority=-self._n_submitted)
-                t = _Task(index, point, f, addr, rf)
-                slot.append(t)
-                self.by_key[key] = t
+                opts = dict(pure=False, key=key, workers=[addr], allow_other_workers=False, priority=-self._n_submitted)
+                if len(runs) == 1:
+                    f = self.cluster.client.submit(run_point, *runs[0][:2], self.spec, runs[0][2], **opts)
+                else:
+                    f = self.cluster.client.submit(run_points, runs, self.spec, **opts)
+                for (index, point, rf), k in zip(runs, keys):
+                    t = _Task(index, point, f, addr, rf, k)
+                    slot.append(t)
+                    self.by_key[k] = t
                 f.add_done_callback(self._on_done)
+
+    def _batch_size(self):
+        """Runs for the next task: one until runs have been timed, and always one where runs leave
+        no files of their own (workers of another machine: a row comes back with its task)."""
+        if self.cluster.shared_dir is None or not self.walls:
+            return 1
+        fair = math.ceil(len(self.queue) / (DEPTH * max(1, len(self.slots))))   # no idle worker at the end
+        return max(1, min(MAX_BATCH, fair, int(BATCH_S / max(statistics.median(self.walls), 1e-3))))
 
     def _on_done(self, f):
         if f.status in ("finished", "lost"):
@@ -169,32 +194,34 @@ class Dispatcher:
     def _running(self, addr):
         """The run the worker at ``addr`` is running, or None."""
         for t in self.slots.get(addr, ()):
-            if t.future.key in self.by_key and not self._finished(t):
+            if t.key in self.by_key and not self._finished(t):
                 started = t.started()
                 if started is None or started:
                     return t        # elsewhere: the first unfinished one, in submission order
         return None
 
     def _requeue(self, tasks):
-        """These runs go back to the front of the queue, in order."""
-        tasks = [t for t in tasks if self.by_key.pop(t.future.key, None) is not None]
+        """These runs go back to the front of the queue, in order (their tasks are cancelled: a
+        batch's runs are requeued together, since they share one worker)."""
+        tasks = [t for t in tasks if self.by_key.pop(t.key, None) is not None]
         for t in reversed(tasks):
             self.queue.appendleft((t.index, t.point))
         if tasks:
             with contextlib.suppress(Exception):
-                self.cluster.client.cancel([t.future for t in tasks])
+                self.cluster.client.cancel(list({t.future.key: t.future for t in tasks}.values()))
 
     def _leave(self, addr):
         """The worker at ``addr`` is gone or stopped: its runs not dealt with go to the others."""
         self.dying.add(addr)
-        slot = [t for t in self.slots.pop(addr, ()) if not self._finished(t) and t.future.key in self.by_key]
+        slot = [t for t in self.slots.pop(addr, ()) if not self._finished(t) and t.key in self.by_key]
         again = []
-        for t in slot:
-            self._requeued[t.index] += 1
+        for j, t in enumerate(slot):
+            if j == 0:      # the next to run: the only one its worker can have died of before it said it started
+                self._requeued[t.index] += 1
             if self._requeued[t.index] < MAX_REQUEUES:
                 again.append(t)
             else:
-                self.by_key.pop(t.future.key, None)
+                self.by_key.pop(t.key, None)
                 self._record(failed_row(t.index, t.point, "crash", f"its worker died {MAX_REQUEUES} times while "
                                         f"it was given to it, before it started", 0.0, addr))
         self._requeue(again)
@@ -206,22 +233,25 @@ class Dispatcher:
         then the failed ones; then the rows of the finished ones are read."""
         finished = [t for t in self.by_key.values() if self._finished(t)]
         for t in finished:
-            self.by_key.pop(t.future.key)
+            self.by_key.pop(t.key)
             with contextlib.suppress(KeyError, ValueError):
                 self.slots[t.worker].remove(t)
-        for f in done:
-            task = self.by_key.get(f.key)
-            if task is not None:        # not finished, and not dealt with yet (its worker died)
-                self._failed(task, f, record)
+        keys = {f.key for f in done}
+        for task in [t for t in self.by_key.values() if t.future.key in keys]:
+            if task.key in self.by_key:     # not finished, and not dealt with yet (its worker died)
+                self._failed(task, task.future, record)
         for t in finished:
             row = read_row(t.row_file) if t.row_file is not None else None
             if row is None and t.worker not in self.dying and t.future.status == "finished":
                 with contextlib.suppress(Exception):
-                    row = t.future.result(timeout=RESULT_FETCH_S)
+                    got = t.future.result(timeout=RESULT_FETCH_S)
+                    row = next(r for r in got if r["index"] == t.index) if isinstance(got, list) else got
             if row is None:             # its row went with its worker: run it again
-                self.by_key[t.future.key] = t
+                self.by_key[t.key] = t
                 self._requeue([t])
             else:
+                if row.get("completed") and row.get("wall_time_s"):
+                    self.walls.append(float(row["wall_time_s"]))
                 record(row)
 
     def _failed(self, task, f, record):
@@ -235,7 +265,7 @@ class Dispatcher:
             else:
                 self._leave(task.worker)
             return
-        self.by_key.pop(task.future.key, None)
+        self.by_key.pop(task.key, None)
         with contextlib.suppress(KeyError, ValueError):
             self.slots[task.worker].remove(task)
         record(failed_row(task.index, task.point, "error", one_line(exc) if exc is not None else f"task {f.status}",
@@ -246,7 +276,7 @@ class Dispatcher:
 
     def _crashed(self, task, record):
         """The worker of ``task`` died while running it."""
-        self.by_key.pop(task.future.key, None)
+        self.by_key.pop(task.key, None)
         report = self.cluster.crash_report(task.worker)
         self._leave(task.worker)
         if report:
@@ -269,7 +299,7 @@ class Dispatcher:
                 continue
             if now - task.t_start <= self.run_timeout_s:
                 continue
-            self.by_key.pop(task.future.key, None)
+            self.by_key.pop(task.key, None)
             with contextlib.suppress(Exception):
                 self.cluster.client.cancel([task.future])
             stopped = self.cluster.kill(addr)

@@ -293,7 +293,7 @@ def sweep(trajectory="pick_and_place", controller="ff", vary=None, random=None, 
             if todo:
                 try:
                     cl = source.get(len(todo), prog.say)
-                    cl.setup(plant_path)
+                    cl.setup(plant_path, controller)
                     n_workers = len(cl.workers())
                     disp = Dispatcher(cl, spec, kill_after_s, on_workers, worker_wait_s=connect_timeout,
                                       limit_label=f"--run-timeout {run_timeout_s:g} s")

@@ -19,7 +19,8 @@ import time
 
 from r4cosim.host.errors import ConfigError, R4Error
 
-__all__ = ["run_point", "setup_plugin", "worker_pid", "read_crash_report", "row_path", "read_row", "one_line"]
+__all__ = ["run_point", "run_points", "warm_up", "setup_plugin", "worker_pid", "read_crash_report", "row_path", "read_row",
+           "one_line"]
 
 _WORKER_PLANTS = {}
 _CRASH_FILE = None
@@ -109,7 +110,7 @@ def _write_row(path, row):
         os.replace(tmp, path)
 
 
-def setup_plugin(quiet_stdout=False, shared_dir=None):
+def setup_plugin(quiet_stdout=False, shared_dir=None, warm=None):
     """The worker setup (see the module's docstring), a :class:`distributed.WorkerPlugin`.
 
     Parameters
@@ -118,6 +119,9 @@ def setup_plugin(quiet_stdout=False, shared_dir=None):
         Send the worker's stdout to stderr (workers that are processes of this machine).
     shared_dir : str, optional
         Folder of the client's for the workers' pids and crash reports (workers on its machine).
+    warm : str, optional
+        A controller name: load what its runs compile or read once (:func:`warm_up`) before the
+        first run, so that no run's time limit counts numba's loading (a second or so).
     """
     from distributed import WorkerPlugin     # here: importing r4cosim.sweep must not import Dask
 
@@ -126,6 +130,8 @@ def setup_plugin(quiet_stdout=False, shared_dir=None):
 
         def setup(self, worker):
             _setup_worker(worker, quiet_stdout, shared_dir)
+            if warm is not None:
+                warm_up(warm)
 
         def teardown(self, worker):
             global _CRASH_FILE
@@ -160,12 +166,20 @@ def _write_text(path, text):
 def warm_worker(plant, controller, dask_worker=None):
     """Load the FMU and the compiled loop with one short run (by ``Client.run``, for benchmarks
     that time runs, not start-up)."""
-    from r4cosim.host.run import run
     path = local_plant(plant, getattr(dask_worker, "local_directory", None))
     t0 = time.perf_counter()
-    with contextlib.suppress(R4Error, ValueError):
-        run("pick_and_place", controller=controller, plant=path, t_end=0.002)
+    warm_up(controller, path)
     return {"pid": os.getpid(), "warm_s": time.perf_counter() - t0}
+
+
+def warm_up(controller, plant="simplified"):
+    """One short pick-and-place run (0.25 s, into the metric window) of ``controller`` on
+    ``plant``: numba's cached code of the loop, the controller's step, the reference, workspace
+    and metrics kernels, and a warm plant instance are loaded in this process. Never raises for
+    a run that fails (the sweep's own runs will say why)."""
+    from r4cosim.host.run import run
+    with contextlib.suppress(R4Error, ValueError):
+        run("pick_and_place", controller=controller, plant=plant, t_end=0.25)
 
 
 #: a run's ending (``RunResult.ending["cause"]`` of a host that records it) -> the row's ``failure``
@@ -235,3 +249,10 @@ def run_point(index, values, spec, row_file=None):
     if row_file is not None:
         _write_row(row_file, rec)
     return rec
+
+
+def run_points(runs, spec):
+    """Several runs of a sweep in one task, one after the other: ``runs`` is a list of
+    ``(index, values, row_file)``, each run as :func:`run_point` (its start mark and its row in
+    its own file, so that the client follows each run of the batch). Returns their rows."""
+    return [run_point(index, values, spec, row_file) for index, values, row_file in runs]
