@@ -506,72 +506,99 @@ def _limits_text(cells, plant):
             f"quantization): the higher-fidelity plant is where absolute errors become comparable. " + pid_text)
 
 
-def write_figures(runs, out, results=None, paper=None):
+def figure_jobs(out, paper=None):
+    """The nominal figures: ``(file name, cells it draws, draw)``, ``draw(g)`` writing the file and
+    returning its path, ``g(experiment, controller)`` the cell's RunResult."""
     from r4cosim import figures as F
     paper = paper or {e["id"]: e for e in paper_results()["experiments"]}
     pc = lambda e, c: paper.get(e, {}).get("results", {}).get(c, {})  # noqa: E731
-    g = lambda e, c: runs[(e, c)]  # noqa: E731
     p = lambda name: os.path.join(out, name)  # noqa: E731
-    figs = []
     S, V, n0, n1 = "spiral-20g", "vertical-100g", "pnp-30g-noload", "pnp-20g-load200g"
-    sp_pid, sp_ff = g(S, "cartesian_pid"), g(S, "dual_space_ff")
-    figs.append(F.plot_errors({"Cartesian PID": sp_pid, "dual-space FF": sp_ff}, p("fig13_spiral_errors.png"),
-                              "Spiral 20 G: tracking errors near the crest (Fig. 13)", zoom=(10.46, 10.64),
-                              paper={"Cartesian PID": pc(S, "cartesian_pid"), "dual-space FF": pc(S, "dual_space_ff")},
-                              separate=True, axes=(0, 1)))
-    figs.append(F.plot_errors({"dual-space FF": sp_ff, "FF at mid-step (ours)": g(S, "dual_space_ff_midstep")},
-                              p("fig13b_spiral_ff_errors_crest.png"), "Spiral: FF errors near the crest", zoom=(10.4, 10.6)))
-    figs.append(F.plot_torques(sp_ff, p("fig14_spiral_torques.png"), "Spiral 20 G, FF: torques (Fig. 14)", zoom=(10.46, 10.6)))
-    vert = g(V, "dual_space_ff")
-    figs.append(F.plot_torques(vert, p("fig17_vertical_torques.png"), "100 G vertical, FF: torques (Fig. 17)",
-                               zoom=(10.34, 10.43), paper_band=(80.0, 100.0)))
-    figs.append(F.plot_torque_speed(vert, p("fig19_torque_speed.png"), "100 G: torque against speed, with the envelope (Fig. 19)",
-                                    envelope=_envelope(plant_start_values(vert.metadata["plant"]["path"],
-                                                                          vert.metadata["plant"]["parameters_set"]))))
-    figs.append(F.plot_acceleration(vert, p("fig20_vertical_acceleration.png"), "100 G: plate acceleration (Fig. 20)",
-                                    zoom=(10.4, 10.6), a_desired=trj.vertical().Xd_ddot[:, 2]))
-    figs.append(F.plot_errors({"FF Kffc 0.625": g(n0, "dual_space_ff_Kffc_0.625"), "FF Kffc 0.825": g(n0, "dual_space_ff_Kffc_0.825")},
-                              p("fig21_pnp_noload_ff_errors.png"), "P&P no load, 30 G: FF errors (Fig. 21)",
-                              paper={"FF Kffc 0.625": pc(n0, "dual_space_ff_Kffc_0.625"),
-                                     "FF Kffc 0.825": pc(n0, "dual_space_ff_Kffc_0.825")}))
-    figs.append(F.plot_errors({"FF Kffc 0.625": g(n1, "dual_space_ff_Kffc_0.625"), "FF Kffc 0.825": g(n1, "dual_space_ff_Kffc_0.825")},
-                              p("fig22_pnp_load_ff_errors.png"), "P&P 200 g, 20 G: FF errors (Fig. 22)",
-                              paper={"FF Kffc 0.625": pc(n1, "dual_space_ff_Kffc_0.625"),
-                                     "FF Kffc 0.825": pc(n1, "dual_space_ff_Kffc_0.825")}))
     half = (0.0, 0.5 * 127.0)
-    figs.append(F.plot_torques(g(n1, "dual_space_ff_Kffc_0.825"), p("fig23_pnp_load_ff_torques.png"),
-                               "P&P 200 g, 20 G, FF Kffc 0.825: torques (Fig. 23)", paper_band=half))
-    figs.append(F.plot_errors({"FF Kffc 0.825": g(n1, "dual_space_ff_Kffc_0.825"), "adaptive": g(n1, "dual_space_adaptive")},
-                              p("fig25_pnp_load_adaptive_errors.png"), "P&P 200 g, 20 G: adaptive vs best FF (Fig. 25)",
-                              paper={"FF Kffc 0.825": pc(n1, "dual_space_ff_Kffc_0.825"),
-                                     "adaptive": pc(n1, "dual_space_adaptive")}))
-    figs.append(F.plot_torques(g(n1, "dual_space_adaptive"), p("fig26_pnp_load_adaptive_torques.png"),
-                               "P&P 200 g, 20 G, adaptive: torques (Fig. 26)", paper_band=half))
-    figs.append(F.plot_errors({"FF Kffc 0.825 (mistuned)": g(n0, "dual_space_ff_Kffc_0.825"), "adaptive": g(n0, "dual_space_adaptive")},
-                              p("fig28_pnp_noload_adaptive_errors.png"), "P&P no load, 30 G: adaptive vs FF (Fig. 28)",
-                              paper={"FF Kffc 0.825 (mistuned)": pc(n0, "dual_space_ff_Kffc_0.825"),
-                                     "adaptive": pc(n0, "dual_space_adaptive")}))
-    figs.append(F.plot_torques(g(n0, "dual_space_adaptive"), p("fig29_pnp_noload_adaptive_torques.png"),
-                               "P&P no load, 30 G, adaptive: torques (Fig. 29)", paper_band=half))
-    mt = sp_pid.metadata.get("plant_Mtot_kg")
-    figs.append(F.plot_estimates({"8 G": g("pnp-8g-load200g", "dual_space_adaptive"),
-                                  "12.5 G": g("pnp-12.5g-load200g", "dual_space_adaptive"),
-                                  "20 G": g(n1, "dual_space_adaptive"),
-                                  "20 G from Itot_hat(0) 0.009": g(n1, "dual_space_adaptive_Itot0_0.009"),
-                                  "20 G from Mtot_hat(0) 0.525": g(n1, "dual_space_adaptive_Mtot0_0.525")},
-                                 p("fig30_31_estimates_load200g.png"), "Adaptive estimates with 200 g (Figs. 30-31)",
-                                 true_Mtot=None if mt is None else mt + 0.2, paper_Mtot=0.825, first_stop=(trj.PNP_HOLD_S + 0.1, "20 G")))
-    figs.append(F.plot_estimates({"12.5 G": g("pnp-12.5g-noload", "dual_space_adaptive"),
-                                  "20 G": g("pnp-20g-noload", "dual_space_adaptive"),
-                                  "30 G": g(n0, "dual_space_adaptive"),
-                                  "30 G from Itot_hat(0) 0.009": g(n0, "dual_space_adaptive_Itot0_0.009"),
-                                  "30 G from Mtot_hat(0) 0.525": g(n0, "dual_space_adaptive_Mtot0_0.525")},
-                                 p("fig32_33_estimates_noload.png"), "Adaptive estimates without payload (Figs. 32-33)",
-                                 true_Mtot=mt, paper_Mtot=0.625, first_stop=(trj.PNP_HOLD_S + 0.08, "30 G")))
-    s = "pnp-20g-schedule200g"
-    figs.append(F.plot_payload_schedule({"FF 0.625": g(s, "dual_space_ff_Kffc_0.625"), "FF 0.825": g(s, "dual_space_ff_Kffc_0.825"),
-                                         "adaptive": g(s, "dual_space_adaptive")},
-                                        p("fig_payload_schedule.png"), "Payload attached at picks, released at places (ours)"))
+    ff625, ff825, ad = "dual_space_ff_Kffc_0.625", "dual_space_ff_Kffc_0.825", "dual_space_adaptive"
+    sched = "pnp-20g-schedule200g"
+
+    def estimates_load(g):
+        mt = g(n1, ad).metadata.get("plant_Mtot_kg")
+        return F.plot_estimates({"8 G": g("pnp-8g-load200g", ad), "12.5 G": g("pnp-12.5g-load200g", ad),
+                                 "20 G": g(n1, ad), "20 G from Itot_hat(0) 0.009": g(n1, ad + "_Itot0_0.009"),
+                                 "20 G from Mtot_hat(0) 0.525": g(n1, ad + "_Mtot0_0.525")},
+                                p("fig30_31_estimates_load200g.png"), "Adaptive estimates with 200 g (Figs. 30-31)",
+                                true_Mtot=None if mt is None else mt + 0.2, paper_Mtot=0.825,
+                                first_stop=(trj.PNP_HOLD_S + 0.1, "20 G"))
+
+    def estimates_noload(g):
+        return F.plot_estimates({"12.5 G": g("pnp-12.5g-noload", ad), "20 G": g("pnp-20g-noload", ad),
+                                 "30 G": g(n0, ad), "30 G from Itot_hat(0) 0.009": g(n0, ad + "_Itot0_0.009"),
+                                 "30 G from Mtot_hat(0) 0.525": g(n0, ad + "_Mtot0_0.525")},
+                                p("fig32_33_estimates_noload.png"), "Adaptive estimates without payload (Figs. 32-33)",
+                                true_Mtot=g(n0, ad).metadata.get("plant_Mtot_kg"), paper_Mtot=0.625,
+                                first_stop=(trj.PNP_HOLD_S + 0.08, "30 G"))
+
+    def torque_speed(g):
+        vert = g(V, "dual_space_ff")
+        env = _envelope(plant_start_values(vert.metadata["plant"]["path"], vert.metadata["plant"]["parameters_set"]))
+        return F.plot_torque_speed(vert, p("fig19_torque_speed.png"),
+                                   "100 G: torque against speed, with the envelope (Fig. 19)", envelope=env)
+
+    def errors(name, title, cells, **kw):
+        return (name, [c for _, c in cells],
+                lambda g: F.plot_errors({label: g(*c) for label, c in cells}, p(name), title,
+                                        paper={label: pc(*c) for label, c in cells}, **kw))
+
+    def torques(name, cell, title, **kw):
+        return name, [cell], lambda g: F.plot_torques(g(*cell), p(name), title, **kw)
+
+    return [
+        errors("fig13_spiral_errors.png", "Spiral 20 G: tracking errors near the crest (Fig. 13)",
+               [("Cartesian PID", (S, "cartesian_pid")), ("dual-space FF", (S, "dual_space_ff"))],
+               zoom=(10.46, 10.64), separate=True, axes=(0, 1)),
+        ("fig13b_spiral_ff_errors_crest.png", [(S, "dual_space_ff"), (S, "dual_space_ff_midstep")],
+         lambda g: F.plot_errors({"dual-space FF": g(S, "dual_space_ff"),
+                                  "FF at mid-step (ours)": g(S, "dual_space_ff_midstep")},
+                                 p("fig13b_spiral_ff_errors_crest.png"), "Spiral: FF errors near the crest",
+                                 zoom=(10.4, 10.6))),
+        torques("fig14_spiral_torques.png", (S, "dual_space_ff"), "Spiral 20 G, FF: torques (Fig. 14)",
+                zoom=(10.46, 10.6)),
+        torques("fig17_vertical_torques.png", (V, "dual_space_ff"), "100 G vertical, FF: torques (Fig. 17)",
+                zoom=(10.34, 10.43), paper_band=(80.0, 100.0)),
+        ("fig19_torque_speed.png", [(V, "dual_space_ff")], torque_speed),
+        ("fig20_vertical_acceleration.png", [(V, "dual_space_ff")],
+         lambda g: F.plot_acceleration(g(V, "dual_space_ff"), p("fig20_vertical_acceleration.png"),
+                                       "100 G: plate acceleration (Fig. 20)", zoom=(10.4, 10.6),
+                                       a_desired=trj.vertical().Xd_ddot[:, 2])),
+        errors("fig21_pnp_noload_ff_errors.png", "P&P no load, 30 G: FF errors (Fig. 21)",
+               [("FF Kffc 0.625", (n0, ff625)), ("FF Kffc 0.825", (n0, ff825))]),
+        errors("fig22_pnp_load_ff_errors.png", "P&P 200 g, 20 G: FF errors (Fig. 22)",
+               [("FF Kffc 0.625", (n1, ff625)), ("FF Kffc 0.825", (n1, ff825))]),
+        torques("fig23_pnp_load_ff_torques.png", (n1, ff825), "P&P 200 g, 20 G, FF Kffc 0.825: torques (Fig. 23)",
+                paper_band=half),
+        errors("fig25_pnp_load_adaptive_errors.png", "P&P 200 g, 20 G: adaptive vs best FF (Fig. 25)",
+               [("FF Kffc 0.825", (n1, ff825)), ("adaptive", (n1, ad))]),
+        torques("fig26_pnp_load_adaptive_torques.png", (n1, ad), "P&P 200 g, 20 G, adaptive: torques (Fig. 26)",
+                paper_band=half),
+        errors("fig28_pnp_noload_adaptive_errors.png", "P&P no load, 30 G: adaptive vs FF (Fig. 28)",
+               [("FF Kffc 0.825 (mistuned)", (n0, ff825)), ("adaptive", (n0, ad))]),
+        torques("fig29_pnp_noload_adaptive_torques.png", (n0, ad), "P&P no load, 30 G, adaptive: torques (Fig. 29)",
+                paper_band=half),
+        ("fig30_31_estimates_load200g.png", [("pnp-8g-load200g", ad), ("pnp-12.5g-load200g", ad), (n1, ad),
+                                             (n1, ad + "_Itot0_0.009"), (n1, ad + "_Mtot0_0.525")], estimates_load),
+        ("fig32_33_estimates_noload.png", [("pnp-12.5g-noload", ad), ("pnp-20g-noload", ad), (n0, ad),
+                                           (n0, ad + "_Itot0_0.009"), (n0, ad + "_Mtot0_0.525")], estimates_noload),
+        ("fig_payload_schedule.png", [(sched, ff625), (sched, ff825), (sched, ad)],
+         lambda g: F.plot_payload_schedule({"FF 0.625": g(sched, ff625), "FF 0.825": g(sched, ff825),
+                                            "adaptive": g(sched, ad)}, p("fig_payload_schedule.png"),
+                                           "Payload attached at picks, released at places (ours)")),
+    ]
+
+
+def write_figures(runs, out, results=None, paper=None, only=None):
+    """The nominal figures of ``runs`` ({(experiment, controller): RunResult}) into ``out``
+    (``only``: the file names to draw; default all, and fig_rmse_vs_paper when ``results``)."""
+    from r4cosim import figures as F
+    paper = paper or {e["id"]: e for e in paper_results()["experiments"]}
+    g = lambda e, c: runs[(e, c)]  # noqa: E731
+    figs = [draw(g) for name, _, draw in figure_jobs(out, paper) if only is None or name in only]
     if results is not None:
-        figs.append(F.plot_rmse_vs_paper(results, paper, p("fig_rmse_vs_paper.png")))
+        figs.append(F.plot_rmse_vs_paper(results, paper, os.path.join(out, "fig_rmse_vs_paper.png")))
     return figs
