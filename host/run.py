@@ -50,7 +50,7 @@ from r4cosim.host.recording import (CTL_DEADLINE, CTL_DONE, CTL_N, CTL_NPRE, CTL
                                     LIVE_DIR, OutputFolder, Recording, read_live)
 from r4cosim.host.stopping import StopRequests
 
-__all__ = ["run", "RunResult", "DEFAULT_GUARDS", "PREPOSITION_MOVE_S", "PREPOSITION_SETTLE_S", "ENDINGS",
+__all__ = ["run", "warm_up", "RunResult", "DEFAULT_GUARDS", "PREPOSITION_MOVE_S", "PREPOSITION_SETTLE_S", "ENDINGS",
            "REALTIME_FACTOR_COVERS"]
 
 H_S = 1e-4
@@ -452,6 +452,19 @@ def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.
     if not result.completed and raise_on_failure:
         raise RunError(result.status, result)
     return result
+
+
+def warm_up(controller="ff", plant="simplified"):
+    """Load in this process what runs compile or read once: numba's cached code of the loop, of
+    ``controller``'s step and of the reference, workspace and metrics kernels, the plant FMU
+    unzipped and a warm instance of it; by one short pick-and-place run (0.25 s, into its metric
+    window). For processes that then run or fork many runs (sweep workers, ``r4 reproduce``).
+    Never raises for a run that fails (the runs that follow will say why)."""
+    from r4cosim.host.errors import R4Error
+    try:
+        run("pick_and_place", controller=controller, plant=plant, t_end=0.25)
+    except (R4Error, ValueError):
+        pass
 
 
 def _save_run(result, folder, rec, save_csv):

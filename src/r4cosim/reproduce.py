@@ -29,7 +29,8 @@ from r4cosim.claims import evaluate_claims
 from r4cosim.host import trajectories as trj
 from r4cosim.host.errors import ConfigError, R4Error
 from r4cosim.host.plant import resolve_plant
-from r4cosim.host.run import run, _jsonable, parse_param_values
+from r4cosim.controllers import make_controller
+from r4cosim.host.run import run, _jsonable, parse_param_values, warm_up
 from r4cosim.paper import paper_results
 from r4cosim.plants_report import compare_plants, claims_table
 
@@ -296,14 +297,19 @@ def reproduce(plant="simplified", out="r4_results", params=None, progress=True, 
         study.submit()            # the workers draw plants while this process runs the nominal cells
     paper = {e["id"]: e for e in paper_results()["experiments"]}
     try:
-        results, runs, demo = _nominal(plant, path, pvals, compare_with, progress)
-        # the nominal figures while the workers are still drawing plants
-        figs = write_figures(runs, out, results, paper) if figures else []
-        if figures and demo is not None:
+        n_proc = _parallel_processes() if study is None else 1
+        if n_proc > 1:
+            results, figs = _nominal_parallel(plant, path, pvals, compare_with, progress, out, figures, paper, n_proc)
+        else:
+            results, runs, demo = _nominal(plant, path, pvals, compare_with, progress)
+            # the nominal figures while the workers are still drawing plants
+            figs = write_figures(runs, out, paper=paper) if figures else []
+            if figures and demo is not None:
+                figs.append(_plot_demo(demo, out))
+        if figures:          # after the paper's figures, before the Sec. II-C demonstration's
             from r4cosim import figures as F
-            figs.append(F.plot_internal_torque({"joint-space PID": demo["joint-pid"], "Cartesian PID": demo["pid"]},
-                                               os.path.join(out, "fig04_internal_torque.png"),
-                                               "Sec. II-C: internal torque with the built geometry off the model"))
+            k = next((i for i, f in enumerate(figs) if os.path.basename(f) == DEMO_FIGURE), len(figs))
+            figs.insert(k, F.plot_rmse_vs_paper(results, paper, os.path.join(out, "fig_rmse_vs_paper.png")))
         if study is not None:
             _write(out, results, paper, figs)     # kept if the study is interrupted
             results["robustness"] = study.collect(nominal=results)
@@ -326,6 +332,142 @@ def _write(out, results, paper, figs):
         f.write(render_report(results, paper, figs))
 
 
+DEMO_FIGURE = "fig04_internal_torque.png"
+
+
+def _plot_demo(demo, out):
+    from r4cosim import figures as F
+    return F.plot_internal_torque({"joint-space PID": demo["joint-pid"], "Cartesian PID": demo["pid"]},
+                                  os.path.join(out, DEMO_FIGURE),
+                                  "Sec. II-C: internal torque with the built geometry off the model")
+
+
+def _parallel_processes():
+    """Processes for the nominal cells: one per core, when this process can fork safely (Linux,
+    no other thread: a fork copies only the calling thread, and a lock another thread held would
+    stay held in the child)."""
+    import multiprocessing
+    import threading
+    if "fork" not in multiprocessing.get_all_start_methods() or threading.active_count() > 1:
+        return 1
+    return min(len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1), 8)
+
+
+#: relative CPU cost of a cell by trajectory length, and of a figure (the groups are handed out
+#: longest first)
+_COST_20S, _COST_SHORT, _COST_FIGURE = 1.0, 0.1, 0.5
+
+
+def _groups(cells, jobs, compare=False):
+    """The nominal work in independent groups: figures that draw a common cell share a group
+    with the cells they draw (no run is computed twice, no RunResult crosses processes); cells
+    no figure draws and the Sec. II-C demonstration are groups of their own. Returns
+    ``[(cost, cell indices, figure names, demo)]``, most costly first."""
+    index = {(c.experiment, c.controller): i for i, c in enumerate(cells)}
+    parent = list(range(len(jobs)))
+
+    def root(j):
+        while parent[j] != j:
+            parent[j] = parent[parent[j]]
+            j = parent[j]
+        return j
+    owner = {}
+    for j, (_, needs, _) in enumerate(jobs):
+        for key in needs:
+            if key in owner:
+                parent[root(j)] = root(owner[key])
+            owner.setdefault(key, j)
+    groups = {}
+    for j, (name, needs, _) in enumerate(jobs):
+        gr = groups.setdefault(root(j), [set(), []])
+        gr[0].update(index[k] for k in needs)
+        gr[1].append(name)
+    out = [(sorted(c), names, False) for c, names in groups.values()]
+    drawn = set().union(*(set(c) for c, _, _ in out)) if out else set()
+    out += [([i], [], False) for i in range(len(cells)) if i not in drawn]
+    out.append(([], [], True))
+
+    def cost(g):
+        long = sum(1 for i in g[0] if cells[i].trajectory in ("spiral", "vertical"))
+        return long * _COST_20S + (len(g[0]) - long) * _COST_SHORT + len(g[1]) * _COST_FIGURE + 0.3 * g[2]
+    return sorted(((cost(g), *g) for g in out), key=lambda g: -g[0])
+
+
+def _run_group(path, pvals, cell_idx, fig_names, demo, out, paper, progress, label):
+    """One group of :func:`_groups` (in a worker process): its cells' dicts by index, its figures,
+    and for the demonstration group the Sec. II-C claim (and its figure)."""
+    cells = [CELLS[i] for i in cell_idx]
+    dicts, runs, _, _, _ = run_cells(path, pvals, cells=cells, progress=progress, label=label, keep_runs=bool(fig_names))
+    figs = write_figures(runs, out, paper=paper, only=set(fig_names)) if fig_names else []
+    claim = None
+    if demo:
+        d, err = None, None
+        try:
+            d = internal_torque_demo()
+        except Exception as e:  # noqa: BLE001 - a plant without the geometry parameters: say so, go on
+            err = e
+        claim = _internal_torque_claim(d, err)
+        if out is not None and d is not None:
+            figs.append(_plot_demo(d, out))
+    return dict(zip(cell_idx, dicts)), figs, claim
+
+
+def _nominal_parallel(plant, path, pvals, compare_with, progress, out, figures, paper, n_proc):
+    """:func:`_nominal` and the nominal figures with the cells in ``n_proc`` forked processes
+    (the same cells, runs and figures: each group's runs and drawings are done where its cells ran)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+    t0 = time.perf_counter()
+    Mtot0, Itot0 = _plant_masses(plant_start_values(path, pvals))
+    jobs = figure_jobs(out, paper) if figures else []
+    groups = _groups(CELLS, jobs)
+    opath = None
+    if compare_with and compare_with != plant:
+        opath = resolve_plant(compare_with)
+        if _model_name(opath) == _model_name(path):
+            opath = None
+    # loaded here once, shared by the forked processes (each would load them again): matplotlib,
+    # numba's cached code of the loop, of the laws and of the kernels
+    if figures:
+        from r4cosim import figures as F
+        F._plt()
+    for law in sorted({c.law for c in CELLS} | {"joint-pid", "pid"}):
+        make_controller(law).compiled_step.address
+    warm_up("ff")
+    tasks = [(path, pvals, g[1], g[2], g[3], out, paper, progress, "") for g in groups]
+    if opath is not None:      # the other plant's cells: no figures; two groups, long runs apart
+        longs = [i for i, c in enumerate(CELLS) if c.trajectory in ("spiral", "vertical")]
+        shorts = [i for i in range(len(CELLS)) if i not in longs]
+        tasks += [(opath, {}, idx, [], False, out, paper, progress, f"({compare_with}) ") for idx in (longs, shorts)]
+    with ProcessPoolExecutor(n_proc, mp_context=multiprocessing.get_context("fork")) as ex:
+        done = [ex.submit(_run_group, *t) for t in tasks]
+        parts = [f.result() for f in done]
+    n = len(groups)
+    mine = {i: d for dicts, _, _ in parts[:n] for i, d in dicts.items()}
+    cells = [mine[i] for i in range(len(CELLS))]
+    figs = [f for _, fs, _ in parts[:n] for f in fs]
+    claim = next(c for _, _, c in parts[:n] if c is not None)
+    claims = evaluate_claims(cells, Mtot0, Itot0, internal_torque=claim)
+    results = {"plant": {"argument": plant, "path": path, "Mtot_kg": Mtot0, "Itot_kg_m2": Itot0,
+                         "parameters_set": pvals},
+               "graded_on": GRADED_ON, "cells": cells, "claims": claims, "elapsed_s": time.perf_counter() - t0,
+               "processes": n_proc}
+    if opath is not None:
+        other = {i: d for dicts, _, _ in parts[n:] for i, d in dicts.items()}
+        ocells = [other[i] for i in range(len(CELLS))]
+        oM, oI = _plant_masses(plant_start_values(opath, {}))
+        results["compared_with"] = {"plant": {"argument": compare_with, "path": opath, "Mtot_kg": oM, "Itot_kg_m2": oI},
+                                    "cells": ocells, "claims": evaluate_claims(ocells, oM, oI)}
+    order = {name: k for k, (name, _, _) in enumerate(jobs)}
+    figs.sort(key=lambda f: order.get(os.path.basename(f), len(order)))
+    return results, figs
+
+
+#: what the claims are graded on (results.json)
+GRADED_ON = ("rmse_mm_measured: forward kinematics of the recorded encoder angles with the nominal geometry, as "
+             "the robot measured (Sec. V-A); the true-position metrics are beside them")
+
+
 def _nominal(plant, path, pvals, compare_with, progress):
     cells, runs, Mtot0, Itot0, elapsed = run_cells(path, pvals, progress=progress)
     other = None
@@ -343,9 +485,7 @@ def _nominal(plant, path, pvals, compare_with, progress):
     claims = evaluate_claims(cells, Mtot0, Itot0, internal_torque=_internal_torque_claim(demo, err))
     results = {"plant": {"argument": plant, "path": path, "Mtot_kg": Mtot0, "Itot_kg_m2": Itot0,
                          "parameters_set": pvals},
-               "graded_on": "rmse_mm_measured: forward kinematics of the recorded encoder angles with the nominal "
-                            "geometry, as the robot measured (Sec. V-A); the true-position metrics are beside them",
-               "cells": cells, "claims": claims, "elapsed_s": elapsed}
+               "graded_on": GRADED_ON, "cells": cells, "claims": claims, "elapsed_s": elapsed}
     if other is not None:
         results["compared_with"] = other
     return results, runs, demo
@@ -394,12 +534,17 @@ TABLES = [
 ]
 
 
+def _processes_text(results):
+    n = results.get("processes", 1)
+    return f" (with their figures, in {n} processes)" if n > 1 else ""
+
+
 def render_report(results, paper, figs):
     cells = results["cells"]
     L = ["# r4 reproduce: the paper's experiments on our plant", "",
          f"Plant: `{results['plant']['path']}` (argument `{results['plant']['argument']}`), "
          f"Mtot = {_fmt(results['plant']['Mtot_kg'])} kg without payload, Itot = {_fmt(results['plant']['Itot_kg_m2'])} kg m^2.",
-         f"{len(cells)} runs in {results['elapsed_s']:.1f} s. Errors e = Xd - X, RMSE by eqs. 45-46 over the experiment "
+         f"{len(cells)} runs in {results['elapsed_s']:.1f} s{_processes_text(results)}. Errors e = Xd - X, RMSE by eqs. 45-46 over the experiment "
          "window (spiral and vertical [3, 18] s, pick-and-place the moves). Two positions: *measured*, the forward "
          "kinematics of the recorded encoder angles with the nominal geometry (what the robot itself reports, and what "
          "the paper's numbers are: Sec. V-A), and *true*, the plate's position in the plant. The claims are graded on "

@@ -173,13 +173,9 @@ def warm_worker(plant, controller, dask_worker=None):
 
 
 def warm_up(controller, plant="simplified"):
-    """One short pick-and-place run (0.25 s, into the metric window) of ``controller`` on
-    ``plant``: numba's cached code of the loop, the controller's step, the reference, workspace
-    and metrics kernels, and a warm plant instance are loaded in this process. Never raises for
-    a run that fails (the sweep's own runs will say why)."""
-    from r4cosim.host.run import run
-    with contextlib.suppress(R4Error, ValueError):
-        run("pick_and_place", controller=controller, plant=plant, t_end=0.25)
+    """:func:`r4cosim.host.run.warm_up` (imported when a worker needs it)."""
+    from r4cosim.host.run import warm_up as host_warm_up
+    host_warm_up(controller, plant)
 
 
 #: a run's ending (``RunResult.ending["cause"]`` of a host that records it) -> the row's ``failure``
