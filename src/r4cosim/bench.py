@@ -240,6 +240,7 @@ def format_bench(rows):
     if ratios:
         lines.append("ratios (process CPU time): " + ", ".join(f"{k} {v:.2f}" for k, v in ratios.items()
                                                               if k not in ("row", "plant")))
-    lines.append(f"steps: spiral {rows[0].get('steps')}, naive rows on the spiral {NAIVE_SPIRAL_STEPS} (at rest); "
+    host = next((r for r in rows if r["row"] in HOST and "steps" in r), {})
+    lines.append(f"steps: spiral {host.get('steps')}, naive rows on the spiral {NAIVE_SPIRAL_STEPS} (at rest); "
                  f"us/step and RTF are wall time (the loop's, as a run reports it)")
     return "\n".join(lines)
