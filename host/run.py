@@ -24,6 +24,7 @@ arrays; an FMU call stuck for ``step_timeout_s`` is killed. A sweep runs a point
 """
 
 import atexit
+import functools
 import json
 import math
 import os
@@ -292,8 +293,10 @@ def _resolve_plant(plant):
     return resolve_plant(plant)
 
 
+@functools.lru_cache(maxsize=1)
 def _builtin_paths():
-    """The FMU files of the built-in plants (what `r4 fmu build` writes), resolved."""
+    """The FMU files of the built-in plants (what `r4 fmu build` writes), resolved (once per
+    process: every run asks)."""
     from r4cosim.fmu.build import default_build_dir, fmu_file_name
     d = default_build_dir()
     return {os.path.realpath(d / fmu_file_name(m, v)) for m in PLANTS.values() for v in ("2.0", "3.0")}

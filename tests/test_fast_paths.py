@@ -172,3 +172,21 @@ def test_warm_plant_runs_equal_fresh_ones():
     R._close_warm()
     stopped = R.run("pick_and_place", "ff", t_end=0.3, guards={"tracking_error_m": 1e-9})
     assert not stopped.completed and not R._WARM                # a run that stopped closes its instance
+
+
+@pytest.mark.slow
+def test_reproduce_in_processes_equals_one_process(tmp_path, monkeypatch):
+    """The nominal cells on two plants, in forked processes and in this one: the same results."""
+    import r4cosim.reproduce as R
+
+    def strip(d):
+        if isinstance(d, dict):
+            return {k: strip(v) for k, v in d.items() if k not in ("elapsed_s", "wall_time_s", "realtime_factor",
+                                                                   "processes", "run_wall_time_s")}
+        return [strip(x) for x in d] if isinstance(d, list) else d
+    par = R.reproduce(plant="highfidelity", out=str(tmp_path / "p"), progress=False, figures=False)
+    monkeypatch.setattr(R, "_parallel_processes", lambda: 1)
+    one = R.reproduce(plant="highfidelity", out=str(tmp_path / "s"), progress=False, figures=False)
+    assert par["processes"] > 1 and "processes" not in one
+    for key in ("cells", "claims", "compared_with"):
+        assert strip(par[key]) == strip(one[key]), key

@@ -106,7 +106,7 @@ def _write_row(path, row):
     tmp = path + ".tmp"
     with contextlib.suppress(OSError, TypeError, ValueError):
         with open(tmp, "w", encoding="utf-8") as f:
-            json.dump(row, f)
+            f.write(json.dumps(row))      # dumps: the C encoder (dump to a file encodes in Python, 1 ms a row)
         os.replace(tmp, path)
 
 
