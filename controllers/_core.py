@@ -13,7 +13,7 @@ from numba import carray, njit, types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
-from r4cosim.controllers.kinematics import fk_jacobian_into, ik_into, inv3_sym, jacobian_jdot_into
+from r4cosim.controllers.kinematics import fk_jacobian_into, gram4x3, ik_into, inv3_sym, jacobian_jdot_into
 
 FK_ITER = 20
 FK_TOL = 1e-12
@@ -60,14 +60,7 @@ def measure(q, geo, X_est, X_past, Jm, H):
         X_past[3 + j] = X_past[j]
         X_past[j] = X_est[j]
         X_est[j] = X[j]
-    a00 = a01 = a02 = a11 = a12 = a22 = 0.0
-    for i in range(4):
-        a00 += Jm[i, 0] * Jm[i, 0]
-        a01 += Jm[i, 0] * Jm[i, 1]
-        a02 += Jm[i, 0] * Jm[i, 2]
-        a11 += Jm[i, 1] * Jm[i, 1]
-        a12 += Jm[i, 1] * Jm[i, 2]
-        a22 += Jm[i, 2] * Jm[i, 2]
+    a00, a01, a02, a11, a12, a22 = gram4x3(Jm)
     # H = (Jm^T Jm)^-1 Jm^T: the symmetric inverse once, then column c = (Jm^T Jm)^-1 Jm[c, :]^T
     i00, i01, i02, i11, i12, i22, det = inv3_sym(a00, a01, a02, a11, a12, a22)
     if abs(det) < 1e-12:

@@ -24,7 +24,7 @@ __all__ = [
     "GEOMETRY_NOMINAL", "GEOMETRY_FIELDS", "geometry", "WorkspaceError",
     "inverse_kinematics", "forward_kinematics", "jacobian", "jacobian_dot_times",
     "pseudo_inverse", "min_singular_value", "cartesian_mass_matrix",
-    "ik_into", "solve3_sym", "inv3_sym", "jacobian_into", "jdot_xdot_into", "jacobian_jdot_into", "fk_into", "fk_jacobian_into",
+    "ik_into", "solve3_sym", "inv3_sym", "gram4x3", "jacobian_into", "jdot_xdot_into", "jacobian_jdot_into", "fk_into", "fk_jacobian_into",
     "sigma_min_above", "first_unfit_pose", "check_pose", "internal_torque",
 ]
 
@@ -76,8 +76,13 @@ def ik_into(X, geo, q_out):
 @njit(cache=True, nogil=True, inline="always")
 def _leg_vectors(X, q, geo, i):
     """(d, r) of leg i as six scalars: d = B_i - A_i and r = dA_i/dq_i."""
+    return _leg_vectors_cs(X, math.cos(q[i]), math.sin(q[i]), geo, i)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _leg_vectors_cs(X, c, s, geo, i):
+    """_leg_vectors given c = cos q_i and s = sin q_i."""
     rb, rtp, l = geo[0], geo[1], geo[2]
-    c, s = math.cos(q[i]), math.sin(q[i])
     radial = rtp - rb - l * c
     return (X[0] + radial * _CA[i], X[1] + radial * _SA[i], X[2] + l * s,
             -l * s * _CA[i], -l * s * _SA[i], -l * c)
@@ -101,37 +106,37 @@ def jdot_xdot_into(X, q, V, geo, out):
     (Jm_dot Xdot)_i = (|d_i'|^2 - (d_i . s_i) qdot_i^2) / (d_i . r_i),
     d_i' = Xdot - r_i qdot_i, s_i = d^2 A_i / dq_i^2 = l (-cos q_i u_i + sin q_i e_z).
     """
-    l = geo[2]
     for i in range(4):
-        d0, d1, d2, r0, r1, r2 = _leg_vectors(X, q, geo, i)
-        dr = d0 * r0 + d1 * r1 + d2 * r2
-        qd = (d0 * V[0] + d1 * V[1] + d2 * V[2]) / dr
-        e0 = V[0] - r0 * qd
-        e1 = V[1] - r1 * qd
-        e2 = V[2] - r2 * qd
         c, s = math.cos(q[i]), math.sin(q[i])
-        ds = (d0 * _CA[i] + d1 * _SA[i]) * (-l * c) + d2 * (l * s)
-        out[i] = (e0 * e0 + e1 * e1 + e2 * e2 - ds * qd * qd) / dr
+        d0, d1, d2, r0, r1, r2 = _leg_vectors_cs(X, c, s, geo, i)
+        out[i] = _jdot_xdot_leg(d0, d1, d2, r0, r1, r2, c, s, V, geo[2], i)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _jdot_xdot_leg(d0, d1, d2, r0, r1, r2, c, s, V, l, i):
+    """(Jm_dot Xdot)_i of leg i from its vectors d_i, r_i and c, s = cos, sin q_i (jdot_xdot_into's
+    formula)."""
+    dr = d0 * r0 + d1 * r1 + d2 * r2
+    qd = (d0 * V[0] + d1 * V[1] + d2 * V[2]) / dr
+    e0 = V[0] - r0 * qd
+    e1 = V[1] - r1 * qd
+    e2 = V[2] - r2 * qd
+    ds = (d0 * _CA[i] + d1 * _SA[i]) * (-l * c) + d2 * (l * s)
+    return (e0 * e0 + e1 * e1 + e2 * e2 - ds * qd * qd) / dr
 
 
 @njit(cache=True, nogil=True)
 def jacobian_jdot_into(X, q, V, geo, Jm_out, jdx_out):
     """jacobian_into and jdot_xdot_into at once, each leg's vectors computed once for both (the
     reference's joint-space image, for every sample of a trajectory)."""
-    l = geo[2]
     for i in range(4):
-        d0, d1, d2, r0, r1, r2 = _leg_vectors(X, q, geo, i)
+        c, s = math.cos(q[i]), math.sin(q[i])
+        d0, d1, d2, r0, r1, r2 = _leg_vectors_cs(X, c, s, geo, i)
         dr = d0 * r0 + d1 * r1 + d2 * r2
         Jm_out[i, 0] = d0 / dr
         Jm_out[i, 1] = d1 / dr
         Jm_out[i, 2] = d2 / dr
-        qd = (d0 * V[0] + d1 * V[1] + d2 * V[2]) / dr
-        e0 = V[0] - r0 * qd
-        e1 = V[1] - r1 * qd
-        e2 = V[2] - r2 * qd
-        c, s = math.cos(q[i]), math.sin(q[i])
-        ds = (d0 * _CA[i] + d1 * _SA[i]) * (-l * c) + d2 * (l * s)
-        jdx_out[i] = (e0 * e0 + e1 * e1 + e2 * e2 - ds * qd * qd) / dr
+        jdx_out[i] = _jdot_xdot_leg(d0, d1, d2, r0, r1, r2, c, s, V, geo[2], i)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -141,13 +146,7 @@ def solve3_sym(a00, a01, a02, a11, a12, a22, b0, b1, b2):
     Scalars only: the 10 kHz loop calls this a few times per period, and an allocation or a
     LAPACK call costs more than the arithmetic at this size.
     """
-    c00 = a11 * a22 - a12 * a12
-    c01 = a02 * a12 - a01 * a22
-    c02 = a01 * a12 - a02 * a11
-    c11 = a00 * a22 - a02 * a02
-    c12 = a01 * a02 - a00 * a12
-    c22 = a00 * a11 - a01 * a01
-    det = a00 * c00 + a01 * c01 + a02 * c02
+    c00, c01, c02, c11, c12, c22, det = _cofactors3_sym(a00, a01, a02, a11, a12, a22)
     if det == 0.0 or not math.isfinite(det):
         return 0.0, 0.0, 0.0, 0.0
     r = 1.0 / det
@@ -156,17 +155,37 @@ def solve3_sym(a00, a01, a02, a11, a12, a22, b0, b1, b2):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def inv3_sym(a00, a01, a02, a11, a12, a22):
-    """A^-1 of a symmetric 3x3 A given by its upper triangle: its upper triangle and det(A)
-    (i00, i01, i02, i11, i12, i22, det); all 0 when A is singular or not finite. Scalars only, as
-    solve3_sym; for several right-hand sides (H = (Jm^T Jm)^-1 Jm^T) once instead of per column."""
+def _cofactors3_sym(a00, a01, a02, a11, a12, a22):
+    """The cofactors (upper triangle) and the determinant of a symmetric 3x3 matrix."""
     c00 = a11 * a22 - a12 * a12
     c01 = a02 * a12 - a01 * a22
     c02 = a01 * a12 - a02 * a11
     c11 = a00 * a22 - a02 * a02
     c12 = a01 * a02 - a00 * a12
     c22 = a00 * a11 - a01 * a01
-    det = a00 * c00 + a01 * c01 + a02 * c02
+    return c00, c01, c02, c11, c12, c22, a00 * c00 + a01 * c01 + a02 * c02
+
+
+@njit(cache=True, nogil=True, inline="always")
+def gram4x3(Jm):
+    """Jm^T Jm of a 4x3 Jm, its upper triangle (a00, a01, a02, a11, a12, a22)."""
+    a00 = a01 = a02 = a11 = a12 = a22 = 0.0
+    for i in range(4):
+        a00 += Jm[i, 0] * Jm[i, 0]
+        a01 += Jm[i, 0] * Jm[i, 1]
+        a02 += Jm[i, 0] * Jm[i, 2]
+        a11 += Jm[i, 1] * Jm[i, 1]
+        a12 += Jm[i, 1] * Jm[i, 2]
+        a22 += Jm[i, 2] * Jm[i, 2]
+    return a00, a01, a02, a11, a12, a22
+
+
+@njit(cache=True, nogil=True, inline="always")
+def inv3_sym(a00, a01, a02, a11, a12, a22):
+    """A^-1 of a symmetric 3x3 A given by its upper triangle: its upper triangle and det(A)
+    (i00, i01, i02, i11, i12, i22, det); all 0 when A is singular or not finite. Scalars only, as
+    solve3_sym; for several right-hand sides (H = (Jm^T Jm)^-1 Jm^T) once instead of per column."""
+    c00, c01, c02, c11, c12, c22, det = _cofactors3_sym(a00, a01, a02, a11, a12, a22)
     if det == 0.0 or not math.isfinite(det):
         return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     r = 1.0 / det
@@ -349,16 +368,9 @@ def _transmission(X, q, geo):
 def sigma_min_above(Jm, bound):
     """True when Jm's smallest singular value is above ``bound``: Jm^T Jm - bound^2 I is positive
     definite, i.e. its three leading principal minors are > 0 (Sylvester's criterion): exact up to
-    rounding and allocation-free, where an SVD or eigenvalue call costs 2 us; False also for NaN, so that a
-    caller that must be sure (and give the value) asks the SVD only then."""
-    a00 = a01 = a02 = a11 = a12 = a22 = 0.0
-    for i in range(4):
-        a00 += Jm[i, 0] * Jm[i, 0]
-        a01 += Jm[i, 0] * Jm[i, 1]
-        a02 += Jm[i, 0] * Jm[i, 2]
-        a11 += Jm[i, 1] * Jm[i, 1]
-        a12 += Jm[i, 1] * Jm[i, 2]
-        a22 += Jm[i, 2] * Jm[i, 2]
+    rounding and allocation-free, where an SVD or eigenvalue call costs 2 us; False also for NaN,
+    so that a caller that must be sure (and give the value) asks the SVD only then."""
+    a00, a01, a02, a11, a12, a22 = gram4x3(Jm)
     b2 = bound * bound
     a00 -= b2
     a11 -= b2
