@@ -174,19 +174,31 @@ def test_warm_plant_runs_equal_fresh_ones():
     assert not stopped.completed and not R._WARM                # a run that stopped closes its instance
 
 
-@pytest.mark.slow
-def test_reproduce_in_processes_equals_one_process(tmp_path, monkeypatch):
-    """The nominal cells on two plants, in forked processes and in this one: the same results."""
-    import r4cosim.reproduce as R
+_REPRO_BOTH = r"""
+import json, sys
+import r4cosim.reproduce as R
 
-    def strip(d):
-        if isinstance(d, dict):
-            return {k: strip(v) for k, v in d.items() if k not in ("elapsed_s", "wall_time_s", "realtime_factor",
-                                                                   "processes", "run_wall_time_s")}
-        return [strip(x) for x in d] if isinstance(d, list) else d
-    par = R.reproduce(plant="highfidelity", out=str(tmp_path / "p"), progress=False, figures=False)
-    monkeypatch.setattr(R, "_parallel_processes", lambda: 1)
-    one = R.reproduce(plant="highfidelity", out=str(tmp_path / "s"), progress=False, figures=False)
-    assert par["processes"] > 1 and "processes" not in one
-    for key in ("cells", "claims", "compared_with"):
-        assert strip(par[key]) == strip(one[key]), key
+def strip(d):
+    if isinstance(d, dict):
+        return {k: strip(v) for k, v in d.items() if k not in ("elapsed_s", "wall_time_s", "realtime_factor",
+                                                               "processes", "run_wall_time_s")}
+    return [strip(x) for x in d] if isinstance(d, list) else d
+par = R.reproduce(plant="highfidelity", out=sys.argv[1] + "/p", progress=False, figures=False)
+R._parallel_processes = lambda: 1
+one = R.reproduce(plant="highfidelity", out=sys.argv[1] + "/s", progress=False, figures=False)
+print(json.dumps({"processes": [par.get("processes"), one.get("processes")],
+                  "same": {k: strip(par[k]) == strip(one[k]) for k in ("cells", "claims", "compared_with")}}))
+"""
+
+
+@pytest.mark.slow
+def test_reproduce_in_processes_equals_one_process(tmp_path):
+    """The nominal cells on two plants, in forked processes and in one process: the same results
+    (in a fresh process: one with threads, e.g. a Dask client's, runs its cells in one process)."""
+    import json
+    import subprocess
+    import sys
+    p = subprocess.run([sys.executable, "-c", _REPRO_BOTH, str(tmp_path)], capture_output=True, text=True, timeout=600)
+    got = json.loads(p.stdout.strip().splitlines()[-1])
+    assert got["processes"][0] > 1 and got["processes"][1] is None, (got, p.stderr[-500:])
+    assert all(got["same"].values()), got

@@ -25,20 +25,29 @@ from functools import lru_cache
 
 import numpy as np
 
-from r4cosim.claims import evaluate_claims
+from r4cosim.claims import SWEEP_OFFSETS_KG, best_kffc, evaluate_claims, exact_track_speed_rpm, sweep_id
 from r4cosim.host import trajectories as trj
 from r4cosim.host.errors import ConfigError, R4Error
 from r4cosim.host.plant import resolve_plant
 from r4cosim.controllers import make_controller
 from r4cosim.host.run import run, _jsonable, parse_param_values, warm_up
-from r4cosim.paper import paper_results
+from r4cosim.paper import paper_cell, paper_results
 from r4cosim.plants_report import compare_plants, claims_table
 
 __all__ = ["reproduce", "CELLS", "Cell", "run_cell", "run_cells", "paper_results", "internal_torque_demo",
            "plant_start_values"]
 
-FF625 = {"Kffc": 0.625}
-FF825 = {"Kffc": 0.825}
+
+
+def tuned(for_payload_kg, offset_kg=0.0):
+    """FF gains tuned to the plant, as the paper tuned them on its robot: Kffc = the plant's lumped Mtot
+    + the payload the gains are tuned for (+ a sweep offset), Kffa = the plant's Itot; resolved per
+    plant by :func:`resolve_gains` (0.625 or 0.825 kg and 0.012 kg m^2 on the nominal plants)."""
+    return {"tuned_for_kg": for_payload_kg, "Kffc_offset_kg": offset_kg}
+
+
+FF625 = tuned(0.0)     # the paper's "Kffc 0.625": tuned without payload
+FF825 = tuned(0.2)     # the paper's "Kffc 0.825": tuned with 200 g
 #: Table III's gains times 4: the "what if" of the report (never a graded cell)
 PID_X4 = {"Kp": 4 * 8000.0, "Ki": 4 * 600.0, "Kd": 4 * 40.0}
 
@@ -68,6 +77,14 @@ CELLS = [
          {"theta0": (0.525, 0.012)}),
     Cell("pnp-20g-load200g", "dual_space_adaptive_Mtot0_0.525", "pick_and_place", 0.1, 0.2, "adaptive",
          {"theta0": (0.525, 0.012)}),
+    # ... and without payload at the same move time as the 200 g case, for the Itot claim's equal-time pairs
+    Cell("pnp-20g-noload", "dual_space_adaptive_Itot0_0.009", "pick_and_place", 0.1, 0.0, "adaptive",
+         {"theta0": (0.725, 0.009)}),
+    Cell("pnp-20g-noload", "dual_space_adaptive_Mtot0_0.525", "pick_and_place", 0.1, 0.0, "adaptive",
+         {"theta0": (0.525, 0.012)}),
+    # ours: the best FF gain of each case, as the paper found it on its robot (a Kffc grid about the tuned value)
+    *[Cell("pnp-30g-noload", sweep_id(o), "pick_and_place", 0.08, 0.0, "ff", tuned(0.0, o)) for o in SWEEP_OFFSETS_KG],
+    *[Cell("pnp-20g-load200g", sweep_id(o), "pick_and_place", 0.1, 0.2, "ff", tuned(0.2, o)) for o in SWEEP_OFFSETS_KG],
     # ours: the adaptive estimates of Figs. 30-33 at the other move times
     Cell("pnp-8g-load200g", "dual_space_adaptive", "pick_and_place", 0.15, 0.2, "adaptive", {}),
     Cell("pnp-12.5g-load200g", "dual_space_adaptive", "pick_and_place", 0.125, 0.2, "adaptive", {}),
@@ -190,6 +207,18 @@ def _envelope_use(r, avail, tau_peak):
     return [float(v) for v in use.max(axis=0)]
 
 
+def resolve_gains(gains, Mtot0, Itot0):
+    """A cell's controller gains on a plant of lumped Mtot0 (kg) and Itot0 (kg m^2): :func:`tuned` gains
+    become Kffc and Kffa; a plant that does not expose its masses gets the paper's gains."""
+    if "tuned_for_kg" not in gains:
+        return dict(gains)
+    pc = paper_cell("spiral-20g", "dual_space_ff")      # the paper's no-load tuning, 0.625 kg and 0.012 kg m^2
+    g = {k: v for k, v in gains.items() if k not in ("tuned_for_kg", "Kffc_offset_kg")}
+    g["Kffc"] = round((pc["Kffc"] if Mtot0 is None else Mtot0) + gains["tuned_for_kg"] + gains["Kffc_offset_kg"], 12)
+    g["Kffa"] = round(pc["Kffa"] if Itot0 is None else Itot0, 12)
+    return g
+
+
 def _model_name(path):
     from fmpy import read_model_description
     return read_model_description(path, validate=False).modelName
@@ -226,7 +255,8 @@ def run_cell(cell, path, params=None, start=None):
         d["what_if"] = True
     try:
         r = run(_trajectory(cell.trajectory, cell.t_move, cell.schedule_kg), cell.law, plant=path,
-                payload_kg=cell.payload_kg, gains=cell.gains, params=params, payload_schedule_kg=cell.schedule_kg)
+                payload_kg=cell.payload_kg, gains=resolve_gains(cell.gains, Mtot0, Itot0), params=params,
+                payload_schedule_kg=cell.schedule_kg)
     except (R4Error, ValueError) as e:
         d.update({"completed": False, "status": f"{type(e).__name__}: {e}", "metrics": {}})
         return d, None
@@ -303,7 +333,7 @@ def reproduce(plant="simplified", out="r4_results", params=None, progress=True, 
         else:
             results, runs, demo = _nominal(plant, path, pvals, compare_with, progress)
             # the nominal figures while the workers are still drawing plants
-            figs = write_figures(runs, out, paper=paper) if figures else []
+            figs = write_figures(runs, out, results, paper, rmse=False) if figures else []
             if figures and demo is not None:
                 figs.append(_plot_demo(demo, out))
         if figures:          # after the paper's figures, before the Sec. II-C demonstration's
@@ -398,7 +428,7 @@ def _run_group(path, pvals, cell_idx, fig_names, demo, out, paper, progress, lab
     and for the demonstration group the Sec. II-C claim (and its figure)."""
     cells = [CELLS[i] for i in cell_idx]
     dicts, runs, _, _, _ = run_cells(path, pvals, cells=cells, progress=progress, label=label, keep_runs=bool(fig_names))
-    figs = write_figures(runs, out, paper=paper, only=set(fig_names)) if fig_names else []
+    figs = write_figures(runs, out, {"cells": dicts}, paper, only=set(fig_names), rmse=False) if fig_names else []
     claim = None
     if demo:
         d, err = None, None
@@ -447,7 +477,7 @@ def _nominal_parallel(plant, path, pvals, compare_with, progress, out, figures, 
     cells = [mine[i] for i in range(len(CELLS))]
     figs = [f for _, fs, _ in parts[:n] for f in fs]
     claim = next(c for _, _, c in parts[:n] if c is not None)
-    claims = evaluate_claims(cells, Mtot0, Itot0, internal_torque=claim)
+    claims = evaluate_claims(cells, Mtot0, internal_torque=claim)
     results = {"plant": {"argument": plant, "path": path, "Mtot_kg": Mtot0, "Itot_kg_m2": Itot0,
                          "parameters_set": pvals},
                "graded_on": GRADED_ON, "cells": cells, "claims": claims, "elapsed_s": time.perf_counter() - t0,
@@ -457,7 +487,7 @@ def _nominal_parallel(plant, path, pvals, compare_with, progress, out, figures, 
         ocells = [other[i] for i in range(len(CELLS))]
         oM, oI = _plant_masses(plant_start_values(opath, {}))
         results["compared_with"] = {"plant": {"argument": compare_with, "path": opath, "Mtot_kg": oM, "Itot_kg_m2": oI},
-                                    "cells": ocells, "claims": evaluate_claims(ocells, oM, oI)}
+                                    "cells": ocells, "claims": evaluate_claims(ocells, oM)}
     order = {name: k for k, (name, _, _) in enumerate(jobs)}
     figs.sort(key=lambda f: order.get(os.path.basename(f), len(order)))
     return results, figs
@@ -476,13 +506,13 @@ def _nominal(plant, path, pvals, compare_with, progress):
         if _model_name(opath) != _model_name(path):
             ocells, _, oM, oI, _ = run_cells(opath, {}, progress=progress, label=f"({compare_with}) ", keep_runs=False)
             other = {"plant": {"argument": compare_with, "path": opath, "Mtot_kg": oM, "Itot_kg_m2": oI},
-                     "cells": ocells, "claims": evaluate_claims(ocells, oM, oI)}
+                     "cells": ocells, "claims": evaluate_claims(ocells, oM)}
     demo, err = None, None
     try:
         demo = internal_torque_demo()
     except Exception as e:  # noqa: BLE001 - a plant without the geometry parameters: say so, go on
         err = e
-    claims = evaluate_claims(cells, Mtot0, Itot0, internal_torque=_internal_torque_claim(demo, err))
+    claims = evaluate_claims(cells, Mtot0, internal_torque=_internal_torque_claim(demo, err))
     results = {"plant": {"argument": plant, "path": path, "Mtot_kg": Mtot0, "Itot_kg_m2": Itot0,
                          "parameters_set": pvals},
                "graded_on": GRADED_ON, "cells": cells, "claims": claims, "elapsed_s": elapsed}
@@ -525,10 +555,10 @@ TABLES = [
     ("Sec. V-C: 100 G vertical", "vertical-100g", ["dual_space_ff"]),
     ("Tables VII and IX: pick-and-place, no load, 30 G (t_move 0.08 s)", "pnp-30g-noload",
      ["dual_space_ff_Kffc_0.625", "dual_space_ff_Kffc_0.825", "dual_space_adaptive", "dual_space_adaptive_Itot0_0.009",
-      "dual_space_adaptive_Mtot0_0.525", "dual_space_ff_Kffc_0.625_midstep"]),
+      "dual_space_adaptive_Mtot0_0.525", "dual_space_ff_Kffc_0.625_midstep", *map(sweep_id, SWEEP_OFFSETS_KG)]),
     ("Tables VII and VIII: pick-and-place, 200 g, 20 G (t_move 0.1 s)", "pnp-20g-load200g",
      ["dual_space_ff_Kffc_0.625", "dual_space_ff_Kffc_0.825", "dual_space_adaptive", "dual_space_adaptive_Itot0_0.009",
-      "dual_space_adaptive_Mtot0_0.525"]),
+      "dual_space_adaptive_Mtot0_0.525", *map(sweep_id, SWEEP_OFFSETS_KG)]),
     ("Ours: payload attached at each pick, released at each place (t_move 0.1 s, 200 g)", "pnp-20g-schedule200g",
      ["dual_space_ff_Kffc_0.625", "dual_space_ff_Kffc_0.825", "dual_space_adaptive"]),
 ]
@@ -603,9 +633,16 @@ def render_report(results, paper, figs):
         L += ["## 100 G: torques and speeds", "",
               f"Peak torque per motor {_fmt(v['tau_peak_Nm'])} N.m, peak speed {_fmt(v.get('speed_peak_rpm'))} rpm, "
               f"envelope use {_fmt(v.get('envelope_use'))} (1 = on this plant's torque-speed envelope), clipped steps "
-              f"{v['clipped_steps']}. The paper's Fig. 17 axis (+-100 N.m, 20 N.m ticks) puts the robot's peaks between "
-              f"80 and 100 N.m. Paper: z error in [-3.31, 3.88] mm; ours (measured) {_fmt(v['peaks_mm_measured']['z'])} mm.", ""]
+              f"{v['clipped_steps']}. The paper's Fig. 17 axis (+-100 N.m, 20 N.m ticks) suggests robot peaks between "
+              f"80 and 100 N.m (our inference from the plot scaling; the paper gives no number). An exact track of "
+              f"the trajectory would peak at {exact_track_speed_rpm():.0f} rpm. Paper: z error in [-3.31, 3.88] mm; ours "
+              f"(measured) {_fmt(v['peaks_mm_measured']['z'])} mm.", ""]
+    bk = {e: best_kffc(cells, e) for e in ("pnp-30g-noload", "pnp-20g-load200g")}
     L += ["## Adaptive estimates (Figs. 30-33)", "",
+          "The estimate claims' reference is the plant's best FF gain Kffc* (the paper's dashed lines are its robot's "
+          "best Kffc), from the Kffc sweep: " + "; ".join(
+              f"{e} {_fmt(b['Kffc_best'], 4)} kg{'' if b['bracketed'] else ' (at the grid end)'}" if b else f"{e} -"
+              for e, b in bk.items()) + ".", "",
           "| experiment | start theta_hat(0) | Mtot_hat end of first move | settled Mtot_hat | true Mtot | settled Itot_hat | "
           "Itot_hat range | RMSE measured (mm) |", "|---|---|---|---|---|---|---|---|"]
     for c in cells:
@@ -651,9 +688,15 @@ def _limits_text(cells, plant):
             f"quantization): the higher-fidelity plant is where absolute errors become comparable. " + pid_text)
 
 
+def _best_gain(cells, exp):
+    b = best_kffc(cells, exp) if cells else None
+    return None if b is None else b["Kffc_best"]
+
+
 def figure_jobs(out, paper=None):
-    """The nominal figures: ``(file name, cells it draws, draw)``, ``draw(g)`` writing the file and
-    returning its path, ``g(experiment, controller)`` the cell's RunResult."""
+    """The nominal figures: ``(file name, cells it draws, draw)``, ``draw(g, cells)`` writing the
+    file and returning its path, ``g(experiment, controller)`` the cell's RunResult, ``cells`` the
+    cell dicts (at least those it draws)."""
     from r4cosim import figures as F
     paper = paper or {e["id"]: e for e in paper_results()["experiments"]}
     pc = lambda e, c: paper.get(e, {}).get("results", {}).get(c, {})  # noqa: E731
@@ -662,44 +705,47 @@ def figure_jobs(out, paper=None):
     half = (0.0, 0.5 * 127.0)
     ff625, ff825, ad = "dual_space_ff_Kffc_0.625", "dual_space_ff_Kffc_0.825", "dual_space_adaptive"
     sched = "pnp-20g-schedule200g"
+    conv = paper_results()["adaptive_estimates"]["Mtot_converges_to_kg"]
+    sweep = lambda e: [(e, sweep_id(o)) for o in SWEEP_OFFSETS_KG]  # noqa: E731 - the best gain's cells
 
-    def estimates_load(g):
+    def estimates_load(g, cells):
         mt = g(n1, ad).metadata.get("plant_Mtot_kg")
         return F.plot_estimates({"8 G": g("pnp-8g-load200g", ad), "12.5 G": g("pnp-12.5g-load200g", ad),
                                  "20 G": g(n1, ad), "20 G from Itot_hat(0) 0.009": g(n1, ad + "_Itot0_0.009"),
                                  "20 G from Mtot_hat(0) 0.525": g(n1, ad + "_Mtot0_0.525")},
                                 p("fig30_31_estimates_load200g.png"), "Adaptive estimates with 200 g (Figs. 30-31)",
-                                true_Mtot=None if mt is None else mt + 0.2, paper_Mtot=0.825,
-                                first_stop=(trj.PNP_HOLD_S + 0.1, "20 G"))
+                                true_Mtot=None if mt is None else mt + 0.2, paper_Mtot=conv["load_200g"],
+                                first_stop=(trj.PNP_HOLD_S + 0.1, "20 G"), best_gain=_best_gain(cells, n1))
 
-    def estimates_noload(g):
+    def estimates_noload(g, cells):
         return F.plot_estimates({"12.5 G": g("pnp-12.5g-noload", ad), "20 G": g("pnp-20g-noload", ad),
                                  "30 G": g(n0, ad), "30 G from Itot_hat(0) 0.009": g(n0, ad + "_Itot0_0.009"),
                                  "30 G from Mtot_hat(0) 0.525": g(n0, ad + "_Mtot0_0.525")},
                                 p("fig32_33_estimates_noload.png"), "Adaptive estimates without payload (Figs. 32-33)",
-                                true_Mtot=g(n0, ad).metadata.get("plant_Mtot_kg"), paper_Mtot=0.625,
-                                first_stop=(trj.PNP_HOLD_S + 0.08, "30 G"))
+                                true_Mtot=g(n0, ad).metadata.get("plant_Mtot_kg"), paper_Mtot=conv["no_load"],
+                                first_stop=(trj.PNP_HOLD_S + 0.08, "30 G"), best_gain=_best_gain(cells, n0))
 
-    def torque_speed(g):
+    def torque_speed(g, cells):
         vert = g(V, "dual_space_ff")
         env = _envelope(plant_start_values(vert.metadata["plant"]["path"], vert.metadata["plant"]["parameters_set"]))
         return F.plot_torque_speed(vert, p("fig19_torque_speed.png"),
-                                   "100 G: torque against speed, with the envelope (Fig. 19)", envelope=env)
+                                   "100 G: torque against speed, with the envelope (Fig. 19)", envelope=env,
+                                   exact_speed_rpm=exact_track_speed_rpm())
 
     def errors(name, title, cells, **kw):
         return (name, [c for _, c in cells],
-                lambda g: F.plot_errors({label: g(*c) for label, c in cells}, p(name), title,
+                lambda g, _: F.plot_errors({label: g(*c) for label, c in cells}, p(name), title,
                                         paper={label: pc(*c) for label, c in cells}, **kw))
 
     def torques(name, cell, title, **kw):
-        return name, [cell], lambda g: F.plot_torques(g(*cell), p(name), title, **kw)
+        return name, [cell], lambda g, _: F.plot_torques(g(*cell), p(name), title, **kw)
 
     return [
         errors("fig13_spiral_errors.png", "Spiral 20 G: tracking errors near the crest (Fig. 13)",
                [("Cartesian PID", (S, "cartesian_pid")), ("dual-space FF", (S, "dual_space_ff"))],
                zoom=(10.46, 10.64), separate=True, axes=(0, 1)),
         ("fig13b_spiral_ff_errors_crest.png", [(S, "dual_space_ff"), (S, "dual_space_ff_midstep")],
-         lambda g: F.plot_errors({"dual-space FF": g(S, "dual_space_ff"),
+         lambda g, _: F.plot_errors({"dual-space FF": g(S, "dual_space_ff"),
                                   "FF at mid-step (ours)": g(S, "dual_space_ff_midstep")},
                                  p("fig13b_spiral_ff_errors_crest.png"), "Spiral: FF errors near the crest",
                                  zoom=(10.4, 10.6))),
@@ -709,7 +755,7 @@ def figure_jobs(out, paper=None):
                 zoom=(10.34, 10.43), paper_band=(80.0, 100.0)),
         ("fig19_torque_speed.png", [(V, "dual_space_ff")], torque_speed),
         ("fig20_vertical_acceleration.png", [(V, "dual_space_ff")],
-         lambda g: F.plot_acceleration(g(V, "dual_space_ff"), p("fig20_vertical_acceleration.png"),
+         lambda g, _: F.plot_acceleration(g(V, "dual_space_ff"), p("fig20_vertical_acceleration.png"),
                                        "100 G: plate acceleration (Fig. 20)", zoom=(10.4, 10.6),
                                        a_desired=trj.vertical().Xd_ddot[:, 2])),
         errors("fig21_pnp_noload_ff_errors.png", "P&P no load, 30 G: FF errors (Fig. 21)",
@@ -727,23 +773,27 @@ def figure_jobs(out, paper=None):
         torques("fig29_pnp_noload_adaptive_torques.png", (n0, ad), "P&P no load, 30 G, adaptive: torques (Fig. 29)",
                 paper_band=half),
         ("fig30_31_estimates_load200g.png", [("pnp-8g-load200g", ad), ("pnp-12.5g-load200g", ad), (n1, ad),
-                                             (n1, ad + "_Itot0_0.009"), (n1, ad + "_Mtot0_0.525")], estimates_load),
+                                             (n1, ad + "_Itot0_0.009"), (n1, ad + "_Mtot0_0.525"), *sweep(n1)],
+         estimates_load),
         ("fig32_33_estimates_noload.png", [("pnp-12.5g-noload", ad), ("pnp-20g-noload", ad), (n0, ad),
-                                           (n0, ad + "_Itot0_0.009"), (n0, ad + "_Mtot0_0.525")], estimates_noload),
+                                           (n0, ad + "_Itot0_0.009"), (n0, ad + "_Mtot0_0.525"), *sweep(n0)],
+         estimates_noload),
         ("fig_payload_schedule.png", [(sched, ff625), (sched, ff825), (sched, ad)],
-         lambda g: F.plot_payload_schedule({"FF 0.625": g(sched, ff625), "FF 0.825": g(sched, ff825),
+         lambda g, _: F.plot_payload_schedule({"FF 0.625": g(sched, ff625), "FF 0.825": g(sched, ff825),
                                             "adaptive": g(sched, ad)}, p("fig_payload_schedule.png"),
                                            "Payload attached at picks, released at places (ours)")),
     ]
 
 
-def write_figures(runs, out, results=None, paper=None, only=None):
+def write_figures(runs, out, results=None, paper=None, only=None, rmse=True):
     """The nominal figures of ``runs`` ({(experiment, controller): RunResult}) into ``out``
-    (``only``: the file names to draw; default all, and fig_rmse_vs_paper when ``results``)."""
+    (``only``: the file names to draw; default all); ``results`` (its ``cells`` at least) gives the
+    estimates' best gains and, with ``rmse``, fig_rmse_vs_paper."""
     from r4cosim import figures as F
     paper = paper or {e["id"]: e for e in paper_results()["experiments"]}
     g = lambda e, c: runs[(e, c)]  # noqa: E731
-    figs = [draw(g) for name, _, draw in figure_jobs(out, paper) if only is None or name in only]
-    if results is not None:
+    cells = (results or {}).get("cells") or []
+    figs = [draw(g, cells) for name, _, draw in figure_jobs(out, paper) if only is None or name in only]
+    if results is not None and rmse:
         figs.append(F.plot_rmse_vs_paper(results, paper, os.path.join(out, "fig_rmse_vs_paper.png")))
     return figs

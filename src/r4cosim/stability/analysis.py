@@ -11,7 +11,7 @@ from r4cosim.controllers import make_controller, GainError
 from r4cosim.controllers.kinematics import inverse_kinematics, jacobian_into
 from r4cosim.host.errors import ConfigError
 from r4cosim.stability.common import H_S, HOME, auto_method, check_rest_point, parse_params, read_description, resolve
-from r4cosim.stability.hidden import hidden_modes
+from r4cosim.stability.hidden import TOL as PBH_TOL, hidden_modes
 from r4cosim.stability.linearize import discretize, linearize_plant
 from r4cosim.stability.loop import closed_loop, controller_model, delay_margin_samples, loop_transfers
 from r4cosim.stability.margins import axis_margins, disk_margin
@@ -22,6 +22,11 @@ __all__ = ["analyze", "analyze_linear", "route_check", "POLE_TOL"]
 #: poles of the two routes agree when within this (the issue's and the tests' tolerance)
 POLE_TOL = 1e-6
 NOT_DEFINED = "not defined: the loop is unstable"
+#: what the route cross-check does and does not check
+COVERS = ("the plant's linearization only: the FMU differentiated again by the other route (its own rest-point "
+          "solve and, for cs, its own identification from torque impulses). Both routes share the controller model "
+          "(checked against the host's controller step in controller_check), the static torque tau* = H^T F*, the "
+          "closed-loop assembly and the verdict code (checked by the co-simulation of --verify)")
 
 
 def _param_value(path, params, name, default=None):
@@ -61,19 +66,37 @@ def _pole_list(p):
     return [[float(z.real), float(z.imag)] for z in sorted(p, key=lambda z: (-abs(z), z.imag))]
 
 
-def analyze_linear(Pd, lc, delay=0, margins=True):
+def analyze_linear(Pd, lc, delay=0, margins=True, pbh_tol=None):
     """Verdict and margins of the discrete plant ``Pd`` in the loop of ``lc``.
 
-    The verdict comes from the poles a minimal realization keeps (:mod:`~r4cosim.stability.hidden`);
-    margins only for a stable loop (None otherwise)."""
+    The verdict comes from the poles a minimal realization keeps (:mod:`~r4cosim.stability.hidden`)
+    and from every set-aside pole on or outside the unit circle (internal stability: a mode no
+    output sees still diverges); margins only for a stable loop (None otherwise). ``pbh_tol``:
+    the PBH tolerance of the plant model's route (``info["pbh_tol"]``; default: exact model)."""
     T = closed_loop(Pd, lc, delay, disturbance=True)
-    kept, aside = hidden_modes(T.A, T.B, T.C, T.state_labels)
-    rho = float(np.max(np.abs(kept))) if kept.size else 0.0
+    kept_margins = []
+    kept, aside = hidden_modes(T.A, T.B, T.C, T.state_labels, tol=pbh_tol or PBH_TOL, margins=kept_margins)
+    deciding = np.concatenate([kept, [a["pole"] for a in aside if a["counts"]]])
+    rho = float(np.max(np.abs(deciding))) if deciding.size else 0.0
     stable = bool(rho < 1.0)
+    weakest = min(kept_margins, key=lambda m: min(m[1], m[2])) if kept_margins else None
     res = {"stable": stable, "spectral_radius": rho, "poles": _pole_list(kept),
            "poles_set_aside": [{"pole": [a["pole"].real, a["pole"].imag], "no_input_reaches_it": a["unreached"],
-                                "no_output_sees_it": a["unseen"], "states": a["states"]} for a in aside],
-           "n_states": int(T.nstates), "min_damping": min_damping(kept)}
+                                "no_output_sees_it": a["unseen"], "states": a["states"],
+                                "pbh_margin": {"reach": a["pbh_reach"], "see": a["pbh_see"]},
+                                "decides_verdict": a["counts"],
+                                "why": (("on or outside the unit circle: a hidden mode still diverges (internal "
+                                         "stability), so it decides the verdict") if a["counts"] else
+                                        ("inside the unit circle: it decays whatever the loop does" if abs(a["pole"]) < 1
+                                         else "exactly 1, of states no input reaches and no output sees: a constant "
+                                              "nothing moves"))}
+                               for a in aside],
+           "hidden_modes_deciding": [[a["pole"].real, a["pole"].imag] for a in aside if a["counts"]],
+           "pbh_tolerance": pbh_tol or PBH_TOL,
+           "pbh_margin_smallest_kept": (None if weakest is None else
+                                        {"pole": [weakest[0].real, weakest[0].imag], "reach": weakest[1],
+                                         "see": weakest[2]}),
+           "n_states": int(T.nstates), "min_damping": min_damping(deciding)}
     none = {"disk_margin": None, "disk_gain_margin_db": None, "disk_phase_margin_deg": None,
             "disk_margin_omega_rad_s": None, "gain_margin_db": None, "phase_margin_deg": None,
             "delay_margin_samples": None, "delay_margin_from_pm_samples": None, "axes": None}
@@ -92,7 +115,8 @@ def analyze_linear(Pd, lc, delay=0, margins=True):
     pms = [a["phase_margin_deg"] for a in axes.values()]
     nq = sum(1 for o in Pd.output_labels if o.startswith("q["))
     iq = [list(Pd.output_labels).index(f"q[{i}]") for i in range(1, nq + 1)]
-    dms = delay_margin_samples(Pd.A, Pd.B, Pd.C[iq], lc, delay, set_aside=[a["pole"] for a in aside])
+    dms = delay_margin_samples(Pd.A, Pd.B, Pd.C[iq], lc, delay,
+                               set_aside=[a["pole"] for a in aside if not a["counts"]])
     dpm = [a["delay_margin_from_pm_samples"] for a in axes.values() if a["delay_margin_from_pm_samples"] is not None]
     res.update({
         "margins": "defined (stable loop)",
@@ -137,12 +161,12 @@ def route_check(path, X, params, method, payload_kg, controller, gains, delay, g
     other = "cs" if method == "me" else "me"
     P, info = linearize_plant(path, X, params, other, payload_kg, return_info=True, geo=geo)
     lc = controller_model(controller, gains, X, q0=info["q0"], tau0=info["tau0"], geo=geo)
-    r = analyze_linear(discretize(P), lc, delay, margins=False)
+    r = analyze_linear(discretize(P), lc, delay, margins=False, pbh_tol=info.get("pbh_tol"))
     a = [complex(*p) for p in first["poles"]]
     b = [complex(*p) for p in r["poles"]]
     dmax, far = _match(a, b)
     agrees = bool(r["stable"] == first["stable"] and abs(r["spectral_radius"] - first["spectral_radius"]) < POLE_TOL)
-    out = {"method": other, "stable": r["stable"], "spectral_radius": r["spectral_radius"],
+    out = {"method": other, "covers": COVERS, "stable": r["stable"], "spectral_radius": r["spectral_radius"],
            "spectral_radius_difference": abs(r["spectral_radius"] - first["spectral_radius"]),
            "static_torque_difference_Nm": float(np.max(np.abs(info["tau0"] - tau0))),
            "n_poles": len(b), "max_pole_difference": dmax, "poles_apart": far, "agrees": agrees}
@@ -150,9 +174,20 @@ def route_check(path, X, params, method, payload_kg, controller, gains, delay, g
         out["why_poles_apart"] = (
             "the co-simulation step is the FMU's own integrator (fixed-step RK4 at its internal step in the "
             "built-in plants), the Model Exchange model a zero-order hold of the exact flow: a state whose "
-            "time constant is near the step (the drives' 0.1 ms lag) moves by that integration error; run with "
-            "--param h_internal=1e-6 to see both routes meet")
+            "time constant is near the step moves by that integration error" + _drive_note(path, params)
+            + "; run with --param h_internal=1e-6 to see both routes meet")
     return out
+
+
+def _drive_note(path, params):
+    """The drive lag's pole both ways, from the FMU's own tau_drive and h_internal ('' without them)."""
+    tau, hi = _param_value(path, params, "tau_drive"), _param_value(path, params, "h_internal", H_S)
+    if not tau or not hi or tau <= 0 or hi <= 0:
+        return ""
+    x = -hi / tau
+    rk4 = (1 + x + x ** 2 / 2 + x ** 3 / 6 + x ** 4 / 24) ** (H_S / hi)
+    return (f" (the drives' current loop: tau_drive = {tau * 1e6:.3g} us, h / tau_drive = {H_S / tau:.3g}; "
+            f"exact exp(-h / tau_drive) = {math.exp(-H_S / tau):.4f}, RK4 at h_internal = {hi:g} s gives {rk4:.4f})")
 
 
 def _quantizer_note(path, params, lc):
@@ -168,7 +203,8 @@ def _quantizer_note(path, params, lc):
             f"derivative. Its effect is noise, not a pole shift: one count is {c:.3g} rad"
             + (f" (about {x:.2g} m at the plate)" if x else "")
             + f", and one count on one encoder moves the commanded torque by up to {tau:.3g} N.m in that sample "
-            "(mostly through the derivative term); --verify runs the co-simulation with the quantizer as set")
+            "(mostly through the derivative term); --verify runs the co-simulation with the quantizer as set (bypassed "
+            "only to measure an unstable loop's growth, which one count times Kd / h would saturate at once)")
 
 
 def analyze(controller="pid", plant="simplified", at=HOME, params=None, gains=None, delay=0,
@@ -222,7 +258,7 @@ def analyze(controller="pid", plant="simplified", at=HOME, params=None, gains=No
     P, info = linearize_plant(path, X, params, method, payload_kg, return_info=True, geo=geo)
     Pd = discretize(P)
     lc = controller_model(controller, gains, X, q0=info["q0"], tau0=info["tau0"], geo=geo)
-    res = analyze_linear(Pd, lc, delay, margins)
+    res = analyze_linear(Pd, lc, delay, margins, pbh_tol=info.get("pbh_tol"))
     notes = list(lc.notes) + list(info.get("notes", []))
     if info.get("quantizer_bypassed"):
         notes.append(_quantizer_note(path, params, lc))
@@ -256,9 +292,19 @@ def analyze(controller="pid", plant="simplified", at=HOME, params=None, gains=No
     if P.nstates > 6:
         notes.append(f"the plant has {P.nstates} states ({', '.join(P.state_labels[6:])} beyond x, v), all in the loop")
     if res["poles_set_aside"]:
-        names = sorted({s for a in res["poles_set_aside"] for s in a["states"]})
-        notes.append(f"{len(res['poles_set_aside'])} pole(s) set aside, of states no input reaches or no output sees "
-                     f"({', '.join(names)}): not the loop's, they do not decide the verdict")
+        quiet = [a for a in res["poles_set_aside"] if not a["decides_verdict"]]
+        loud = [a for a in res["poles_set_aside"] if a["decides_verdict"]]
+        if quiet:
+            names = sorted({s for a in quiet for s in a["states"]})
+            notes.append(f"{len(quiet)} pole(s) set aside, of states no input reaches or no output sees "
+                         f"({', '.join(names)}): inside the unit circle or a constant nothing moves, they do not "
+                         "decide the verdict")
+        if loud:
+            names = sorted({s for a in loud for s in a["states"]})
+            notes.append(f"{len(loud)} hidden pole(s) on or outside the unit circle (largest |z| "
+                         f"{max(abs(complex(*a['pole'])) for a in loud):.6g}, states {', '.join(names)}): no input "
+                         "reaches or no output sees them, but such a state still diverges (internal stability), so "
+                         "they decide the verdict")
     if res.get("delay_margin_samples") == 100:
         notes.append("delay margin: still stable with 100 extra samples (10 ms), the largest checked")
     res.update({
@@ -284,6 +330,14 @@ def analyze(controller="pid", plant="simplified", at=HOME, params=None, gains=No
     if cross_check and _has_both_routes(path):
         res["cross_check"] = route_check(path, X, params, method, payload_kg, controller, gains, delay, geo, res,
                                          info["tau0"])
+    if cross_check and lc.kind != "zero":
+        from r4cosim.stability.controller_check import check_controller
+        res["controller_check"] = check_controller(controller, gains, X, lc, info)
+        if not res["controller_check"]["agrees"]:
+            notes.append(f"the linear controller model differs from the host's controller step by "
+                         f"{res['controller_check']['max_rel_difference']:.3g} (relative, "
+                         f"{res['controller_check']['worst']['input']}, lag {res['controller_check']['worst']['lag']}): "
+                         "the verdict's controller is not quite the host's")
     if theorem:
         res["theorem1"] = theorem_for(ctrl, controller, lc, path, params, gains, payload_kg, geo, X)
     if verify:
@@ -292,32 +346,65 @@ def analyze(controller="pid", plant="simplified", at=HOME, params=None, gains=No
     return res
 
 
-def theorem_for(ctrl, controller, lc, path, params, gains, payload_kg, geo, X, runs=True):
-    """Theorem 1 for the adaptive law (conditions, and its conclusion on runs); not applicable otherwise."""
+def theorem_for(ctrl, controller, lc, path, params, gains, payload_kg, geo, X, runs=True, b_gains=True):
+    """Theorem 1 for the adaptive law (conditions, and its conclusion on runs), also at a Kpc for
+    which condition (b) holds (``at_gains_where_b_holds``); not applicable to other laws."""
     from r4cosim.controllers.adaptive import DualSpaceAdaptive
     if not isinstance(ctrl, DualSpaceAdaptive):
         return thm.not_applicable(controller)
     Mtot, Itot = _plant_mass(path, params)
+    Mtot += payload_kg
     g = lc.gains
     trajs = thm.paper_trajectories()
-    t = thm.theorem1(Kp=g["Kp"], Kd=g["Kd"], lambda0=g["lambda0"], Mtot=Mtot + payload_kg, Itot=Itot,
-                     geo=geo, at=X, trajectories=trajs)
-    if runs:
-        from r4cosim.host.run import run
-        results = {name: run(tr, controller, plant=path, params=params, gains=gains, payload_kg=payload_kg)
-                   for name, tr in trajs.items()}
-        c = thm.conclusion(t, results, trajs, g["lambda0"], geo)
-        for name, v in c.items():
-            t["trajectories"][name]["conclusion"] = v
-        evaluated = [v for v in c.values() if v.get("evaluated") and v["residual_bound_m"] is not None]
-        worst = min(evaluated, key=lambda v: v["factor"]) if evaluated else None
-        t["residual_bound"] = worst["residual_bound_m"] if worst else None
-        t["measured_tracking_error_m"] = worst["tracking_error_peak_m"] if worst else None
-        t["bound_holds"] = all(v["holds"] for v in evaluated) if evaluated else None
-        t["bound_factor"] = worst["factor"] if worst else None
-        t["residual_bound_on"] = (next(k for k, v in c.items() if v is worst) if worst else None)
-        t["conclusion_definition"] = (
-            "residual_bound = sqrt(1 + lambda^2) d_max / (lambda lambda_min(Q)) (eq. 39; the O() constants of "
-            "eq. 15 as 1, its O(1/gamma_s) term left out), d(t) of eq. 25 from the run of each trajectory on this "
-            "plant; measured: max |Xd - X| over the metric window; the tightest trajectory is reported")
+    t = _theorem_at(g, gains, controller, path, params, payload_kg, geo, X, Mtot, Itot, trajs, runs)
+    if runs and b_gains:
+        # the paper's Kpc fails (b); twice the largest Kpc it needs gives a level set of V, so
+        # the user sees a bound that is one beside the paper's gains (everything else the same)
+        need = max([t["condition_b_at"]["needs_Kpc_above"]] +
+                   [v["condition_b"]["needs_Kpc_above"] for v in t["trajectories"].values()])
+        if g["Kp"] <= need:
+            Kp_b = 1000.0 * math.ceil(2 * need / 1000.0)
+            gb = dict(gains or {}, Kp=Kp_b)
+            tb = _theorem_at(dict(g, Kp=Kp_b), gb, controller, path, params, payload_kg, geo, X, Mtot, Itot,
+                             trajs, runs)
+            tb["why_these_gains"] = (f"Kpc = {Kp_b:g} N/m, twice the largest lambda0^2 lambda_max(Meq) over the rest "
+                                     f"point and the trajectories ({need:.0f} N/m), the other gains as given: condition "
+                                     "(b) holds, so the conclusion gives a bound")
+            t["at_gains_where_b_holds"] = tb
+    return t
+
+
+def _theorem_at(g, gains, controller, path, params, payload_kg, geo, X, Mtot, Itot, trajs, runs):
+    t = thm.theorem1(Kp=g["Kp"], Kd=g["Kd"], lambda0=g["lambda0"], Mtot=Mtot, Itot=Itot, geo=geo, at=X,
+                     trajectories=trajs)
+    if not runs:
+        return t
+    from r4cosim.host.run import run
+    results = {name: run(tr, controller, plant=path, params=params, gains=gains, payload_kg=payload_kg)
+               for name, tr in trajs.items()}
+    c = thm.conclusion(t, results, trajs, g["lambda0"], geo, Mtot=Mtot, Itot=Itot)
+    for name, v in c.items():
+        t["trajectories"][name]["conclusion"] = v
+    done = {k: v for k, v in c.items() if v.get("evaluated")}
+    bounded = {k: v for k, v in done.items() if v["residual_bound_m"] is not None}
+    name = min(bounded, key=lambda k: bounded[k]["residual_bound_m"]) if bounded else None
+    w = bounded.get(name)
+    t["residual_bound"] = w["residual_bound_m"] if w else None
+    t["residual_bound_on"] = name
+    t["residual_bound_why"] = None if w else (
+        "; ".join(f"{k}: {v['why']}" for k, v in done.items()) or "no run completed")
+    t["measured_tracking_error_m"] = w["tracking_error_peak_m"] if w else None
+    t["bound_holds"] = all(v["holds"] for v in bounded.values()) if bounded else None
+    t["bound_factor"] = w["factor"] if w else None
+    balls = {k: v["ball_radius_SI"] for k, v in done.items() if v["ball_radius_SI"] is not None}
+    t["ball_radius_SI"] = min(balls.values()) if balls else None
+    t["ball_radius_on"] = min(balls, key=balls.get) if balls else None
+    t["conclusion_definition"] = (
+        "ball_radius_SI = sqrt(1 + lambda^2) d_max / (lambda lambda_min(Q)): outside this ball of e_ss = [ec (m); "
+        "ec_dot (m/s)] dV/dt < 0 (eq. 39), in SI numbers. residual_bound (m) = ball_radius_SI sqrt(lambda_max(P) / "
+        "lambda_min(P)), P of eq. 31: the level set of V the error ends in; only where conditions (a) and (b) hold. "
+        "d(t) = eq. 25's term plus what the plant does beyond eq. 1 (the residual of eq. 19 along the run), from the "
+        "run of each trajectory on this plant; measured: max |Xd - X| over the metric window; the O(1/gamma_s) term "
+        "of eq. 40 left out. Eq. 15 / 40 bound ||e_ss||^2 linearly in d_max, eq. 39 gives ||e_ss|| linear in d_max: "
+        "eq. 39's form is evaluated")
     return t

@@ -62,8 +62,9 @@ def register(subparsers):
                         "co-simulation step through saved FMU states (cs); auto: me when the FMU has it. The "
                         "other route, when the FMU has both, is run as a cross-check")
     s.add_argument("--verify", action="store_true",
-                   help="also co-simulate a 0.1 mm perturbation of the rest point through the host and compare "
-                        "with the linear model's prediction (with --map: at a sample of the map's points)")
+                   help="also co-simulate 0.1 mm perturbations from the rest point through the host (a reference "
+                        "move, and for a law with an integral an integral offset run for about 3 / (1 - rho) steps) and "
+                        "compare with the linear model's prediction (with --map: at a sample of the map's points)")
     s.add_argument("--map", action="store_true", help="also draw the workspace and (Kp, Kd) maps (PNG + JSON)")
     s.add_argument("--grid", default="7,7,3", metavar="NX,NY,NZ",
                    help=f"map grid (default 7,7,3; at most {MAX_GRID_POINTS} points without --large-grid)")
@@ -106,6 +107,11 @@ def _f(v, fmt="{:.3f}"):
     return "n/a" if v is None else (fmt.format(v) if isinstance(v, (int, float)) and math.isfinite(v) else str(v))
 
 
+def _rho(v):
+    """A spectral radius with the digits that tell it from 1."""
+    return f"{v:.10f}" if abs(1 - v) < 1e-5 else f"{v:.6f}"
+
+
 def _z(p):
     return f"{p[0]:.6f}{p[1]:+.6f}j" if p[1] else f"{p[0]:.6f}"
 
@@ -121,21 +127,37 @@ def format_report(r):
         + (f"; left out: {', '.join(pl['states_left_out'])}" if pl.get("states_left_out") else ""),
         f"quantizer    {pl['quantizer']}",
         f"timing       {r['timing']}",
-        f"closed loop  {'STABLE' if r['stable'] else 'UNSTABLE'}: spectral radius {r['spectral_radius']:.6f} "
+        f"closed loop  {'STABLE' if r['stable'] else 'UNSTABLE'}"
+        + (" (hidden mode)" if r.get("hidden_modes_deciding") and not r["stable"] else "")
+        + f": spectral radius {_rho(r['spectral_radius'])} "
         f"({pl['method']} route), {len(r['poles'])} poles, smallest damping ratio {_f(r['min_damping'])}",
     ]
     for a in r.get("poles_set_aside", []):
         why = " and ".join(w for w, k in (("no input reaches it", "no_input_reaches_it"),
                                           ("no output sees it", "no_output_sees_it")) if a[k])
-        lines.append(f"set aside    pole {_z(a['pole'])}: {why} (states {', '.join(a['states'])}); not in the verdict")
+        m = a.get("pbh_margin") or {}
+        lines.append(f"set aside    pole {_z(a['pole'])}: {why} (states {', '.join(a['states'])}; PBH margins "
+                     f"reach {_f(m.get('reach'), '{:.1e}')}, see {_f(m.get('see'), '{:.1e}')}); "
+                     + ("DECIDES the verdict: on or outside the unit circle, a hidden mode still diverges"
+                        if a.get("decides_verdict") else "not in the verdict"))
+    w = r.get("pbh_margin_smallest_kept")
+    if r.get("poles_set_aside") and w:
+        lines.append(f"             weakest kept pole {_z(w['pole'])}: PBH margins reach {w['reach']:.1e}, see "
+                     f"{w['see']:.1e} (tolerance {r['pbh_tolerance']:.1e})")
     cc = r.get("cross_check")
     if cc:
         lines.append(f"cross-check  {cc['method']} route: {'STABLE' if cc['stable'] else 'UNSTABLE'}, spectral radius "
-                     f"{cc['spectral_radius']:.6f} (difference {cc['spectral_radius_difference']:.1e}), static torque "
+                     f"{_rho(cc['spectral_radius'])} (difference {cc['spectral_radius_difference']:.1e}), static torque "
                      f"within {cc['static_torque_difference_Nm']:.1e} N.m, poles within "
                      f"{_f(cc['max_pole_difference'], '{:.1e}')}: {'routes agree' if cc['agrees'] else 'ROUTES DISAGREE'}")
+        lines.append(f"  covers     {cc['covers']}")
         if cc.get("poles_apart"):
             lines.append(f"  {len(cc['poles_apart'])} poles apart by more than 1e-6: {cc['why_poles_apart']}")
+    kc = r.get("controller_check")
+    if kc:
+        lines.append(f"controller   linear model against the host's controller step: largest relative difference "
+                     f"{kc['max_rel_difference']:.1e} ({kc['worst']['input']}, lag {kc['worst']['lag']}; tolerance "
+                     f"{kc['tolerance']:.0e}): {'agrees' if kc['agrees'] else 'DISAGREES'}")
     if r.get("margins") == NOT_DEFINED:
         lines.append(f"margins      {NOT_DEFINED}")
     elif r.get("axes"):
@@ -151,14 +173,7 @@ def format_report(r):
     elif r.get("margins"):
         lines.append(f"margins      {r['margins']}")
     lines += _theorem_lines(r.get("theorem1"))
-    v = r.get("verification")
-    if v:
-        lines.append(f"verify       {v['method']}: {'AGREES' if v['agrees'] else 'DISAGREES'} with the linear model; "
-                     f"perturbation {v['perturbation_m'][0]:.3g} m per axis, {v['compared_steps']} steps compared, "
-                     f"largest difference {_f(v['max_deviation_m'], '{:.3g}')} m"
-                     + (f" (tolerance {v['tolerance_m']:.3g} m)" if v.get("tolerance_m") else "")
-                     + f", growth per step {_f(v['growth_per_step'], '{:.6f}')} (linear model "
-                       f"{_f(v['growth_per_step_linear'], '{:.6f}')}); run: {v['co_simulation_status']}")
+    lines += _verify_lines(r.get("verification"))
     for n in r.get("notes", []):
         lines.append(f"note         {n}")
     if "map" in r:
@@ -168,34 +183,75 @@ def format_report(r):
     return "\n".join(lines)
 
 
-def _theorem_lines(t):
+def _verify_lines(v):
+    if not v:
+        return []
+    verdict = {True: "AGREES", False: "DISAGREES", None: "not run"}[v["agrees"]]
+    rest = v.get("rest") or {}
+    lines = [f"verify       {v['method']}: {verdict} with the linear model"
+             + ("; from the rest (" + (f"held {v['hold_steps']} steps first" if v.get("hold_steps") else
+                                       "the plate starts at rest")
+                + (", integral preloaded" if rest.get("integral_preloaded") is not None else "")
+                + f"; quantizer {v.get('quantizer')})" if rest else "")]
+    for q in v.get("probes", []):
+        line = (f"  {q['name']:<15} {q['perturbation']}; {q['compared_steps']} steps compared, largest difference "
+                f"{_f(q['max_deviation_m'], '{:.3g}')} m")
+        if q.get("tolerance_m") is not None:
+            line += f" (tolerance {q['tolerance_m']:.3g} m)"
+        if "decay_per_step" in q:
+            line += (f", decay per step {_f(q['decay_per_step'], '{:.9f}')} (linear model "
+                     f"{_f(q['decay_per_step_linear'], '{:.9f}')})")
+        if "growth_per_step" in q:
+            line += (f", growth per step {_f(q['growth_per_step'], '{:.6f}')} (linear model "
+                     f"{_f(q['growth_per_step_linear'], '{:.6f}')})")
+        lines.append(line + f": {'agrees' if q['agrees'] else 'DISAGREES'}")
+    res = v.get("resolves")
+    if res:
+        lines.append(f"  window       {res['window_steps']} steps: the deciding pole (|z| "
+                     f"{_rho(res['deciding_pole_abs'])}) is {'' if res['deciding_pole_resolved'] else 'NOT '}resolved "
+                     f"(|z|^n = {res['deciding_pole_to_the_window']:.3g}); {res['poles_resolved']} of {res['poles']} "
+                     "poles decay by 10 % or more in it")
+    if v.get("why"):
+        lines.append(f"  why          {v['why']}")
+    return lines
+
+
+def _theorem_lines(t, indent=""):
     if not t:
         return []
     if not t.get("applies"):
         return [f"Theorem 1    does not apply: {t.get('why') or t.get('reason')}"]
     b = t["condition_b_at"]
-    lines = [f"Theorem 1    (sufficient only) lambda0 {t['lambda0']}, |M| at rest point {t['M_norm_at']:.3f} kg/m, "
-             f"lambda_max(Meq) {t['lambda_max_Meq_at_kg']:.3f} kg",
-             f"  (b) at the rest point: Kpc {t['Kpc']:.0f} > {b['needs_Kpc_above']:.0f}? "
+    lines = [f"{indent}Theorem 1    (sufficient only) Kpc {t['Kpc']:g} N/m, lambda0 {t['lambda0']} 1/s, |M| at rest "
+             f"point {t['M_norm_at']:.3f} kg/m, lambda_max(Meq) {t['lambda_max_Meq_at_kg']:.3f} kg",
+             f"{indent}  (b) at the rest point: Kpc {t['Kpc']:.0f} > {b['needs_Kpc_above']:.0f} N/m? "
              f"{'holds' if b['holds'] else 'FAILS'} (margin {b['margin_N_per_m']:.0f} N/m)"]
     for name, tr in t["trajectories"].items():
         a, bb = tr["condition_a"], tr["condition_b"]
-        lines.append(f"  {name:<22} rho1 {tr['rho1_m_s']:.2f} m/s, |M| {tr['M_norm']:.3f}: (a) Q "
+        lines.append(f"{indent}  {name:<22} rho1 {tr['rho1_m_s']:.2f} m/s, |M| {tr['M_norm']:.3f} kg/m: (a) Q "
                      f"{'PD' if a['holds'] else 'NOT PD'}, lambda_min(Q) {a['lambda_min_Q']:.4f} "
                      f"(|M| limit {a['M_norm_limit']:.2f}); (b) {'holds' if bb['holds'] else 'FAILS'} "
                      f"(needs {bb['needs_Kpc_above']:.0f} N/m)")
         c = tr.get("conclusion")
         if c and c.get("evaluated"):
-            lines.append(f"    conclusion: d(t) peak {c['d_peak_N']:.3g} N, rms {c['d_rms_N']:.3g} N; residual bound "
-                         f"{_f(c['residual_bound_m'], '{:.3g}')} m vs measured max |ec| "
-                         f"{c['tracking_error_peak_m']:.3g} m: "
-                         + ("no bound (Q not positive definite)" if c["holds"] is None else
-                            f"{'holds' if c['holds'] else 'FAILS'} by a factor {c['factor']:.3g}")
-                         + ("" if c["guaranteed"] else " (conditions fail: not a guarantee)"))
+            bound = (f"residual bound {c['residual_bound_m']:.3g} m (level-set factor "
+                     f"{c['level_set_factor']:.3g}): {'holds' if c['holds'] else 'FAILS'} by a factor "
+                     f"{c['factor']:.3g}" if c["residual_bound_m"] is not None else f"no residual bound: {c['why']}")
+            lines.append(f"{indent}    d(t) peak {c['d_peak_N']:.3g} N, rms {c['d_rms_N']:.3g} N (eq. 25 "
+                         f"{c['d_eq25_peak_N']:.3g} N, beyond eq. 1 {c['d_beyond_eq1_peak_N']:.3g} N); dV/dt < 0 "
+                         f"outside |e_ss| = {_f(c['ball_radius_SI'], '{:.3g}')} (SI); measured max |ec| "
+                         f"{c['tracking_error_peak_m']:.3g} m; " + bound)
         elif c:
-            lines.append(f"    conclusion not evaluated: {c['why']}")
+            lines.append(f"{indent}    conclusion not evaluated: {c['why']}")
     if "residual_bound" in t:
-        lines.append(f"  residual bound {_f(t['residual_bound'], '{:.3g}')} m ({t.get('residual_bound_on')}), measured "
-                     f"{_f(t['measured_tracking_error_m'], '{:.3g}')} m: "
-                     f"{'holds' if t['bound_holds'] else 'does not hold'}, factor {_f(t['bound_factor'], '{:.3g}')}")
+        if t["residual_bound"] is not None:
+            lines.append(f"{indent}  residual bound {t['residual_bound']:.3g} m ({t['residual_bound_on']}), measured "
+                         f"{t['measured_tracking_error_m']:.3g} m: {'holds' if t['bound_holds'] else 'does not hold'}, "
+                         f"factor {_f(t['bound_factor'], '{:.3g}')}")
+        else:
+            lines.append(f"{indent}  residual bound: none at these gains (condition (a) or (b) fails, see above)")
+    tb = t.get("at_gains_where_b_holds")
+    if tb:
+        lines.append(f"{indent}  at gains where (b) holds: {tb['why_these_gains']}")
+        lines += _theorem_lines(tb, indent + "    ")
     return lines
