@@ -21,17 +21,18 @@ theta_hat(0) = (0.725, 0.012) in every scenario unless configured.
 import math
 
 import numpy as np
-from numba import cfunc, carray, njit
+from numba import carray, njit
 
-from r4cosim.controllers._core import backward_difference, measure, transpose_times
-from r4cosim.controllers.base import Controller, GainError, N_REF, STEP_SIGNATURE
+from r4cosim.controllers._core import backward_difference, local_array, measure, transpose_times
+from r4cosim.controllers.base import Controller, GainError, N_REF, step_cfunc
 
 __all__ = ["DualSpaceAdaptive", "projection_rate"]
 
 # params: geometry (4), h, Kp, Kd, lambda0, gamma (2), delta, a (2), b (2)
 N_PARAMS = 15
-# state: X estimate (3), previous ec (3), first flag, theta_hat (2), clamp count
-N_STATE = 10
+# state: X estimate (3), previous ec (3), first flag, theta_hat (2), clamp count, the two X
+# estimates before the last (6, FK's warm start)
+N_STATE = 16
 N_SIG = 3
 
 
@@ -51,19 +52,19 @@ def adaptive_law(k, t, q, ref, params, state, tau, sig):
     h, Kp, Kd, lambda0 = params[4], params[5], params[6], params[7]
     gamma, delta, a, b = params[8:10], params[10], params[11:13], params[13:15]
     X_est, ec_prev, theta = state[0:3], state[3:6], state[7:9]
-    Jm = np.empty((4, 3)); H = np.empty((3, 4))
-    st = measure(q, geo, X_est, Jm, H)
+    Jm = local_array((4, 3)); H = local_array((3, 4))
+    st = measure(q, geo, X_est, state[10:16], Jm, H)
     if st:
         return st
     qdd_d = ref[13:17]                  # Jm(Xd) Xdd_d + Jm_dot(Xd, Xd_dot) Xd_dot, with the reference
     Xdd_d = ref[6:9]
-    ec = np.empty(3)
+    ec = local_array(3)
     for i in range(3):
         ec[i] = ref[i] - X_est[i]
-    ec_dot = np.empty(3)
+    ec_dot = local_array(3)
     backward_difference(ec, ec_prev, state[6] != 0.0, h, ec_dot)
     state[6] = 0.0
-    F = np.empty(3)
+    F = local_array(3)
     for i in range(3):
         F[i] = theta[0] * Xdd_d[i] + Kp * ec[i] + Kd * ec_dot[i]
     transpose_times(H, F, tau)
@@ -91,7 +92,7 @@ def adaptive_law(k, t, q, ref, params, state, tau, sig):
     return 0
 
 
-@cfunc(STEP_SIGNATURE, cache=True)
+@step_cfunc
 def adaptive_step(k, t, q, ref, params, state, tau, sig):
     return adaptive_law(k, t, carray(q, 4), carray(ref, N_REF), carray(params, N_PARAMS),
                         carray(state, N_STATE), carray(tau, 4), carray(sig, N_SIG))
@@ -133,7 +134,7 @@ class DualSpaceAdaptive(Controller):
         self.params = np.r_[self.geometry, self.h, g["Kp"], g["Kd"], g["lambda0"], g["gamma"], g["delta"],
                             a, b].astype(np.float64)
         self.state = np.zeros(N_STATE)
-        self.state[0:3] = self.X0
+        self.state[0:3] = self.state[10:13] = self.state[13:16] = self.X0
         self.state[6] = 1.0
         self.state[7:9] = g["theta0"]
 
@@ -143,6 +144,9 @@ class DualSpaceAdaptive(Controller):
         Only the rows where the law ran count: after an emergency stop the host applies zero
         torque without calling the controller, and records its signals there as NaN."""
         ran = np.isfinite(result.signals["Mtot_hat"])
+        k = int(np.count_nonzero(ran))
+        if ran[:k].all():
+            ran = slice(0, k)        # the first k rows (all, or up to a stop): views instead of copies
         Mh, Ih = result.signals["Mtot_hat"][ran], result.signals["Itot_hat"][ran]
         if Mh.size == 0:
             return {}

@@ -28,6 +28,7 @@ neither the host nor fmpy: each law is testable on arrays alone.
 
 import ctypes
 import math
+import weakref
 
 import numpy as np
 from numba import types
@@ -35,7 +36,7 @@ from numba import types
 from r4cosim.controllers.kinematics import GEOMETRY_NOMINAL, inverse_kinematics
 
 __all__ = ["Controller", "STEP_SIGNATURE", "STEP_PROTOTYPE", "N_REF", "REF_WIDTH", "GainError",
-           "STATUS_MESSAGES"]
+           "STATUS_MESSAGES", "step_cfunc"]
 
 _p = types.CPointer(types.float64)
 #: numba signature of a compiled controller step (see the module docstring).
@@ -58,6 +59,44 @@ STATUS_MESSAGES = {
 }
 
 
+#: joint-space reference rows of read-only trajectories, by the arrays' identity and the
+#: geometry: a sweep, a reproduction or a benchmark runs the same trajectory many times, and the
+#: rows of a 20 s spiral cost 40 ms (Controller.reference_rows)
+_ROWS = {}
+
+
+def _frozen_key(Xd, Xd_dot, Xd_ddot, geometry):
+    """The cache key of three arrays nobody can change under us (read-only, owning their data),
+    else None."""
+    arrays = (Xd, Xd_dot, Xd_ddot)
+    if not all(isinstance(a, np.ndarray) and a.base is None and not a.flags.writeable for a in arrays):
+        return None
+    return tuple(id(a) for a in arrays) + (np.asarray(geometry, dtype=np.float64).tobytes(),)
+
+
+class step_cfunc:
+    """Decorator: the controller step ``py_func`` as a numba cfunc of :data:`STEP_SIGNATURE`,
+    compiled (or loaded from numba's on-disk cache) on first use of ``address``, not when its
+    module is imported: a run loads its own law only (each cfunc costs 20-70 ms to load)."""
+
+    def __init__(self, py_func):
+        self.py_func = py_func
+        self.__name__ = py_func.__name__
+        self._cfunc = None
+
+    @property
+    def cfunc(self):
+        if self._cfunc is None:
+            from numba import cfunc
+            self._cfunc = cfunc(STEP_SIGNATURE, cache=True)(self.py_func)
+        return self._cfunc
+
+    @property
+    def address(self):
+        """The C function's address (compiles or loads it)."""
+        return self.cfunc.address
+
+
 class GainError(ValueError):
     """A gain name or value the controller does not accept."""
 
@@ -66,7 +105,7 @@ class Controller:
     """Base class: gains by the paper's names, validated once, then a fixed-size params array.
 
     Subclasses set ``name``, ``GAINS`` (name -> (default, unit, description)), ``signal_names``
-    and either ``compiled_step`` (a numba cfunc) or override :meth:`step`; they fill
+    and either ``compiled_step`` (a :class:`step_cfunc`) or override :meth:`step`; they fill
     ``self.params`` and ``self.state`` in :meth:`reset`.
     """
 
@@ -136,16 +175,27 @@ class Controller:
         return np.hstack([rows, np.vstack([rows[1:], rows[-1:]])])
 
     def reference_rows(self, Xd, Xd_dot, Xd_ddot):
-        """(N, REF_WIDTH) rows: the Cartesian reference and its joint-space image (qd, qdd_d)."""
+        """(N, REF_WIDTH) rows: the Cartesian reference and its joint-space image (qd, qdd_d).
+
+        For read-only arrays (a built-in trajectory's, see r4cosim.host.trajectories.build) the
+        rows are computed once per process and geometry, and returned read-only."""
+        key = _frozen_key(Xd, Xd_dot, Xd_ddot, self.geometry)
+        hit = _ROWS.get(key) if key is not None else None
+        if hit is not None and all(ref() is a for ref, a in zip(hit[0], (Xd, Xd_dot, Xd_ddot))):
+            return hit[1]
         from r4cosim.controllers._core import joint_reference_rows
-        cart = np.ascontiguousarray(np.hstack([Xd, Xd_dot, Xd_ddot]), dtype=np.float64)
-        rows = np.empty((cart.shape[0], REF_WIDTH))
-        rows[:, :9] = cart
-        bad = joint_reference_rows(cart, self.geometry, rows)
+        rows = np.empty((np.shape(Xd)[0], REF_WIDTH))
+        rows[:, 0:3], rows[:, 3:6], rows[:, 6:9] = Xd, Xd_dot, Xd_ddot
+        bad = joint_reference_rows(rows, self.geometry, rows)
         if bad >= 0:
             from r4cosim.controllers.kinematics import WorkspaceError
-            raise WorkspaceError(f"reference sample {bad} at X = {tuple(float(v) for v in cart[bad, :3])} m "
+            raise WorkspaceError(f"reference sample {bad} at X = {tuple(float(v) for v in rows[bad, :3])} m "
                                  f"is out of reach of controller '{self.name}''s model")
+        if key is not None:
+            rows.flags.writeable = False
+            if len(_ROWS) >= 4:
+                _ROWS.pop(next(iter(_ROWS)))
+            _ROWS[key] = (tuple(weakref.ref(a) for a in (Xd, Xd_dot, Xd_ddot)), rows)
         return rows
 
     def config(self):

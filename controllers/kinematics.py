@@ -24,7 +24,8 @@ __all__ = [
     "GEOMETRY_NOMINAL", "GEOMETRY_FIELDS", "geometry", "WorkspaceError",
     "inverse_kinematics", "forward_kinematics", "jacobian", "jacobian_dot_times",
     "pseudo_inverse", "min_singular_value", "cartesian_mass_matrix",
-    "ik_into", "solve3_sym", "jacobian_into", "jdot_xdot_into", "fk_into", "check_pose", "internal_torque",
+    "ik_into", "solve3_sym", "inv3_sym", "gram4x3", "jacobian_into", "jdot_xdot_into", "jacobian_jdot_into", "fk_into", "fk_jacobian_into",
+    "sigma_min_above", "first_unfit_pose", "check_pose", "internal_torque",
 ]
 
 #: Field order of a geometry vector: base radius, plate radius, arm length, forearm length (m).
@@ -75,8 +76,13 @@ def ik_into(X, geo, q_out):
 @njit(cache=True, nogil=True, inline="always")
 def _leg_vectors(X, q, geo, i):
     """(d, r) of leg i as six scalars: d = B_i - A_i and r = dA_i/dq_i."""
+    return _leg_vectors_cs(X, math.cos(q[i]), math.sin(q[i]), geo, i)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _leg_vectors_cs(X, c, s, geo, i):
+    """_leg_vectors given c = cos q_i and s = sin q_i."""
     rb, rtp, l = geo[0], geo[1], geo[2]
-    c, s = math.cos(q[i]), math.sin(q[i])
     radial = rtp - rb - l * c
     return (X[0] + radial * _CA[i], X[1] + radial * _SA[i], X[2] + l * s,
             -l * s * _CA[i], -l * s * _SA[i], -l * c)
@@ -100,17 +106,37 @@ def jdot_xdot_into(X, q, V, geo, out):
     (Jm_dot Xdot)_i = (|d_i'|^2 - (d_i . s_i) qdot_i^2) / (d_i . r_i),
     d_i' = Xdot - r_i qdot_i, s_i = d^2 A_i / dq_i^2 = l (-cos q_i u_i + sin q_i e_z).
     """
-    l = geo[2]
     for i in range(4):
-        d0, d1, d2, r0, r1, r2 = _leg_vectors(X, q, geo, i)
-        dr = d0 * r0 + d1 * r1 + d2 * r2
-        qd = (d0 * V[0] + d1 * V[1] + d2 * V[2]) / dr
-        e0 = V[0] - r0 * qd
-        e1 = V[1] - r1 * qd
-        e2 = V[2] - r2 * qd
         c, s = math.cos(q[i]), math.sin(q[i])
-        ds = (d0 * _CA[i] + d1 * _SA[i]) * (-l * c) + d2 * (l * s)
-        out[i] = (e0 * e0 + e1 * e1 + e2 * e2 - ds * qd * qd) / dr
+        d0, d1, d2, r0, r1, r2 = _leg_vectors_cs(X, c, s, geo, i)
+        out[i] = _jdot_xdot_leg(d0, d1, d2, r0, r1, r2, c, s, V, geo[2], i)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _jdot_xdot_leg(d0, d1, d2, r0, r1, r2, c, s, V, l, i):
+    """(Jm_dot Xdot)_i of leg i from its vectors d_i, r_i and c, s = cos, sin q_i (jdot_xdot_into's
+    formula)."""
+    dr = d0 * r0 + d1 * r1 + d2 * r2
+    qd = (d0 * V[0] + d1 * V[1] + d2 * V[2]) / dr
+    e0 = V[0] - r0 * qd
+    e1 = V[1] - r1 * qd
+    e2 = V[2] - r2 * qd
+    ds = (d0 * _CA[i] + d1 * _SA[i]) * (-l * c) + d2 * (l * s)
+    return (e0 * e0 + e1 * e1 + e2 * e2 - ds * qd * qd) / dr
+
+
+@njit(cache=True, nogil=True)
+def jacobian_jdot_into(X, q, V, geo, Jm_out, jdx_out):
+    """jacobian_into and jdot_xdot_into at once, each leg's vectors computed once for both (the
+    reference's joint-space image, for every sample of a trajectory)."""
+    for i in range(4):
+        c, s = math.cos(q[i]), math.sin(q[i])
+        d0, d1, d2, r0, r1, r2 = _leg_vectors_cs(X, c, s, geo, i)
+        dr = d0 * r0 + d1 * r1 + d2 * r2
+        Jm_out[i, 0] = d0 / dr
+        Jm_out[i, 1] = d1 / dr
+        Jm_out[i, 2] = d2 / dr
+        jdx_out[i] = _jdot_xdot_leg(d0, d1, d2, r0, r1, r2, c, s, V, geo[2], i)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -120,18 +146,50 @@ def solve3_sym(a00, a01, a02, a11, a12, a22, b0, b1, b2):
     Scalars only: the 10 kHz loop calls this a few times per period, and an allocation or a
     LAPACK call costs more than the arithmetic at this size.
     """
+    c00, c01, c02, c11, c12, c22, det = _cofactors3_sym(a00, a01, a02, a11, a12, a22)
+    if det == 0.0 or not math.isfinite(det):
+        return 0.0, 0.0, 0.0, 0.0
+    r = 1.0 / det
+    return ((c00 * b0 + c01 * b1 + c02 * b2) * r, (c01 * b0 + c11 * b1 + c12 * b2) * r,
+            (c02 * b0 + c12 * b1 + c22 * b2) * r, det)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _cofactors3_sym(a00, a01, a02, a11, a12, a22):
+    """The cofactors (upper triangle) and the determinant of a symmetric 3x3 matrix."""
     c00 = a11 * a22 - a12 * a12
     c01 = a02 * a12 - a01 * a22
     c02 = a01 * a12 - a02 * a11
     c11 = a00 * a22 - a02 * a02
     c12 = a01 * a02 - a00 * a12
     c22 = a00 * a11 - a01 * a01
-    det = a00 * c00 + a01 * c01 + a02 * c02
+    return c00, c01, c02, c11, c12, c22, a00 * c00 + a01 * c01 + a02 * c02
+
+
+@njit(cache=True, nogil=True, inline="always")
+def gram4x3(Jm):
+    """Jm^T Jm of a 4x3 Jm, its upper triangle (a00, a01, a02, a11, a12, a22)."""
+    a00 = a01 = a02 = a11 = a12 = a22 = 0.0
+    for i in range(4):
+        a00 += Jm[i, 0] * Jm[i, 0]
+        a01 += Jm[i, 0] * Jm[i, 1]
+        a02 += Jm[i, 0] * Jm[i, 2]
+        a11 += Jm[i, 1] * Jm[i, 1]
+        a12 += Jm[i, 1] * Jm[i, 2]
+        a22 += Jm[i, 2] * Jm[i, 2]
+    return a00, a01, a02, a11, a12, a22
+
+
+@njit(cache=True, nogil=True, inline="always")
+def inv3_sym(a00, a01, a02, a11, a12, a22):
+    """A^-1 of a symmetric 3x3 A given by its upper triangle: its upper triangle and det(A)
+    (i00, i01, i02, i11, i12, i22, det); all 0 when A is singular or not finite. Scalars only, as
+    solve3_sym; for several right-hand sides (H = (Jm^T Jm)^-1 Jm^T) once instead of per column."""
+    c00, c01, c02, c11, c12, c22, det = _cofactors3_sym(a00, a01, a02, a11, a12, a22)
     if det == 0.0 or not math.isfinite(det):
-        return 0.0, 0.0, 0.0, 0.0
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     r = 1.0 / det
-    return ((c00 * b0 + c01 * b1 + c02 * b2) * r, (c01 * b0 + c11 * b1 + c12 * b2) * r,
-            (c02 * b0 + c12 * b1 + c22 * b2) * r, det)
+    return c00 * r, c01 * r, c02 * r, c11 * r, c12 * r, c22 * r, det
 
 
 @njit(cache=True, nogil=True)
@@ -144,15 +202,50 @@ def fk_into(q, geo, X_guess, X_out, max_iter, tol):
     exactly consistent (encoder noise, geometry errors), as on the real robot.
     Returns the number of iterations used, or -1 if it did not converge.
     """
-    rb, rtp, l, L = geo[0], geo[1], geo[2], geo[3]
+    lc, ls = _arm_terms(q, geo)
+    return _fk_solve(lc, ls, geo, X_guess, X_out, max_iter, tol)
+
+
+@njit(cache=True, nogil=True)
+def fk_jacobian_into(q, geo, X_guess, X_out, Jm_out, max_iter, tol):
+    """fk_into, then Jm (4 x 3) at the solution as jacobian_into gives it, with the arms'
+    sines and cosines computed once for both (the controllers' measurement, every period)."""
+    lc, ls = _arm_terms(q, geo)
+    n = _fk_solve(lc, ls, geo, X_guess, X_out, max_iter, tol)
+    if n < 0:
+        return n
+    rb, rtp = geo[0], geo[1]
+    for i in range(4):
+        radial = rtp - rb - lc[i]
+        d0, d1, d2 = X_out[0] + radial * _CA[i], X_out[1] + radial * _SA[i], X_out[2] + ls[i]
+        r0, r1, r2 = -ls[i] * _CA[i], -ls[i] * _SA[i], -lc[i]
+        dr = d0 * r0 + d1 * r1 + d2 * r2
+        Jm_out[i, 0] = d0 / dr
+        Jm_out[i, 1] = d1 / dr
+        Jm_out[i, 2] = d2 / dr
+    return n
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _arm_terms(q, geo):
+    """(l cos q_i, l sin q_i) of the four arms, as two 4-tuples."""
+    l = geo[2]
+    return ((l * math.cos(q[0]), l * math.cos(q[1]), l * math.cos(q[2]), l * math.cos(q[3])),
+            (l * math.sin(q[0]), l * math.sin(q[1]), l * math.sin(q[2]), l * math.sin(q[3])))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _fk_solve(lc, ls, geo, X_guess, X_out, max_iter, tol):
+    """The Gauss-Newton iterations of fk_into, given the arms' terms of _arm_terms."""
+    rb, rtp, L = geo[0], geo[1], geo[3]
     # the elbow-to-plate offsets d_i - X do not depend on X: computed once, outside the iterations
-    r0 = rtp - rb - l * math.cos(q[0])
-    r1 = rtp - rb - l * math.cos(q[1])
-    r2 = rtp - rb - l * math.cos(q[2])
-    r3 = rtp - rb - l * math.cos(q[3])
+    r0 = rtp - rb - lc[0]
+    r1 = rtp - rb - lc[1]
+    r2 = rtp - rb - lc[2]
+    r3 = rtp - rb - lc[3]
     ox = (r0 * _CA[0], r1 * _CA[1], r2 * _CA[2], r3 * _CA[3])
     oy = (r0 * _SA[0], r1 * _SA[1], r2 * _SA[2], r3 * _SA[3])
-    oz = (l * math.sin(q[0]), l * math.sin(q[1]), l * math.sin(q[2]), l * math.sin(q[3]))
+    oz = ls
     x0, x1, x2 = X_guess[0], X_guess[1], X_guess[2]
     LL = L * L
     for it in range(max_iter):
@@ -269,6 +362,41 @@ def _transmission(X, q, geo):
         den = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2) * math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
         worst = min(worst, num / den)
     return worst
+
+
+@njit(cache=True, nogil=True, inline="always")
+def sigma_min_above(Jm, bound):
+    """True when Jm's smallest singular value is above ``bound``: Jm^T Jm - bound^2 I is positive
+    definite, i.e. its three leading principal minors are > 0 (Sylvester's criterion): exact up to
+    rounding and allocation-free, where an SVD or eigenvalue call costs 2 us; False also for NaN,
+    so that a caller that must be sure (and give the value) asks the SVD only then."""
+    a00, a01, a02, a11, a12, a22 = gram4x3(Jm)
+    b2 = bound * bound
+    a00 -= b2
+    a11 -= b2
+    a22 -= b2
+    m2 = a00 * a11 - a01 * a01
+    m3 = a00 * (a11 * a22 - a12 * a12) - a01 * (a01 * a22 - a02 * a12) + a02 * (a01 * a12 - a02 * a11)
+    return a00 > 0.0 and m2 > 0.0 and m3 > 0.0
+
+
+@njit(cache=True, nogil=True)
+def first_unfit_pose(Xd, rows, geo, sigma_min_bound, transmission_bound):
+    """Index into ``rows`` of the first sample of Xd (N, 3) that check_pose might refuse (not
+    reachable, transmission or singular value below the bound, not finite), or -1: the
+    compiled scan of a whole trajectory, which check_pose then words."""
+    q = np.empty(4)
+    Jm = np.empty((4, 3))
+    for j in range(rows.size):
+        X = Xd[rows[j]]
+        if not (np.isfinite(X[0]) and np.isfinite(X[1]) and np.isfinite(X[2])):
+            return j
+        if ik_into(X, geo, q) != 0 or not (_transmission(X, q, geo) >= transmission_bound):
+            return j
+        jacobian_into(X, q, geo, Jm)
+        if not sigma_min_above(Jm, sigma_min_bound):
+            return j
+    return -1
 
 
 def check_pose(X, geo=None, sigma_min_bound=SIGMA_MIN_BOUND, transmission_bound=TRANSMISSION_BOUND):

@@ -3,9 +3,10 @@
 One numba function steps the FMU through its C entry points and calls the controller's C step
 (a compiled cfunc, or a ctypes callback wrapping a Python controller: the same loop serves
 both). It logs nothing and records into arrays the caller owns (memory-mapped files of the
-run's folder, see :mod:`r4cosim.host.recording`); the only allocation is the singularity guard's
-eigenvalue call every SIGMA_EVERY steps. Recorded rows: X, q and w at t_k, the commanded torque
-of sample k, and tau_applied as the plant's mean over [t_k, t_k+1].
+run's folder, see :mod:`r4cosim.host.recording`) and allocates nothing per step (the singularity
+guard's eigenvalue call runs only when a cheaper test every SIGMA_EVERY steps fails). Recorded
+rows: X, q and w at t_k, the commanded torque of sample k, and tau_applied as the plant's mean
+over [t_k, t_k+1].
 
 The caller runs it in chunks bounded by wall time (``ctl[CTL_DEADLINE]``, about 10 ms), so that
 progress is shown and signals are honoured between chunks; a stop request in ``ctl[CTL_STOP]``
@@ -27,7 +28,7 @@ import numpy as np
 from numba import njit
 from numba.extending import overload
 
-from r4cosim.controllers.kinematics import fk_into, jacobian_into
+from r4cosim.controllers.kinematics import fk_into, jacobian_into, sigma_min_above
 
 __all__ = ["step_chunk", "bind", "compiled", "STATUS", "GUARD_NAMES", "monotonic_clock", "CTL_STOP", "CTL_DONE",
            "CTL_DEADLINE", "CTL_RAW_STATUS"]
@@ -139,9 +140,10 @@ def step_chunk(k0, k1, h, comp, set_real, get_real, do_step, get_int,
                 g, val = 4, e
             elif guards[5] > 0.0 and k % SIGMA_EVERY == 0:
                 jacobian_into(X_meas, y[0:4], geo, Jm)
-                smin = np.sqrt(max(np.linalg.eigvalsh(Jm.T @ Jm)[0], 0.0))
-                if not (smin >= guards[5]):
-                    g, val = 5, smin
+                if not sigma_min_above(Jm, guards[5]):
+                    smin = np.sqrt(max(np.linalg.eigvalsh(Jm.T @ Jm)[0], 0.0))   # the value, for the report
+                    if not (smin >= guards[5]):
+                        g, val = 5, smin
         # -- control law
         if not stopping and g < 0:
             st = ctrl(k, t, y.ctypes, ref[k].ctypes, params.ctypes, state.ctypes, tau.ctypes, sig.ctypes)
@@ -239,29 +241,55 @@ def _step_status(s):
 
 
 def compiled(*args):
-    """(signature, entry point) of step_chunk compiled for these arguments (all but k0, k1).
+    """(key, entry point) of step_chunk compiled for these arguments (all but k0, k1); the key
+    stands for the arguments' numba types.
 
-    The first call goes through numba's dispatcher (typing the 45 arguments, compiling or
-    loading the cache); the entry point then takes the arguments straight (8 us a call instead
-    of the dispatcher's 0.5 ms), so that chunks can be short in wall time."""
-    step_chunk(0, 0, *args)                      # zero steps: types and compiles only
-    sig = _signature(args)
-    cres = step_chunk.overloads.get(sig)
-    return sig, (None if cres is None else cres.entry_point)
+    The first call for a signature goes through numba's dispatcher (typing the 45 arguments,
+    compiling or loading the cache); the entry point then takes the arguments straight (8 us a
+    call instead of the dispatcher's 0.5 ms), so that chunks can be short in wall time. Entry
+    points are remembered by key: a sweep's next run of the same kind skips the dispatcher and
+    numba's typing (2 ms a run)."""
+    key = _key(args)
+    got = _ENTRIES.get(key)
+    if got is None:
+        step_chunk(0, 0, *args)                  # zero steps: types and compiles only
+        cres = step_chunk.overloads.get(tuple(step_chunk.typeof_pyval(a) for a in (0, 0, *args)))
+        got = _ENTRIES[key] = (key, None if cres is None else cres.entry_point)
+    return got
 
 
-def _signature(args):
-    return tuple(step_chunk.typeof_pyval(a) for a in (0, 0, *args))
+#: key -> (key, entry point) of the step_chunk versions this process has loaded
+_ENTRIES = {}
+
+
+def _type_key(a):
+    """A plain value that determines ``a``'s numba type (numba's own typeof of a ctypes function
+    or an array costs 10-200 us, and a run passes 45 arguments)."""
+    if isinstance(a, np.ndarray):
+        f = a.flags
+        return (a.dtype.str, a.ndim, f.c_contiguous, f.f_contiguous, f.writeable, f.aligned)
+    argtypes = getattr(a, "argtypes", None)
+    if argtypes is not None:                     # a ctypes function: its prototype types it
+        return (type(a).__mro__[1], tuple(argtypes), getattr(a, "restype", None))
+    if isinstance(a, (bool, float)):
+        return type(a)
+    if isinstance(a, int) and -(1 << 63) <= a < (1 << 63):
+        return int                               # int64
+    return step_chunk.typeof_pyval(a)
+
+
+def _key(args):
+    return tuple(_type_key(a) for a in args)
 
 
 def bind(*args, entry=None):
     """``chunk(k0, k1) -> (status, k)``: step_chunk on these arguments (all but k0, k1).
 
-    ``entry``: a (signature, entry point) of :func:`compiled`, made in this process or in the
-    parent of a forked child; used when the arguments have that signature (a child then never
+    ``entry``: a (key, entry point) of :func:`compiled`, made in this process or in the
+    parent of a forked child; used when the arguments have that key (a child then never
     enters numba's dispatcher or compiler, whose locks another thread of the parent may have
     held when it forked)."""
-    if entry is None or entry[1] is None or _signature(args) != entry[0]:
+    if entry is None or entry[1] is None or _key(args) != entry[0]:
         entry = compiled(*args)
     fn = entry[1]
     if fn is None:                               # never seen: fall back on the dispatcher

@@ -23,6 +23,8 @@ arrays; an FMU call stuck for ``step_timeout_s`` is killed. A sweep runs a point
 ``run(..., isolate=True, step_timeout_s=..., time_limit_s=...)``, from any thread.
 """
 
+import atexit
+import functools
 import json
 import math
 import os
@@ -35,7 +37,8 @@ import numpy as np
 
 from r4cosim.controllers import make_controller, Controller, GainError
 from r4cosim.controllers.base import STATUS_MESSAGES, STEP_PROTOTYPE, REF_WIDTH
-from r4cosim.controllers.kinematics import WorkspaceError, forward_kinematics, inverse_kinematics
+from r4cosim.controllers.kinematics import (WorkspaceError, forward_kinematics, inverse_kinematics, jacobian,
+                                            jacobian_dot_times)
 from r4cosim.host import trajectories as trj
 from r4cosim.host.errors import ConfigError, PlantError, RunError, RunInterrupted, SaveError
 from r4cosim.host.isolation import (PHASES, PH_CLOSE, PH_DONE, PH_INIT, PH_LOAD, PH_PARAMS, PH_PYTHON, PH_STEP,
@@ -48,7 +51,8 @@ from r4cosim.host.recording import (CTL_DEADLINE, CTL_DONE, CTL_N, CTL_NPRE, CTL
                                     LIVE_DIR, OutputFolder, Recording, read_live)
 from r4cosim.host.stopping import StopRequests
 
-__all__ = ["run", "RunResult", "DEFAULT_GUARDS", "PREPOSITION_MOVE_S", "PREPOSITION_SETTLE_S", "ENDINGS"]
+__all__ = ["run", "warm_up", "RunResult", "DEFAULT_GUARDS", "PREPOSITION_MOVE_S", "PREPOSITION_SETTLE_S", "ENDINGS",
+           "REALTIME_FACTOR_COVERS"]
 
 H_S = 1e-4
 #: duration of the quintic that brings the plate to the trajectory's start when the FMU has no
@@ -60,6 +64,9 @@ DEFAULT_GUARDS = {"torque_limit_Nm": 127.0, "workspace_radius_m": 0.4, "z_min_m"
                   "z_max_m": -0.3, "tracking_error_m": 0.1, "min_singular_value": 1.0}
 #: wall time of one call into the compiled loop: signals and progress are seen between calls
 CHUNK_S = 0.01
+#: what the summary's realtime_factor (simulated time / wall_time_s) measures; run_wall_time_s
+#: beside it is the whole run() call
+REALTIME_FACTOR_COVERS = "the stepping loop: controller, FMU steps and recording (not loading, reference, metrics)"
 #: how a run can end (``RunResult.ending["cause"]``)
 ENDINGS = ("completed", "emergency_stop", "fmu_error", "controller_error", "plant_crashed", "plant_exited",
            "plant_hung", "time_limit", "interrupted", "host_error")
@@ -82,8 +89,9 @@ class RunResult:
     completed: bool
     metadata: dict
     metrics: dict = field(default_factory=dict)
-    wall_time_s: float = 0.0
+    wall_time_s: float = 0.0         # the stepping loop's wall time (what realtime_factor covers)
     ending: dict = field(default_factory=dict)
+    run_wall_time_s: float = 0.0     # the whole run() call up to this result (checks, plant, loop, metrics)
 
     @property
     def steps(self):
@@ -108,6 +116,8 @@ class RunResult:
             "sim_time_s": sim,
             "wall_time_s": self.wall_time_s,
             "realtime_factor": sim / self.wall_time_s if self.wall_time_s > 0 else float("inf"),
+            "realtime_factor_covers": REALTIME_FACTOR_COVERS,
+            "run_wall_time_s": self.run_wall_time_s,
             "completed": self.completed,
             "status": self.status,
             "ending": self.ending,
@@ -201,7 +211,8 @@ class RunResult:
                        w=a["w"], payload=a["payload"], clipped=a["clipped"],
                        signals={k[4:]: v for k, v in a.items() if k.startswith("sig_")}, status=s["status"],
                        completed=bool(s["completed"]), metadata=doc["metadata"], metrics=s.get("metrics") or {},
-                       wall_time_s=s.get("wall_time_s") or 0.0, ending=s.get("ending") or {})
+                       wall_time_s=s.get("wall_time_s") or 0.0, ending=s.get("ending") or {},
+                       run_wall_time_s=s.get("run_wall_time_s") or 0.0)
         if not os.path.isdir(live):
             raise ConfigError(f"no run result in '{out_dir}' (no {stem}.json and {stem}.npz, no live recording)")
         layout, a, ctl = read_live(live)
@@ -268,8 +279,24 @@ def parse_param_values(params):
     return out
 
 
+#: built-in plant name -> its FMU file, once ensure_fmu has checked it in this process (the
+#: up-to-date check regenerates the model's C header: 8 ms of every run)
+_RESOLVED = {}
+
+
+def _resolve_plant(plant):
+    if isinstance(plant, str) and (plant in PLANTS or plant in PLANTS_FMI3):
+        path = _RESOLVED.get(plant)
+        if path is None or not os.path.isfile(path):
+            path = _RESOLVED[plant] = resolve_plant(plant)
+        return path
+    return resolve_plant(plant)
+
+
+@functools.lru_cache(maxsize=1)
 def _builtin_paths():
-    """The FMU files of the built-in plants (what `r4 fmu build` writes), resolved."""
+    """The FMU files of the built-in plants (what `r4 fmu build` writes), resolved (once per
+    process: every run asks)."""
     from r4cosim.fmu.build import default_build_dir, fmu_file_name
     d = default_build_dir()
     return {os.path.realpath(d / fmu_file_name(m, v)) for m in PLANTS.values() for v in ("2.0", "3.0")}
@@ -337,6 +364,7 @@ def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.
         Stop the run after this much wall time (s); it ends as a result, cause ``time_limit``.
     """
     h = H_S
+    t_call = time.perf_counter()
     # -- check everything that can be checked before loading anything
     if isinstance(delay, bool) or not isinstance(delay, (int, np.integer)) or delay < 0 or delay > 100:
         raise ConfigError(f"--delay must be a whole number of samples from 0 to 100, got {delay}")
@@ -361,7 +389,7 @@ def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.
             raise ConfigError(f"out must be a folder path, got {type(out).__name__}")
         out = os.fspath(out)
         _check_writable(out)
-    path = resolve_plant(plant)                 # a missing or special file is refused at once
+    path = _resolve_plant(plant)                # a missing or special file is refused at once
     if isinstance(controller, Controller):
         ctrl = controller
     elif isinstance(controller, str):
@@ -398,7 +426,7 @@ def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.
     # -- the run: its folder, its recording, then the plant side here or in a child process
     folder = OutputFolder.acquire(out, f"r4 run {traj.name} --controller {ctrl.name}") if out is not None else None
     try:
-        rec = _new_recording(spec, folder)
+        rec = _new_recording(spec, folder, shared=isolate)
         with StopRequests(rec.ctl, time_limit_s) as stop:
             show = _Progress(traj.name, rec.ctl, progress)
             t0 = time.perf_counter()
@@ -406,13 +434,15 @@ def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.
                 if isolate:
                     end, child = _run_isolated(spec, rec, stop, step_timeout_s, show)
                 else:
-                    end, child = _session(spec, rec, between=lambda k: (show(k), stop.check_time())), None
+                    end, child = _session(spec, rec, between=lambda k: (show(k), stop.check_time()),
+                                          warm=is_builtin_plant(plant, path)), None
             except BaseException:
                 rec.close(remove=True)       # stopped before the first step: nothing was recorded
                 raise
             show.clear()
             result = _finalize(spec, rec, end, child, stop, time.perf_counter() - t0, step_timeout_s,
                                time_limit_s)
+            result.run_wall_time_s = time.perf_counter() - t_call
             if folder is not None:
                 _save_run(result, folder, rec, save_csv)
             else:
@@ -425,6 +455,19 @@ def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.
     if not result.completed and raise_on_failure:
         raise RunError(result.status, result)
     return result
+
+
+def warm_up(controller="ff", plant="simplified"):
+    """Load in this process what runs compile or read once: numba's cached code of the loop, of
+    ``controller``'s step and of the reference, workspace and metrics kernels, the plant FMU
+    unzipped and a warm instance of it; by one short pick-and-place run (0.25 s, into its metric
+    window). For processes that then run or fork many runs (sweep workers, ``r4 reproduce``).
+    Never raises for a run that fails (the runs that follow will say why)."""
+    from r4cosim.host.errors import R4Error
+    try:
+        run("pick_and_place", controller=controller, plant=plant, t_end=0.25)
+    except (R4Error, ValueError):
+        pass
 
 
 def _save_run(result, folder, rec, save_csv):
@@ -596,7 +639,7 @@ def _prepare_spec(path, md, plant_arg, traj, ctrl, payload_kg, pvals, delay, gva
                            ref_traj=ref_traj, metadata=metadata)
 
 
-def _new_recording(spec, folder):
+def _new_recording(spec, folder, shared=True):
     cap = spec.traj.t.size + N_PREPOSITION
     f8, n_sig = np.float64, len(spec.ctrl.signal_names)
     arrays = {"Xd": ((cap, 3), f8), "X": ((cap, 3), f8), "q": ((cap, 4), f8), "tau_cmd": ((cap, 4), f8),
@@ -604,9 +647,9 @@ def _new_recording(spec, folder):
               "clipped": ((cap,), np.int32), "sig": ((cap, n_sig), f8), "trip": ((4,), f8)}
     if spec.realtime:
         arrays["latency"] = ((cap,), f8)
-    layout = {"capacity": cap, "step_s": H_S, "signal_names": list(spec.ctrl.signal_names),
-              "metadata": _jsonable(spec.metadata)}
-    rec = Recording(arrays, live_dir=None if folder is None else folder.file(LIVE_DIR), layout=layout)
+    layout = None if folder is None else {"capacity": cap, "step_s": H_S, "signal_names": list(spec.ctrl.signal_names),
+                                          "metadata": _jsonable(spec.metadata)}     # for the live files
+    rec = Recording(arrays, live_dir=None if folder is None else folder.file(LIVE_DIR), layout=layout, shared=shared)
     rec.arrays["trip"][:] = (-1.0, 0.0, -1.0, -1.0)
     return rec
 
@@ -635,6 +678,14 @@ class _Progress:
             print("\r" + " " * 60 + "\r", end="", file=sys.stderr, flush=True)
 
 
+def _read_only(a):
+    """``a`` itself when read-only, else a read-only view of it."""
+    if a.flags.writeable:
+        a = a.view()
+        a.flags.writeable = False
+    return a
+
+
 def _loop_args(comp, fns, vr_in, u, vr_out, y, vr_int, yi, n_int, fn_ctrl, ref, params, state, tau, sig, pl,
                delay, tau_hist, ix, iw, ita, geo, X_meas, guards, trip, A, clock, pace, ts, lat, ctl):
     """step_chunk's arguments after (k0, k1), in its order and with the types it is compiled for
@@ -652,30 +703,40 @@ def _loop_args(comp, fns, vr_in, u, vr_out, y, vr_int, yi, n_int, fn_ctrl, ref, 
 def _warm_loop(spec, rec):
     """Compile (or load from the cache) here what the plant side of the run compiles: the loop
     for this run's argument types (with stand-in FMU functions) and, for a plant without an x
-    output, the forward kinematics. A forked child inherits them; returns compiled()'s entry."""
+    output, the forward kinematics, and the controller's compiled step (loaded on first use). A
+    forked child inherits them; returns compiled()'s entry."""
     import ctypes
+    if spec.ctrl.compiled_step is not None:
+        spec.ctrl.compiled_step.address
     fns = stand_in_entry_points(spec.fmi3)
     fn_ctrl = STEP_PROTOTYPE(ctypes.cast(fns[0], ctypes.c_void_p).value)
     z, u32 = np.zeros, np.uint32
     A = rec.arrays
     lat = A["latency"] if "latency" in A else np.full(1, np.nan)
     geo = np.asarray(spec.ctrl.geometry, dtype=np.float64)
-    if not spec.has_x:
-        X = spec.traj.Xd[0]
-        forward_kinematics(inverse_kinematics(X, geo), X, geo)
+    X = np.array(spec.traj.Xd[0], dtype=np.float64)
+    q = inverse_kinematics(X, geo)          # the child's ctrl.reset calls it
+    if not spec.has_x or spec.ctrl.compiled_step is None:
+        forward_kinematics(q, X, geo)
+    if spec.ctrl.compiled_step is None:     # a Python controller calls the kinematics in the child
+        jacobian(X, geo)
+        jacobian_dot_times(X, np.zeros(3), geo)
     return compiled(*_loop_args(0, fns, z(1, u32), z(5), z(1, u32), z(15), z(1, u32), z(1, np.int32), 0, fn_ctrl,
-                                z((2, REF_WIDTH)), z(1), z(1), z(4), z(1), z(2), 0, z((1, 4)), -1, -1, -1, geo, z(3),
+                                _read_only(z((2, REF_WIDTH))), z(1), z(1), z(4), z(1), z(2), 0, z((1, 4)), -1, -1, -1, geo, z(3),
                                 z(6), A["trip"], A, monotonic_clock(), np.full(1, -1.0), z(2, dtype=np.int64), lat,
                                 rec.ctl))
 
 
-def _session(spec, rec, send=None, between=None, entry=None):
+def _session(spec, rec, send=None, between=None, entry=None, warm=False):
     """The plant side of a run (here, or in the isolated child): load, initialize, step.
     Returns the end record (a JSON-able dict; ``send`` gets it before the plant is freed).
-    ``entry``: the compiled loop (see loop.bind)."""
+    ``entry``: the compiled loop (see loop.bind). ``warm``: take the instance from, and give it
+    back to, this process's warm plants (_WARM) when the run completes."""
     ctl = rec.ctl
     set_phase(ctl, PH_LOAD)
-    p = Plant.open(spec.path)
+    p = _warm_plant(spec.path) if warm else None
+    p = p or Plant.open(spec.path)
+    end = None
     try:
         end = _step_plant(p, spec, rec, between, entry)
         if send is not None:
@@ -683,8 +744,55 @@ def _session(spec, rec, send=None, between=None, entry=None):
         return end
     finally:
         set_phase(ctl, PH_CLOSE)
-        p.close()
+        if warm and end is not None and end["status"] == 0 and end["host_error"] is None and \
+                end["k"] == int(ctl[CTL_N]):
+            _WARM.setdefault(spec.path, p)
+            if _WARM[spec.path] is not p:
+                p.close()
+        else:
+            p.close()
         set_phase(ctl, PH_DONE)
+
+
+#: one instance per built-in plant FMU for this process's runs in process, by path: the next run
+#: resets it (fmi2Reset) instead of loading and instantiating the FMU again (a sweep's runs of a
+#: pick-and-place cycle cost 2 ms less each); only an instance whose run completed is kept
+_WARM = {}
+
+
+def _warm_plant(path):
+    """The warm instance of the FMU at ``path``, reset, or None."""
+    p = _WARM.pop(path, None)
+    if p is None:
+        return None
+    try:
+        p.reset()
+        return p
+    except PlantError:
+        p.close()
+        return None
+
+
+@atexit.register
+def _close_warm():
+    while _WARM:
+        _WARM.popitem()[1].close()
+
+
+def output_layout(p):
+    """The outputs the loop reads from Plant ``p`` every step: (names, {group: first index}),
+    q first, then x, w and tau_applied when the FMU has them."""
+    names, idx = [f"q[{i}]" for i in range(1, 5)], {}
+    for g, n in (("x", 3), ("w", 4), ("tau_applied", 4)):
+        if p.has(g):
+            idx[g] = len(names)
+            names += [f"{g}[{i}]" for i in range(1, n + 1)]
+    return names, idx
+
+
+def input_names(p):
+    """The inputs the loop sets every step: tau[1..4], then m_payload when the FMU has it."""
+    return [f"tau[{i}]" for i in range(1, 5)] + (["m_payload"] if p.has("m_payload") else [])
 
 
 def _step_plant(p, spec, rec, between, entry=None):
@@ -696,21 +804,14 @@ def _step_plant(p, spec, rec, between, entry=None):
     p.initialize(0.0)
     set_phase(ctl, PH_PYTHON)
 
-    # -- output layout: q first, then what the FMU has
-    out_names = [f"q[{i}]" for i in range(1, 5)]
-    idx = {}
-    for g, n in (("x", 3), ("w", 4), ("tau_applied", 4)):
-        if p.has(g):
-            idx[g] = len(out_names)
-            out_names += [f"{g}[{i}]" for i in range(1, n + 1)]
+    out_names, idx = output_layout(p)
     vr_out = np.array([p.vr[n] for n in out_names], dtype=np.uint32)
     y = np.array(p.get_reals(out_names), dtype=np.float64)
     if not np.all(np.isfinite(y)):
         bad = ", ".join(f"{n} = {v}" for n, v in zip(out_names, y.tolist()) if not math.isfinite(v))
         raise RunError(f"plant returned non-finite outputs after initialization: {bad}")
     X0 = y[idx["x"]:idx["x"] + 3].copy() if "x" in idx else forward_kinematics(y[:4], traj.Xd[0], ctrl.geometry)
-    in_names = [f"tau[{i}]" for i in range(1, 5)] + (["m_payload"] if p.has("m_payload") else [])
-    vr_in = np.array([p.vr[n] for n in in_names], dtype=np.uint32)
+    vr_in = np.array([p.vr[n] for n in input_names(p)], dtype=np.uint32)
     n_int = 1 if "n_clipped" in p.vr else 0
     vr_int = np.array([p.vr.get("n_clipped", 0)], dtype=np.uint32)
 
@@ -727,8 +828,8 @@ def _step_plant(p, spec, rec, between, entry=None):
             raise RunError(str(e)) from None
         Xd = np.vstack([Xp, traj.Xd])
     ctrl.reset(h, ctrl.geometry, X0)
-    ref = np.vstack([ref, ref[-1:]])            # the step may read sample k+1
-    n = ref.shape[0] - 2                          # steps: from t_0 to t_n over the trajectory grid
+    ref = _read_only(ref)                         # the loop only reads it (one compiled signature)
+    n = ref.shape[0] - 1                          # steps: from t_0 to t_n; step k reads rows k and k+1
     pl = np.full(n + 1, spec.payload_kg)
     if traj.payload_kg is not None:
         pl[n_pre:n_pre + traj.payload_kg.size] = spec.payload_kg + traj.payload_kg

@@ -29,7 +29,8 @@ from r4cosim.claims import SWEEP_OFFSETS_KG, best_kffc, evaluate_claims, exact_t
 from r4cosim.host import trajectories as trj
 from r4cosim.host.errors import ConfigError, R4Error
 from r4cosim.host.plant import resolve_plant
-from r4cosim.host.run import run, _jsonable, parse_param_values
+from r4cosim.controllers import make_controller
+from r4cosim.host.run import run, _jsonable, parse_param_values, warm_up
 from r4cosim.paper import paper_cell, paper_results
 from r4cosim.plants_report import compare_plants, claims_table
 
@@ -326,14 +327,19 @@ def reproduce(plant="simplified", out="r4_results", params=None, progress=True, 
         study.submit()            # the workers draw plants while this process runs the nominal cells
     paper = {e["id"]: e for e in paper_results()["experiments"]}
     try:
-        results, runs, demo = _nominal(plant, path, pvals, compare_with, progress)
-        # the nominal figures while the workers are still drawing plants
-        figs = write_figures(runs, out, results, paper) if figures else []
-        if figures and demo is not None:
+        n_proc = _parallel_processes() if study is None else 1
+        if n_proc > 1:
+            results, figs = _nominal_parallel(plant, path, pvals, compare_with, progress, out, figures, paper, n_proc)
+        else:
+            results, runs, demo = _nominal(plant, path, pvals, compare_with, progress)
+            # the nominal figures while the workers are still drawing plants
+            figs = write_figures(runs, out, results, paper, rmse=False) if figures else []
+            if figures and demo is not None:
+                figs.append(_plot_demo(demo, out))
+        if figures:          # after the paper's figures, before the Sec. II-C demonstration's
             from r4cosim import figures as F
-            figs.append(F.plot_internal_torque({"joint-space PID": demo["joint-pid"], "Cartesian PID": demo["pid"]},
-                                               os.path.join(out, "fig04_internal_torque.png"),
-                                               "Sec. II-C: internal torque with the built geometry off the model"))
+            k = next((i for i, f in enumerate(figs) if os.path.basename(f) == DEMO_FIGURE), len(figs))
+            figs.insert(k, F.plot_rmse_vs_paper(results, paper, os.path.join(out, "fig_rmse_vs_paper.png")))
         if study is not None:
             _write(out, results, paper, figs)     # kept if the study is interrupted
             results["robustness"] = study.collect(nominal=results)
@@ -356,6 +362,142 @@ def _write(out, results, paper, figs):
         f.write(render_report(results, paper, figs))
 
 
+DEMO_FIGURE = "fig04_internal_torque.png"
+
+
+def _plot_demo(demo, out):
+    from r4cosim import figures as F
+    return F.plot_internal_torque({"joint-space PID": demo["joint-pid"], "Cartesian PID": demo["pid"]},
+                                  os.path.join(out, DEMO_FIGURE),
+                                  "Sec. II-C: internal torque with the built geometry off the model")
+
+
+def _parallel_processes():
+    """Processes for the nominal cells: one per core, when this process can fork safely (Linux,
+    no other thread: a fork copies only the calling thread, and a lock another thread held would
+    stay held in the child)."""
+    import multiprocessing
+    import threading
+    if "fork" not in multiprocessing.get_all_start_methods() or threading.active_count() > 1:
+        return 1
+    return min(len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1), 8)
+
+
+#: relative CPU cost of a cell by trajectory length, and of a figure (the groups are handed out
+#: longest first)
+_COST_20S, _COST_SHORT, _COST_FIGURE = 1.0, 0.1, 0.5
+
+
+def _groups(cells, jobs, compare=False):
+    """The nominal work in independent groups: figures that draw a common cell share a group
+    with the cells they draw (no run is computed twice, no RunResult crosses processes); cells
+    no figure draws and the Sec. II-C demonstration are groups of their own. Returns
+    ``[(cost, cell indices, figure names, demo)]``, most costly first."""
+    index = {(c.experiment, c.controller): i for i, c in enumerate(cells)}
+    parent = list(range(len(jobs)))
+
+    def root(j):
+        while parent[j] != j:
+            parent[j] = parent[parent[j]]
+            j = parent[j]
+        return j
+    owner = {}
+    for j, (_, needs, _) in enumerate(jobs):
+        for key in needs:
+            if key in owner:
+                parent[root(j)] = root(owner[key])
+            owner.setdefault(key, j)
+    groups = {}
+    for j, (name, needs, _) in enumerate(jobs):
+        gr = groups.setdefault(root(j), [set(), []])
+        gr[0].update(index[k] for k in needs)
+        gr[1].append(name)
+    out = [(sorted(c), names, False) for c, names in groups.values()]
+    drawn = set().union(*(set(c) for c, _, _ in out)) if out else set()
+    out += [([i], [], False) for i in range(len(cells)) if i not in drawn]
+    out.append(([], [], True))
+
+    def cost(g):
+        long = sum(1 for i in g[0] if cells[i].trajectory in ("spiral", "vertical"))
+        return long * _COST_20S + (len(g[0]) - long) * _COST_SHORT + len(g[1]) * _COST_FIGURE + 0.3 * g[2]
+    return sorted(((cost(g), *g) for g in out), key=lambda g: -g[0])
+
+
+def _run_group(path, pvals, cell_idx, fig_names, demo, out, paper, progress, label):
+    """One group of :func:`_groups` (in a worker process): its cells' dicts by index, its figures,
+    and for the demonstration group the Sec. II-C claim (and its figure)."""
+    cells = [CELLS[i] for i in cell_idx]
+    dicts, runs, _, _, _ = run_cells(path, pvals, cells=cells, progress=progress, label=label, keep_runs=bool(fig_names))
+    figs = write_figures(runs, out, {"cells": dicts}, paper, only=set(fig_names), rmse=False) if fig_names else []
+    claim = None
+    if demo:
+        d, err = None, None
+        try:
+            d = internal_torque_demo()
+        except Exception as e:  # noqa: BLE001 - a plant without the geometry parameters: say so, go on
+            err = e
+        claim = _internal_torque_claim(d, err)
+        if out is not None and d is not None:
+            figs.append(_plot_demo(d, out))
+    return dict(zip(cell_idx, dicts)), figs, claim
+
+
+def _nominal_parallel(plant, path, pvals, compare_with, progress, out, figures, paper, n_proc):
+    """:func:`_nominal` and the nominal figures with the cells in ``n_proc`` forked processes
+    (the same cells, runs and figures: each group's runs and drawings are done where its cells ran)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+    t0 = time.perf_counter()
+    Mtot0, Itot0 = _plant_masses(plant_start_values(path, pvals))
+    jobs = figure_jobs(out, paper) if figures else []
+    groups = _groups(CELLS, jobs)
+    opath = None
+    if compare_with and compare_with != plant:
+        opath = resolve_plant(compare_with)
+        if _model_name(opath) == _model_name(path):
+            opath = None
+    # loaded here once, shared by the forked processes (each would load them again): matplotlib,
+    # numba's cached code of the loop, of the laws and of the kernels
+    if figures:
+        from r4cosim import figures as F
+        F._plt()
+    for law in sorted({c.law for c in CELLS} | {"joint-pid", "pid"}):
+        make_controller(law).compiled_step.address
+    warm_up("ff")
+    tasks = [(path, pvals, g[1], g[2], g[3], out, paper, progress, "") for g in groups]
+    if opath is not None:      # the other plant's cells: no figures; two groups, long runs apart
+        longs = [i for i, c in enumerate(CELLS) if c.trajectory in ("spiral", "vertical")]
+        shorts = [i for i in range(len(CELLS)) if i not in longs]
+        tasks += [(opath, {}, idx, [], False, out, paper, progress, f"({compare_with}) ") for idx in (longs, shorts)]
+    with ProcessPoolExecutor(n_proc, mp_context=multiprocessing.get_context("fork")) as ex:
+        done = [ex.submit(_run_group, *t) for t in tasks]
+        parts = [f.result() for f in done]
+    n = len(groups)
+    mine = {i: d for dicts, _, _ in parts[:n] for i, d in dicts.items()}
+    cells = [mine[i] for i in range(len(CELLS))]
+    figs = [f for _, fs, _ in parts[:n] for f in fs]
+    claim = next(c for _, _, c in parts[:n] if c is not None)
+    claims = evaluate_claims(cells, Mtot0, internal_torque=claim)
+    results = {"plant": {"argument": plant, "path": path, "Mtot_kg": Mtot0, "Itot_kg_m2": Itot0,
+                         "parameters_set": pvals},
+               "graded_on": GRADED_ON, "cells": cells, "claims": claims, "elapsed_s": time.perf_counter() - t0,
+               "processes": n_proc}
+    if opath is not None:
+        other = {i: d for dicts, _, _ in parts[n:] for i, d in dicts.items()}
+        ocells = [other[i] for i in range(len(CELLS))]
+        oM, oI = _plant_masses(plant_start_values(opath, {}))
+        results["compared_with"] = {"plant": {"argument": compare_with, "path": opath, "Mtot_kg": oM, "Itot_kg_m2": oI},
+                                    "cells": ocells, "claims": evaluate_claims(ocells, oM)}
+    order = {name: k for k, (name, _, _) in enumerate(jobs)}
+    figs.sort(key=lambda f: order.get(os.path.basename(f), len(order)))
+    return results, figs
+
+
+#: what the claims are graded on (results.json)
+GRADED_ON = ("rmse_mm_measured: forward kinematics of the recorded encoder angles with the nominal geometry, as "
+             "the robot measured (Sec. V-A); the true-position metrics are beside them")
+
+
 def _nominal(plant, path, pvals, compare_with, progress):
     cells, runs, Mtot0, Itot0, elapsed = run_cells(path, pvals, progress=progress)
     other = None
@@ -373,9 +515,7 @@ def _nominal(plant, path, pvals, compare_with, progress):
     claims = evaluate_claims(cells, Mtot0, internal_torque=_internal_torque_claim(demo, err))
     results = {"plant": {"argument": plant, "path": path, "Mtot_kg": Mtot0, "Itot_kg_m2": Itot0,
                          "parameters_set": pvals},
-               "graded_on": "rmse_mm_measured: forward kinematics of the recorded encoder angles with the nominal "
-                            "geometry, as the robot measured (Sec. V-A); the true-position metrics are beside them",
-               "cells": cells, "claims": claims, "elapsed_s": elapsed}
+               "graded_on": GRADED_ON, "cells": cells, "claims": claims, "elapsed_s": elapsed}
     if other is not None:
         results["compared_with"] = other
     return results, runs, demo
@@ -424,12 +564,17 @@ TABLES = [
 ]
 
 
+def _processes_text(results):
+    n = results.get("processes", 1)
+    return f" (with their figures, in {n} processes)" if n > 1 else ""
+
+
 def render_report(results, paper, figs):
     cells = results["cells"]
     L = ["# r4 reproduce: the paper's experiments on our plant", "",
          f"Plant: `{results['plant']['path']}` (argument `{results['plant']['argument']}`), "
          f"Mtot = {_fmt(results['plant']['Mtot_kg'])} kg without payload, Itot = {_fmt(results['plant']['Itot_kg_m2'])} kg m^2.",
-         f"{len(cells)} runs in {results['elapsed_s']:.1f} s. Errors e = Xd - X, RMSE by eqs. 45-46 over the experiment "
+         f"{len(cells)} runs in {results['elapsed_s']:.1f} s{_processes_text(results)}. Errors e = Xd - X, RMSE by eqs. 45-46 over the experiment "
          "window (spiral and vertical [3, 18] s, pick-and-place the moves). Two positions: *measured*, the forward "
          "kinematics of the recorded encoder angles with the nominal geometry (what the robot itself reports, and what "
          "the paper's numbers are: Sec. V-A), and *true*, the plate's position in the plant. The claims are graded on "
@@ -543,81 +688,112 @@ def _limits_text(cells, plant):
             f"quantization): the higher-fidelity plant is where absolute errors become comparable. " + pid_text)
 
 
-def _best_gain(results, exp):
-    b = best_kffc(results["cells"], exp) if results else None
+def _best_gain(cells, exp):
+    b = best_kffc(cells, exp) if cells else None
     return None if b is None else b["Kffc_best"]
 
 
-def write_figures(runs, out, results=None, paper=None):
+def figure_jobs(out, paper=None):
+    """The nominal figures: ``(file name, cells it draws, draw)``, ``draw(g, cells)`` writing the
+    file and returning its path, ``g(experiment, controller)`` the cell's RunResult, ``cells`` the
+    cell dicts (at least those it draws)."""
     from r4cosim import figures as F
     paper = paper or {e["id"]: e for e in paper_results()["experiments"]}
     pc = lambda e, c: paper.get(e, {}).get("results", {}).get(c, {})  # noqa: E731
-    g = lambda e, c: runs[(e, c)]  # noqa: E731
     p = lambda name: os.path.join(out, name)  # noqa: E731
-    figs = []
     S, V, n0, n1 = "spiral-20g", "vertical-100g", "pnp-30g-noload", "pnp-20g-load200g"
-    sp_pid, sp_ff = g(S, "cartesian_pid"), g(S, "dual_space_ff")
-    figs.append(F.plot_errors({"Cartesian PID": sp_pid, "dual-space FF": sp_ff}, p("fig13_spiral_errors.png"),
-                              "Spiral 20 G: tracking errors near the crest (Fig. 13)", zoom=(10.46, 10.64),
-                              paper={"Cartesian PID": pc(S, "cartesian_pid"), "dual-space FF": pc(S, "dual_space_ff")},
-                              separate=True, axes=(0, 1)))
-    figs.append(F.plot_errors({"dual-space FF": sp_ff, "FF at mid-step (ours)": g(S, "dual_space_ff_midstep")},
-                              p("fig13b_spiral_ff_errors_crest.png"), "Spiral: FF errors near the crest", zoom=(10.4, 10.6)))
-    figs.append(F.plot_torques(sp_ff, p("fig14_spiral_torques.png"), "Spiral 20 G, FF: torques (Fig. 14)", zoom=(10.46, 10.6)))
-    vert = g(V, "dual_space_ff")
-    figs.append(F.plot_torques(vert, p("fig17_vertical_torques.png"), "100 G vertical, FF: torques (Fig. 17)",
-                               zoom=(10.34, 10.43), paper_band=(80.0, 100.0)))
-    figs.append(F.plot_torque_speed(vert, p("fig19_torque_speed.png"), "100 G: torque against speed, with the envelope (Fig. 19)",
-                                    envelope=_envelope(plant_start_values(vert.metadata["plant"]["path"],
-                                                                          vert.metadata["plant"]["parameters_set"])),
-                                    exact_speed_rpm=exact_track_speed_rpm()))
-    figs.append(F.plot_acceleration(vert, p("fig20_vertical_acceleration.png"), "100 G: plate acceleration (Fig. 20)",
-                                    zoom=(10.4, 10.6), a_desired=trj.vertical().Xd_ddot[:, 2]))
-    figs.append(F.plot_errors({"FF Kffc 0.625": g(n0, "dual_space_ff_Kffc_0.625"), "FF Kffc 0.825": g(n0, "dual_space_ff_Kffc_0.825")},
-                              p("fig21_pnp_noload_ff_errors.png"), "P&P no load, 30 G: FF errors (Fig. 21)",
-                              paper={"FF Kffc 0.625": pc(n0, "dual_space_ff_Kffc_0.625"),
-                                     "FF Kffc 0.825": pc(n0, "dual_space_ff_Kffc_0.825")}))
-    figs.append(F.plot_errors({"FF Kffc 0.625": g(n1, "dual_space_ff_Kffc_0.625"), "FF Kffc 0.825": g(n1, "dual_space_ff_Kffc_0.825")},
-                              p("fig22_pnp_load_ff_errors.png"), "P&P 200 g, 20 G: FF errors (Fig. 22)",
-                              paper={"FF Kffc 0.625": pc(n1, "dual_space_ff_Kffc_0.625"),
-                                     "FF Kffc 0.825": pc(n1, "dual_space_ff_Kffc_0.825")}))
     half = (0.0, 0.5 * 127.0)
-    figs.append(F.plot_torques(g(n1, "dual_space_ff_Kffc_0.825"), p("fig23_pnp_load_ff_torques.png"),
-                               "P&P 200 g, 20 G, FF Kffc 0.825: torques (Fig. 23)", paper_band=half))
-    figs.append(F.plot_errors({"FF Kffc 0.825": g(n1, "dual_space_ff_Kffc_0.825"), "adaptive": g(n1, "dual_space_adaptive")},
-                              p("fig25_pnp_load_adaptive_errors.png"), "P&P 200 g, 20 G: adaptive vs best FF (Fig. 25)",
-                              paper={"FF Kffc 0.825": pc(n1, "dual_space_ff_Kffc_0.825"),
-                                     "adaptive": pc(n1, "dual_space_adaptive")}))
-    figs.append(F.plot_torques(g(n1, "dual_space_adaptive"), p("fig26_pnp_load_adaptive_torques.png"),
-                               "P&P 200 g, 20 G, adaptive: torques (Fig. 26)", paper_band=half))
-    figs.append(F.plot_errors({"FF Kffc 0.825 (mistuned)": g(n0, "dual_space_ff_Kffc_0.825"), "adaptive": g(n0, "dual_space_adaptive")},
-                              p("fig28_pnp_noload_adaptive_errors.png"), "P&P no load, 30 G: adaptive vs FF (Fig. 28)",
-                              paper={"FF Kffc 0.825 (mistuned)": pc(n0, "dual_space_ff_Kffc_0.825"),
-                                     "adaptive": pc(n0, "dual_space_adaptive")}))
-    figs.append(F.plot_torques(g(n0, "dual_space_adaptive"), p("fig29_pnp_noload_adaptive_torques.png"),
-                               "P&P no load, 30 G, adaptive: torques (Fig. 29)", paper_band=half))
-    mt = sp_pid.metadata.get("plant_Mtot_kg")
+    ff625, ff825, ad = "dual_space_ff_Kffc_0.625", "dual_space_ff_Kffc_0.825", "dual_space_adaptive"
+    sched = "pnp-20g-schedule200g"
     conv = paper_results()["adaptive_estimates"]["Mtot_converges_to_kg"]
-    figs.append(F.plot_estimates({"8 G": g("pnp-8g-load200g", "dual_space_adaptive"),
-                                  "12.5 G": g("pnp-12.5g-load200g", "dual_space_adaptive"),
-                                  "20 G": g(n1, "dual_space_adaptive"),
-                                  "20 G from Itot_hat(0) 0.009": g(n1, "dual_space_adaptive_Itot0_0.009"),
-                                  "20 G from Mtot_hat(0) 0.525": g(n1, "dual_space_adaptive_Mtot0_0.525")},
-                                 p("fig30_31_estimates_load200g.png"), "Adaptive estimates with 200 g (Figs. 30-31)",
-                                 true_Mtot=None if mt is None else mt + 0.2, paper_Mtot=conv["load_200g"], first_stop=(trj.PNP_HOLD_S + 0.1, "20 G"),
-                                 best_gain=_best_gain(results, n1)))
-    figs.append(F.plot_estimates({"12.5 G": g("pnp-12.5g-noload", "dual_space_adaptive"),
-                                  "20 G": g("pnp-20g-noload", "dual_space_adaptive"),
-                                  "30 G": g(n0, "dual_space_adaptive"),
-                                  "30 G from Itot_hat(0) 0.009": g(n0, "dual_space_adaptive_Itot0_0.009"),
-                                  "30 G from Mtot_hat(0) 0.525": g(n0, "dual_space_adaptive_Mtot0_0.525")},
-                                 p("fig32_33_estimates_noload.png"), "Adaptive estimates without payload (Figs. 32-33)",
-                                 true_Mtot=mt, paper_Mtot=conv["no_load"], first_stop=(trj.PNP_HOLD_S + 0.08, "30 G"),
-                                 best_gain=_best_gain(results, n0)))
-    s = "pnp-20g-schedule200g"
-    figs.append(F.plot_payload_schedule({"FF 0.625": g(s, "dual_space_ff_Kffc_0.625"), "FF 0.825": g(s, "dual_space_ff_Kffc_0.825"),
-                                         "adaptive": g(s, "dual_space_adaptive")},
-                                        p("fig_payload_schedule.png"), "Payload attached at picks, released at places (ours)"))
-    if results is not None:
-        figs.append(F.plot_rmse_vs_paper(results, paper, p("fig_rmse_vs_paper.png")))
+    sweep = lambda e: [(e, sweep_id(o)) for o in SWEEP_OFFSETS_KG]  # noqa: E731 - the best gain's cells
+
+    def estimates_load(g, cells):
+        mt = g(n1, ad).metadata.get("plant_Mtot_kg")
+        return F.plot_estimates({"8 G": g("pnp-8g-load200g", ad), "12.5 G": g("pnp-12.5g-load200g", ad),
+                                 "20 G": g(n1, ad), "20 G from Itot_hat(0) 0.009": g(n1, ad + "_Itot0_0.009"),
+                                 "20 G from Mtot_hat(0) 0.525": g(n1, ad + "_Mtot0_0.525")},
+                                p("fig30_31_estimates_load200g.png"), "Adaptive estimates with 200 g (Figs. 30-31)",
+                                true_Mtot=None if mt is None else mt + 0.2, paper_Mtot=conv["load_200g"],
+                                first_stop=(trj.PNP_HOLD_S + 0.1, "20 G"), best_gain=_best_gain(cells, n1))
+
+    def estimates_noload(g, cells):
+        return F.plot_estimates({"12.5 G": g("pnp-12.5g-noload", ad), "20 G": g("pnp-20g-noload", ad),
+                                 "30 G": g(n0, ad), "30 G from Itot_hat(0) 0.009": g(n0, ad + "_Itot0_0.009"),
+                                 "30 G from Mtot_hat(0) 0.525": g(n0, ad + "_Mtot0_0.525")},
+                                p("fig32_33_estimates_noload.png"), "Adaptive estimates without payload (Figs. 32-33)",
+                                true_Mtot=g(n0, ad).metadata.get("plant_Mtot_kg"), paper_Mtot=conv["no_load"],
+                                first_stop=(trj.PNP_HOLD_S + 0.08, "30 G"), best_gain=_best_gain(cells, n0))
+
+    def torque_speed(g, cells):
+        vert = g(V, "dual_space_ff")
+        env = _envelope(plant_start_values(vert.metadata["plant"]["path"], vert.metadata["plant"]["parameters_set"]))
+        return F.plot_torque_speed(vert, p("fig19_torque_speed.png"),
+                                   "100 G: torque against speed, with the envelope (Fig. 19)", envelope=env,
+                                   exact_speed_rpm=exact_track_speed_rpm())
+
+    def errors(name, title, cells, **kw):
+        return (name, [c for _, c in cells],
+                lambda g, _: F.plot_errors({label: g(*c) for label, c in cells}, p(name), title,
+                                        paper={label: pc(*c) for label, c in cells}, **kw))
+
+    def torques(name, cell, title, **kw):
+        return name, [cell], lambda g, _: F.plot_torques(g(*cell), p(name), title, **kw)
+
+    return [
+        errors("fig13_spiral_errors.png", "Spiral 20 G: tracking errors near the crest (Fig. 13)",
+               [("Cartesian PID", (S, "cartesian_pid")), ("dual-space FF", (S, "dual_space_ff"))],
+               zoom=(10.46, 10.64), separate=True, axes=(0, 1)),
+        ("fig13b_spiral_ff_errors_crest.png", [(S, "dual_space_ff"), (S, "dual_space_ff_midstep")],
+         lambda g, _: F.plot_errors({"dual-space FF": g(S, "dual_space_ff"),
+                                  "FF at mid-step (ours)": g(S, "dual_space_ff_midstep")},
+                                 p("fig13b_spiral_ff_errors_crest.png"), "Spiral: FF errors near the crest",
+                                 zoom=(10.4, 10.6))),
+        torques("fig14_spiral_torques.png", (S, "dual_space_ff"), "Spiral 20 G, FF: torques (Fig. 14)",
+                zoom=(10.46, 10.6)),
+        torques("fig17_vertical_torques.png", (V, "dual_space_ff"), "100 G vertical, FF: torques (Fig. 17)",
+                zoom=(10.34, 10.43), paper_band=(80.0, 100.0)),
+        ("fig19_torque_speed.png", [(V, "dual_space_ff")], torque_speed),
+        ("fig20_vertical_acceleration.png", [(V, "dual_space_ff")],
+         lambda g, _: F.plot_acceleration(g(V, "dual_space_ff"), p("fig20_vertical_acceleration.png"),
+                                       "100 G: plate acceleration (Fig. 20)", zoom=(10.4, 10.6),
+                                       a_desired=trj.vertical().Xd_ddot[:, 2])),
+        errors("fig21_pnp_noload_ff_errors.png", "P&P no load, 30 G: FF errors (Fig. 21)",
+               [("FF Kffc 0.625", (n0, ff625)), ("FF Kffc 0.825", (n0, ff825))]),
+        errors("fig22_pnp_load_ff_errors.png", "P&P 200 g, 20 G: FF errors (Fig. 22)",
+               [("FF Kffc 0.625", (n1, ff625)), ("FF Kffc 0.825", (n1, ff825))]),
+        torques("fig23_pnp_load_ff_torques.png", (n1, ff825), "P&P 200 g, 20 G, FF Kffc 0.825: torques (Fig. 23)",
+                paper_band=half),
+        errors("fig25_pnp_load_adaptive_errors.png", "P&P 200 g, 20 G: adaptive vs best FF (Fig. 25)",
+               [("FF Kffc 0.825", (n1, ff825)), ("adaptive", (n1, ad))]),
+        torques("fig26_pnp_load_adaptive_torques.png", (n1, ad), "P&P 200 g, 20 G, adaptive: torques (Fig. 26)",
+                paper_band=half),
+        errors("fig28_pnp_noload_adaptive_errors.png", "P&P no load, 30 G: adaptive vs FF (Fig. 28)",
+               [("FF Kffc 0.825 (mistuned)", (n0, ff825)), ("adaptive", (n0, ad))]),
+        torques("fig29_pnp_noload_adaptive_torques.png", (n0, ad), "P&P no load, 30 G, adaptive: torques (Fig. 29)",
+                paper_band=half),
+        ("fig30_31_estimates_load200g.png", [("pnp-8g-load200g", ad), ("pnp-12.5g-load200g", ad), (n1, ad),
+                                             (n1, ad + "_Itot0_0.009"), (n1, ad + "_Mtot0_0.525"), *sweep(n1)],
+         estimates_load),
+        ("fig32_33_estimates_noload.png", [("pnp-12.5g-noload", ad), ("pnp-20g-noload", ad), (n0, ad),
+                                           (n0, ad + "_Itot0_0.009"), (n0, ad + "_Mtot0_0.525"), *sweep(n0)],
+         estimates_noload),
+        ("fig_payload_schedule.png", [(sched, ff625), (sched, ff825), (sched, ad)],
+         lambda g, _: F.plot_payload_schedule({"FF 0.625": g(sched, ff625), "FF 0.825": g(sched, ff825),
+                                            "adaptive": g(sched, ad)}, p("fig_payload_schedule.png"),
+                                           "Payload attached at picks, released at places (ours)")),
+    ]
+
+
+def write_figures(runs, out, results=None, paper=None, only=None, rmse=True):
+    """The nominal figures of ``runs`` ({(experiment, controller): RunResult}) into ``out``
+    (``only``: the file names to draw; default all); ``results`` (its ``cells`` at least) gives the
+    estimates' best gains and, with ``rmse``, fig_rmse_vs_paper."""
+    from r4cosim import figures as F
+    paper = paper or {e["id"]: e for e in paper_results()["experiments"]}
+    g = lambda e, c: runs[(e, c)]  # noqa: E731
+    cells = (results or {}).get("cells") or []
+    figs = [draw(g, cells) for name, _, draw in figure_jobs(out, paper) if only is None or name in only]
+    if results is not None and rmse:
+        figs.append(F.plot_rmse_vs_paper(results, paper, os.path.join(out, "fig_rmse_vs_paper.png")))
     return figs
