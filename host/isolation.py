@@ -16,7 +16,9 @@ the loop and writes every row into the recording's shared memory or files
   a plant that ended the process, or the value the child sent back (a JSON object) when it
   finished normally.
 
-The child ignores SIGINT and SIGTERM (its parent decides), dies with its parent
+The child ignores SIGINT, SIGTERM and SIGHUP (its parent decides), leads its own process group
+(the parent kills the group at the end: a helper process the plant forked goes too, and is never
+waited for, although it holds the result pipe), dies with its parent
 (``PR_SET_PDEATHSIG``) and leaves with ``os._exit``: none of the parent's atexit handlers (the
 unzipped FMU folders are the parent's) runs in it.
 
@@ -97,11 +99,53 @@ def _die_with_parent(parent):
         os._exit(1)
 
 
+def _own_group():
+    """The child leads its own process group: whatever the plant forks (a helper process that
+    inherits the result pipe) is in it, and the parent kills the group at the end."""
+    try:
+        os.setpgid(0, 0)
+    except OSError:
+        pass
+
+
+def _kill_group(pid):
+    """SIGKILL to what is left of the child's process group (helpers the plant forked); called
+    while the child is a zombie, so that its id cannot name another group."""
+    try:
+        if os.getpgid(pid) == pid:
+            os.killpg(pid, signal.SIGKILL)
+    except OSError:
+        pass
+
+
+def _drain(r, buf):
+    """What is in the pipe now, without waiting: once the child has ended, everything it wrote
+    is there, and a helper process the plant forked may hold the write end open for ever."""
+    os.set_blocking(r, False)
+    while True:
+        try:
+            chunk = os.read(r, 1 << 16)
+        except (BlockingIOError, InterruptedError):
+            return
+        if not chunk:
+            return
+        buf += chunk
+
+
+def _ended(pid):
+    """True once the child has ended; it stays a zombie (not reaped) until waitpid."""
+    try:
+        return os.waitid(os.P_PID, pid, os.WEXITED | os.WNOHANG | os.WNOWAIT) is not None
+    except ChildProcessError:
+        return True
+
+
 def _child(target, w, parent):
     try:
         faulthandler.disable()     # the parent names a crash in one line; no traceback dump here
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGTTOU):
+            signal.signal(s, signal.SIG_IGN)     # SIGTTOU: a plant may print from its own group
+        _own_group()
         _die_with_parent(parent)
         sent = []
 
@@ -152,6 +196,10 @@ def run_isolated(target, ctl, step_timeout_s=10.0, stop=None, watch=None, poll_s
             os.close(r)
             _child(target, w, parent)
     os.close(w)
+    try:
+        os.setpgid(pid, pid)        # also here: no window in which a kill of the group misses it
+    except OSError:
+        pass
     end = ChildEnd()
     buf = bytearray()
     eof = False
@@ -172,9 +220,7 @@ def run_isolated(target, ctl, step_timeout_s=10.0, stop=None, watch=None, poll_s
                         eof = True
             else:
                 time.sleep(poll_s)
-            done_pid, st = os.waitpid(pid, os.WNOHANG)
-            if done_pid:
-                status = st
+            if _ended(pid):
                 break
             now = time.monotonic()
             if now - t_last > _WATCHER_GAP_S:            # we were not running: neither was the clock for it
@@ -197,14 +243,14 @@ def run_isolated(target, ctl, step_timeout_s=10.0, stop=None, watch=None, poll_s
                 elif now - t_stop > STOP_GRACE_S and end.killed is None:
                     end.killed = "stopped"
                     os.kill(pid, signal.SIGKILL)
-        while not eof:                                     # what the child wrote before it ended
-            chunk = os.read(r, 1 << 16)
-            if not chunk:
-                break
-            buf += chunk
+        if not eof:
+            _drain(r, buf)                                 # what the child wrote before it ended
+        _kill_group(pid)
+        status = os.waitpid(pid, 0)[1]
     except BaseException:
         try:
             os.kill(pid, signal.SIGKILL)
+            _kill_group(pid)
             os.waitpid(pid, 0)
         except OSError:
             pass

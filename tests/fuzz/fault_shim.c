@@ -13,6 +13,10 @@
  *   FAULT_MODE 9: returns -5 (outside the fmi2Status enumeration) 10: returns fmi2Pending
  *   FAULT_MODE 11: a segfault in fmi2Instantiate
  *   FAULT_MODE 12: fmi2ExitInitializationMode returns -5
+ *   FAULT_MODE 13: fmi2Instantiate forks a helper process that lives 40 s (never exec'd: it
+ *                  holds every descriptor of its parent, the host's result pipe too)
+ *   FAULT_MODE 14: fmi2GetReal before the first doStep logs why and returns fmi2Error
+ *   FAULT_MODE 15: fmi2Terminate never returns
  * Build: cc -shared -fPIC -DFAULT_MODE=1 -DFAULT_AFTER=500 fault_shim.c -L<dir> -l:real.so
  *        -Wl,-rpath,'$ORIGIN' -ldl   (see tests/fuzz/tools.py) */
 #define _GNU_SOURCE
@@ -30,12 +34,16 @@
 #endif
 
 static long n_steps = 0;
+static fmi2CallbackLogger logger = 0;
+static fmi2ComponentEnvironment logger_env = 0;
 
 fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, fmi2String res,
                               const fmi2CallbackFunctions *cb, fmi2Boolean vis, fmi2Boolean log) {
     fmi2InstantiateTYPE *real = (fmi2InstantiateTYPE *)dlsym(RTLD_NEXT, "fmi2Instantiate");
     n_steps = 0;
+    if (cb) { logger = cb->logger; logger_env = cb->componentEnvironment; }
     if (FAULT_MODE == 11) *(volatile int *)0 = 1;
+    if (FAULT_MODE == 13 && fork() == 0) { sleep(40); _exit(0); }
     return real ? real(name, type, guid, res, cb, vis, log) : NULL;
 }
 
@@ -68,8 +76,19 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
     fmi2GetRealTYPE *real = (fmi2GetRealTYPE *)dlsym(RTLD_NEXT, "fmi2GetReal");
     fmi2Status s;
     if (!real) return fmi2Fatal;
+    if (FAULT_MODE == 14 && n_steps == 0) {
+        if (logger) logger(logger_env, "r4", fmi2Error, "logError", "shim: output q[1] cannot be computed here");
+        return fmi2Error;
+    }
     s = real(c, vr, nvr, value);
     if (FAULT_MODE == 1 && n_steps >= FAULT_AFTER && s <= fmi2Warning && nvr > 0 && value) value[0] = NAN;
     if (FAULT_MODE == 4 && n_steps >= FAULT_AFTER && s == fmi2OK && nvr > 0 && value) value[nvr] = 0.0;
     return s;
+}
+
+fmi2Status fmi2Terminate(fmi2Component c) {
+    fmi2TerminateTYPE *real = (fmi2TerminateTYPE *)dlsym(RTLD_NEXT, "fmi2Terminate");
+    if (!real) return fmi2Fatal;
+    if (FAULT_MODE == 15) for (;;) sleep(1);
+    return real(c);
 }

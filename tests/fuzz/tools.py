@@ -18,7 +18,8 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 FAULT_MODES = {"nan": 1, "discard": 2, "error": 3, "overflow": 4, "segfault": 5, "abort": 6, "exit0": 7, "hang": 8,
-               "status-5": 9, "pending": 10, "segfault_instantiate": 11, "init_status-5": 12}
+               "status-5": 9, "pending": 10, "segfault_instantiate": 11, "init_status-5": 12,
+               "fork_helper": 13, "get_error_at_start": 14, "hang_terminate": 15}
 SANITIZE = ("-fsanitize=address,undefined", "-fno-omit-frame-pointer", "-g", "-fno-sanitize-recover=undefined")
 
 

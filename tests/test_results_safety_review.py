@@ -1,0 +1,93 @@
+"""Results safety, second round: the findings of an independent review of issue 11 (a plant
+that forks a helper, signals during the save, SIGKILL during the save, a disk-full save read
+back, a signal while the recording is being created, get failures, an in-process exit(0), the
+pre-positioning's time base, a missing library, a folder being written, API types, a plant that
+hangs in fmi2Terminate, SIGHUP). The misbehaving plants are built from tests/fuzz/fault_shim.c.
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fuzz.tools import fault_fmu
+from r4cosim.host import trajectories as trj
+from r4cosim.host.errors import ConfigError, PlantError
+from r4cosim.host.recording import CTL_DONE, LIVE_DIR
+from r4cosim.host.run import RunResult, run
+
+AFTER = 100
+
+
+@pytest.fixture(scope="module")
+def bad(tmp_path_factory, plant_fmu):
+    d = tmp_path_factory.mktemp("bad_plants_review")
+    made = {}
+
+    def get(mode):
+        if mode not in made:
+            made[mode] = fault_fmu(plant_fmu, d / f"{mode}.fmu", mode, after=AFTER)
+        return made[mode]
+    return get
+
+
+def _r4(*args, **kw):
+    return subprocess.Popen([sys.executable, "-m", "r4cosim.cli", "run", *map(str, args)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, **kw)
+
+
+def _lines(err):
+    return [ln for ln in err.splitlines() if ln.strip()]
+
+
+# ------------------------------------------------------------------ 1. a plant that forks a helper
+
+def test_a_plant_that_forks_a_helper_does_not_keep_r4_waiting(bad, plant_fmu, tmp_path):
+    """The helper (alive 40 s) inherits the result pipe; r4 stops reading once its child has
+    ended, and kills the child's process group (the helper with it)."""
+    run(trj.spiral(t_end=0.01), "pid", plant=plant_fmu, isolate=False)        # compiled, warm
+    t0 = time.monotonic()
+    r = run(trj.spiral(t_end=0.05), "pid", plant=bad("fork_helper"), out=str(tmp_path))
+    assert time.monotonic() - t0 < 5
+    assert r.completed
+    time.sleep(0.1)
+    assert _forks_of_this_process() == [os.getpid()]
+
+
+def _forks_of_this_process():
+    """Processes running this very command line (this one, and forks that never exec'd), but
+    for this process's own children."""
+    me = Path("/proc/self/cmdline").read_bytes()
+    found = []
+    for d in Path("/proc").iterdir():
+        try:
+            if d.name.isdigit() and (d / "cmdline").read_bytes() == me:
+                ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+                if ppid != os.getpid():
+                    found.append(int(d.name))
+        except OSError:
+            pass
+    return found
+
+
+def test_signals_are_honoured_while_a_forked_helper_holds_the_pipe(bad, tmp_path):
+    p = _r4("spiral", "--t-end", 3, "--realtime", "--plant", bad("fork_helper"), "--out", tmp_path, "--quiet")
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 60:
+        try:
+            if np.load(tmp_path / LIVE_DIR / "ctl.npy", mmap_mode="r")[CTL_DONE] >= 1000:
+                break
+        except (OSError, ValueError, EOFError):
+            pass
+        time.sleep(0.005)
+    p.send_signal(signal.SIGTERM)
+    t_sig = time.monotonic()
+    out, err = p.communicate(timeout=60)
+    assert time.monotonic() - t_sig < 5, err
+    assert p.returncode == 143 and "interrupted (SIGTERM)" in err, err
