@@ -37,10 +37,10 @@ class SaveError(RunError):
 
 
 class RunInterrupted(KeyboardInterrupt):
-    """A run stopped by SIGINT or SIGTERM, raised once its result is saved.
+    """A run stopped by SIGINT, SIGTERM or SIGHUP, raised once its result is saved.
 
     A KeyboardInterrupt, so that a script's loop of runs stops too; ``result`` holds the
-    result, ``signal`` the signal's name ("SIGINT", "SIGTERM")."""
+    result, ``signal`` the signal's name ("SIGINT", "SIGTERM", "SIGHUP")."""
 
     def __init__(self, message, result=None, signal=None):
         super().__init__(message)

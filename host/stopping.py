@@ -1,4 +1,4 @@
-"""Stop requests of a run: SIGINT, SIGTERM and a wall-clock limit, each honoured before the next
+"""Stop requests of a run: SIGINT, SIGTERM, SIGHUP (a closed terminal or ssh session) and a wall-clock limit, each honoured before the next
 0.1 ms step (the compiled loop reads ``ctl[CTL_STOP]`` before every step, and returns to Python
 at least every 10 ms of wall time), never by an exception in the middle of the recording.
 """
@@ -9,14 +9,16 @@ import time
 
 from r4cosim.host.loop import CTL_STOP
 
-__all__ = ["StopRequests", "SIGNAL_EXIT_CODES"]
+__all__ = ["StopRequests", "SIGNAL_EXIT_CODES", "STOP_SIGNALS"]
 
 #: exit codes of ``r4`` after a signal (128 + its number, as a shell reports it)
-SIGNAL_EXIT_CODES = {"SIGINT": 130, "SIGTERM": 143}
+SIGNAL_EXIT_CODES = {"SIGINT": 130, "SIGTERM": 143, "SIGHUP": 129}
+#: the signals a run catches (each a stop request, as SIGTERM)
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
 class StopRequests:
-    """While active (``with``), SIGINT and SIGTERM set ``ctl[CTL_STOP]`` and are noted in
+    """While active (``with``), SIGINT, SIGTERM and SIGHUP set ``ctl[CTL_STOP]`` and are noted in
     ``signal`` instead of raising; :meth:`check_time` does the same when ``time_limit_s`` of
     wall time has passed. Handlers are installed only in the main thread (a worker thread's
     run has no signals to catch); the previous handlers come back on exit.
@@ -35,8 +37,10 @@ class StopRequests:
     def __enter__(self):
         self.t0 = time.monotonic()
         if threading.current_thread() is threading.main_thread():
-            for s in (signal.SIGINT, signal.SIGTERM):
+            for s in STOP_SIGNALS:
                 try:
+                    if s == signal.SIGHUP and signal.getsignal(s) == signal.SIG_IGN:
+                        continue              # nohup: a hangup is not a stop request
                     self._old[s] = signal.signal(s, self._handler)
                 except (ValueError, OSError):     # not the main interpreter
                     pass

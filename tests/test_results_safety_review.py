@@ -91,3 +91,28 @@ def test_signals_are_honoured_while_a_forked_helper_holds_the_pipe(bad, tmp_path
     out, err = p.communicate(timeout=60)
     assert time.monotonic() - t_sig < 5, err
     assert p.returncode == 143 and "interrupted (SIGTERM)" in err, err
+
+
+# ------------------------------------------------------------------ 16. SIGHUP
+
+def _wait_rows(d, rows, p, limit_s=60):
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < limit_s and p.poll() is None:
+        try:
+            if np.load(d / LIVE_DIR / "ctl.npy", mmap_mode="r")[CTL_DONE] >= rows:
+                return True
+        except (OSError, ValueError, EOFError):
+            pass
+        time.sleep(0.005)
+    return False
+
+
+def test_sighup_stops_a_run_as_sigterm_does(plant_fmu, tmp_path):
+    p = _r4("spiral", "--realtime", "--plant", plant_fmu, "--out", tmp_path, "--quiet")
+    assert _wait_rows(tmp_path, 1000, p)
+    p.send_signal(signal.SIGHUP)
+    out, err = p.communicate(timeout=30)
+    assert p.returncode == 129 and _lines(err) == [ln for ln in _lines(err) if "interrupted (SIGHUP) at t = " in ln], err
+    assert len(_lines(err)) == 1 and "speed" in out
+    s = json.loads((tmp_path / "run.json").read_text())["summary"]
+    assert s["ending"]["signal"] == "SIGHUP" and not (tmp_path / LIVE_DIR).exists()

@@ -172,7 +172,7 @@ def _cmd_fmu(args):
 
 
 #: exit codes of `r4 run` (README): a run that stopped before its end, results that could not
-#: be saved; a signal gives 128 + its number (130 SIGINT, 143 SIGTERM)
+#: be saved; a signal gives 128 + its number (130 SIGINT, 143 SIGTERM, 129 SIGHUP)
 EXIT_STOPPED = 3
 EXIT_NOT_SAVED = 4
 
@@ -306,12 +306,22 @@ def _cmd_bench(args):
 
 
 class _Terminated(KeyboardInterrupt):
-    """SIGTERM outside a run's stepping: unwinds like Ctrl-C, so that cleanups (the unzipped FMU
-    folders, temporary files) run; a run in progress catches SIGTERM itself and saves first."""
+    """SIGTERM or SIGHUP outside a run's stepping: unwinds like Ctrl-C, so that cleanups (the
+    unzipped FMU folders, temporary files) run; a run in progress catches them itself and saves
+    first."""
+
+    def __init__(self, signame="SIGTERM"):
+        super().__init__(signame)
+        self.signame = signame
 
 
 def _on_sigterm(signum, frame):
-    raise _Terminated()
+    raise _Terminated(signal_name(signum))
+
+
+def signal_name(signum):
+    import signal
+    return signal.Signals(signum).name
 
 
 def main(argv=None):
@@ -319,14 +329,16 @@ def main(argv=None):
     from r4cosim.host.errors import R4Error
     import signal
     import threading
-    old_term = None
+    old = {}
     if threading.current_thread() is threading.main_thread():
-        old_term = signal.signal(signal.SIGTERM, _on_sigterm)
+        for s in (signal.SIGTERM, signal.SIGHUP):
+            if s != signal.SIGHUP or signal.getsignal(s) != signal.SIG_IGN:     # nohup r4 ...
+                old[s] = signal.signal(s, _on_sigterm)
     try:
         return _main(argv, R4Error)
     finally:
-        if old_term is not None:
-            signal.signal(signal.SIGTERM, old_term)
+        for s, h in old.items():
+            signal.signal(s, h)
 
 
 def _main(argv, R4Error):
@@ -349,9 +361,10 @@ def _main(argv, R4Error):
     except R4Error as e:
         print(f"r4: error: {e}", file=sys.stderr)
         return 1
-    except _Terminated:
-        print("r4: terminated (SIGTERM)", file=sys.stderr)
-        return 143
+    except _Terminated as e:
+        from r4cosim.host.stopping import SIGNAL_EXIT_CODES
+        print(f"r4: terminated ({e.signame})", file=sys.stderr)
+        return SIGNAL_EXIT_CODES.get(e.signame, 143)
     except KeyboardInterrupt:
         print("r4: interrupted", file=sys.stderr)
         return 130
