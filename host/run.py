@@ -49,7 +49,7 @@ from r4cosim.host.plant import (PLANTS, PLANTS_FMI3, Plant, call_names, identity
                                 stand_in_entry_points, status_text)
 from r4cosim.host.recording import (CTL_DEADLINE, CTL_DONE, CTL_N, CTL_NPRE, CTL_RAW_STATUS, CTL_STATUS, CTL_STOP,
                                     LIVE_DIR, OutputFolder, Recording, read_live)
-from r4cosim.host.stopping import StopRequests
+from r4cosim.host.stopping import NoGuard, SaveAbandoned, StopRequests
 
 __all__ = ["run", "warm_up", "RunResult", "DEFAULT_GUARDS", "PREPOSITION_MOVE_S", "PREPOSITION_SETTLE_S", "ENDINGS",
            "REALTIME_FACTOR_COVERS"]
@@ -132,23 +132,25 @@ class RunResult:
             s["realtime_latency"] = m["realtime_latency"]
         return s
 
-    def save(self, out_dir, stem="run", csv=True, folder=None):
+    def save(self, out_dir, stem="run", csv=True, folder=None, csv_guard=None):
         """Write ``stem.npz`` (+ ``stem.csv`` readable by fmpy.util.read_csv) and ``stem.json``.
 
         Each file is written under a temporary name and renamed into place; ``stem.json`` is
         removed first and written last, so that a folder with a ``stem.json`` holds whole files
         of this one result. The folder is locked while it is written (``folder``: a lock this
-        process already holds). Raises SaveError naming the file and the cause (a full disk)."""
+        process already holds). Raises SaveError naming the file and the cause (a full disk).
+        ``csv_guard``: what may give up the CSV's writing (``StopRequests.csv_guard()``, at a
+        second signal): then run.json says so (``csv_not_written``)."""
         own = folder is None
         if own:
             folder = OutputFolder.acquire(out_dir, f"saving a run result ({stem})")
         try:
-            return self._save(folder, stem, csv)
+            return self._save(folder, stem, csv, csv_guard or NoGuard())
         finally:
             if own:
                 folder.release()
 
-    def _save(self, folder, stem, csv):
+    def _save(self, folder, stem, csv, csv_guard):
         arrays = dict(t=self.t, Xd=self.Xd, X=self.X, error=self.error, q=self.q, tau_cmd=self.tau_cmd,
                       tau_applied=self.tau_applied, w=self.w, payload=self.payload, clipped=self.clipped,
                       **{f"sig_{k}": v for k, v in self.signals.items()})
@@ -157,13 +159,22 @@ class RunResult:
         paths = {}
         name = stem + ".npz"
         try:
-            folder.remove(stem + ".json")
+            # a previous result goes before the first new file is written: whatever stops this
+            # save (SIGKILL included), no file of it stays beside a file of this one
+            for kind in ("json", "npz", "csv"):
+                folder.remove(f"{stem}.{kind}")
             paths["npz"] = folder.replace(name, lambda f: np.savez_compressed(f, metadata=np.array(meta), **arrays))
             name = stem + ".csv"
             if csv:
-                paths["csv"] = folder.replace(name, self._write_csv)
-            else:
-                folder.remove(name)       # a previous run's CSV must not stay beside this result
+                try:
+                    csv_guard.enter()
+                    paths["csv"] = folder.replace(name, self._write_csv)
+                except SaveAbandoned as e:          # a second signal: the CSV is given up, said in run.json
+                    for m in (doc["metadata"], self.metadata):
+                        m["csv_not_written"] = str(e)
+                        m["saved_files"] = [f"{stem}.npz", f"{stem}.json"]
+                finally:
+                    csv_guard.leave()
             name = stem + ".json"
             paths["json"] = folder.replace(name, lambda f: f.write(json.dumps(doc, indent=2)), binary=False)
         except OSError as e:
@@ -444,7 +455,8 @@ def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.
                                time_limit_s)
             result.run_wall_time_s = time.perf_counter() - t_call
             if folder is not None:
-                _save_run(result, folder, rec, save_csv)
+                _announce_save(result, folder, stop, save_csv, progress)
+                _save_run(result, folder, rec, save_csv, stop.csv_guard())
             else:
                 rec.close()
     finally:
@@ -470,12 +482,30 @@ def warm_up(controller="ff", plant="simplified"):
         pass
 
 
-def _save_run(result, folder, rec, save_csv):
+#: a save of this many rows takes seconds (about 10 us a row for the CSV on a quiet machine,
+#: 30 on a loaded one): it is announced on stderr (with progress, or after a signal)
+SAVE_ANNOUNCE_ROWS = 200_000
+
+
+def _announce_save(result, folder, stop, save_csv, progress):
+    """Tell ``stop`` the run is saving (a signal now prints what, and a second one gives up the
+    CSV); say it at once when the save is long and someone waits (progress shown, or a signal)."""
+    n = result.steps
+    what = f"saving {n} rows to {folder.path} ..." + ("; a second signal gives up run.csv" if save_csv else "")
+    long = n >= SAVE_ANNOUNCE_ROWS
+    stop.saving(what, announce=long)
+    if long and stop.signal is not None:
+        stop.say(f"r4: stopping ({stop.signal}): {what}")
+    elif long and progress:
+        stop.say(f"r4: {what}")
+
+
+def _save_run(result, folder, rec, save_csv, csv_guard=None):
     """The result files, then the live recording goes; after a failed save the live recording
     stays (RunResult.load reads it) and run.json says so when it still fits."""
     failed = None
     try:
-        result.save(folder.path, csv=save_csv, folder=folder)
+        result.save(folder.path, csv=save_csv, folder=folder, csv_guard=csv_guard)
     except SaveError as e:
         failed = e
     _own_arrays(result)             # nothing of this process maps the live files any more

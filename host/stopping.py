@@ -3,18 +3,24 @@
 at least every 10 ms of wall time), never by an exception in the middle of the recording.
 """
 
+import os
 import signal
 import threading
 import time
 
 from r4cosim.host.loop import CTL_STOP
 
-__all__ = ["StopRequests", "SIGNAL_EXIT_CODES", "STOP_SIGNALS"]
+__all__ = ["StopRequests", "SaveAbandoned", "NoGuard", "SIGNAL_EXIT_CODES", "STOP_SIGNALS"]
 
 #: exit codes of ``r4`` after a signal (128 + its number, as a shell reports it)
 SIGNAL_EXIT_CODES = {"SIGINT": 130, "SIGTERM": 143, "SIGHUP": 129}
 #: the signals a run catches (each a stop request, as SIGTERM)
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+class SaveAbandoned(BaseException):
+    """Raised by a signal handler in the CSV's writing (see StopRequests.saving): the second stop
+    request during a save gives up the slow file; the others are whole."""
 
 
 class StopRequests:
@@ -24,6 +30,11 @@ class StopRequests:
     run has no signals to catch); the previous handlers come back on exit.
 
     ``cause`` is None, ``"interrupted"`` or ``"time_limit"`` (the first request wins).
+
+    **During the save** (:meth:`saving`): the first signal prints one line on stderr (what is
+    being saved, where) and the save goes on; the second gives up the CSV when it is being
+    written, or as soon as it would be (:meth:`csv_guard`), the faster files being whole.
+    ``signals`` counts the signals received.
     """
 
     def __init__(self, ctl, time_limit_s=None):
@@ -31,8 +42,14 @@ class StopRequests:
         self.time_limit_s = time_limit_s
         self.signal = None
         self.cause = None
+        self.signals = 0
         self.t0 = time.monotonic()
         self._old = {}
+        self._saving = None         # the line to print at a signal during the save
+        self._in_csv = False
+        self._announce = False
+        self.announced = False
+        self.give_up_csv = None     # why the CSV was given up (set at the second signal)
 
     def __enter__(self):
         self.t0 = time.monotonic()
@@ -47,10 +64,37 @@ class StopRequests:
         return self
 
     def _handler(self, signum, frame):
+        name = signal.Signals(signum).name
+        self.signals += 1
         if self.cause is None:
             self.cause = "interrupted"
-            self.signal = signal.Signals(signum).name
+            self.signal = name
         self.ctl[CTL_STOP] = 1
+        if self._saving is None:
+            return
+        if self._announce and not self.announced:
+            self.say(f"r4: stopping ({name}): {self._saving}")
+        if self.signals >= 2 and self.give_up_csv is None:
+            self.give_up_csv = f"not written: {name} during the save, after an earlier stop request"
+            if self._in_csv:
+                raise SaveAbandoned(self.give_up_csv)
+
+    def say(self, line):
+        """One line on stderr, now (os.write: safe inside a signal handler, unbuffered)."""
+        self.announced = True
+        try:
+            os.write(2, (line + "\n").encode())
+        except OSError:
+            pass
+
+    def saving(self, what, announce=True):
+        """From now on the run is saving ``what`` (e.g. "saving 656592 rows to D ..."), printed at
+        the first signal when ``announce`` (a long save) and not printed yet."""
+        self._saving = what
+        self._announce = announce
+
+    def csv_guard(self):
+        return _CsvGuard(self)
 
     def request(self, cause):
         if self.cause is None:
@@ -73,3 +117,29 @@ class StopRequests:
             except (ValueError, OSError, TypeError):
                 pass
         self._old = {}
+
+
+class _CsvGuard:
+    """Around the CSV's writing (``enter`` / ``leave``): a second stop request gives it up,
+    raising SaveAbandoned in it, or in ``enter`` when the request came earlier in the save."""
+
+    def __init__(self, stop):
+        self.stop = stop
+
+    def enter(self):
+        self.stop._in_csv = True
+        if self.stop.give_up_csv is not None:
+            raise SaveAbandoned(self.stop.give_up_csv)
+
+    def leave(self):
+        self.stop._in_csv = False
+
+
+class NoGuard:
+    """A CSV guard that never gives up (a save outside a run)."""
+
+    def enter(self):
+        pass
+
+    def leave(self):
+        pass

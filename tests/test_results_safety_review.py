@@ -116,3 +116,63 @@ def test_sighup_stops_a_run_as_sigterm_does(plant_fmu, tmp_path):
     assert len(_lines(err)) == 1 and "speed" in out
     s = json.loads((tmp_path / "run.json").read_text())["summary"]
     assert s["ending"]["signal"] == "SIGHUP" and not (tmp_path / LIVE_DIR).exists()
+
+
+# ------------------------------------------------------------------ 3. SIGKILL during the save
+
+def test_sigkill_during_the_save_leaves_no_file_of_the_previous_run(tmp_path):
+    run(trj.spiral(t_end=0.02), "pid", out=str(tmp_path))              # a previous result
+    code = ("import os, signal, sys, numpy as np; from r4cosim.host.run import run; "
+            "np.savez_compressed = lambda *a, **k: os.kill(os.getpid(), signal.SIGKILL); "
+            "run('spiral', 'pid', t_end=0.05, out=sys.argv[1])")
+    p = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True, text=True, timeout=120)
+    assert p.returncode == -signal.SIGKILL, p.stderr
+    assert sorted(n for n in os.listdir(tmp_path) if not n.endswith((".r4tmp", ".r4.lock"))) == [LIVE_DIR]
+    r = RunResult.load(str(tmp_path))
+    assert r.steps == 500 and r.ending["cause"] == "unsaved"
+
+
+# ------------------------------------------------------------------ 6. a signal during the save
+
+def _signals_in_csv(monkeypatch, n):
+    import r4cosim.host.run as R
+    write_csv = R.RunResult._write_csv
+
+    def interrupted(self, f):
+        for _ in range(n):
+            os.kill(os.getpid(), signal.SIGINT)       # Ctrl-C in the middle of the save
+        write_csv(self, f)
+    monkeypatch.setattr(R.RunResult, "_write_csv", interrupted)
+
+
+def _files(d):
+    return sorted(n for n in os.listdir(d) if not n.startswith(".r4"))
+
+
+def test_a_signal_during_the_save_of_a_completed_run_says_so(tmp_path, monkeypatch, capfd):
+    from r4cosim import cli
+    _signals_in_csv(monkeypatch, 1)
+    rc = cli.main(["run", "spiral", "--t-end", "0.05", "--out", str(tmp_path), "--quiet"])
+    err = _lines(capfd.readouterr().err)
+    assert rc == 130 and err == [f"r4: run completed; SIGINT during the save, files whole in {tmp_path}"], err
+    assert _files(tmp_path) == ["run.csv", "run.json", "run.npz"]
+    assert json.loads((tmp_path / "run.json").read_text())["summary"]["completed"] is True
+
+
+def test_a_second_signal_during_the_save_gives_up_the_csv(tmp_path, monkeypatch, capfd):
+    from r4cosim import cli
+    import r4cosim.host.run as R
+    monkeypatch.setattr(R, "SAVE_ANNOUNCE_ROWS", 100)          # a "long" save: announced
+    _signals_in_csv(monkeypatch, 2)
+    rc = cli.main(["run", "spiral", "--t-end", "0.05", "--out", str(tmp_path), "--quiet"])
+    err = _lines(capfd.readouterr().err)
+    assert rc == 130 and len(err) == 2, err
+    assert err[0] == (f"r4: stopping (SIGINT): saving 500 rows to {tmp_path} ...; a second signal gives up "
+                      "run.csv"), err
+    assert "run completed; SIGINT during the save: run.npz and run.json whole" in err[1], err
+    assert "run.csv not written" in err[1]
+    assert _files(tmp_path) == ["run.json", "run.npz"]
+    meta = json.loads((tmp_path / "run.json").read_text())["metadata"]
+    assert "not written" in meta["csv_not_written"] and meta["saved_files"] == ["run.npz", "run.json"]
+    r = RunResult.load(str(tmp_path))
+    assert r.completed and r.steps == 500

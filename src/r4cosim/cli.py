@@ -219,9 +219,29 @@ def _cmd_run(args):
         return code
     if not res.completed:
         kept = f"; {res.steps} rows kept in {args.out}" if args.out else f" ({res.steps} rows recorded)"
+        if res.metadata.get("csv_not_written"):
+            kept += " (run.npz and run.json; run.csv not written: a second signal during the save)"
         print(f"r4: error: run stopped: {res.status}{kept}", file=sys.stderr)
         return code or EXIT_STOPPED
+    if code:          # a signal after the run's last step: the result is whole, the exit says the signal
+        print(f"r4: {completed_but_signalled(res, signal_of(code), args.out)}", file=sys.stderr)
     return code
+
+
+def signal_of(code):
+    from r4cosim.host.stopping import SIGNAL_EXIT_CODES
+    return next((k for k, v in SIGNAL_EXIT_CODES.items() if v == code), "a signal")
+
+
+def completed_but_signalled(res, sig, out):
+    """The line for a run that completed and got a stop request while it was saved."""
+    if not out:
+        return f"run completed; {sig} after its last step, nothing lost"
+    skipped = res.metadata.get("csv_not_written")
+    if skipped:
+        return (f"run completed; {sig} during the save: run.npz and run.json whole in {out}, run.csv {skipped} "
+                "(the run's whole result is in run.npz)")
+    return f"run completed; {sig} during the save, files whole in {out}"
 
 
 def format_summary(s):
