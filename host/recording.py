@@ -33,7 +33,7 @@ import numpy as np
 from r4cosim.host.errors import ConfigError, OutputBusyError
 from r4cosim.host.loop import CTL_STOP, CTL_DONE, CTL_DEADLINE, CTL_RAW_STATUS
 
-__all__ = ["OutputFolder", "Recording", "read_live", "LIVE_DIR", "CTL_STOP", "CTL_DONE", "CTL_DEADLINE",
+__all__ = ["OutputFolder", "Recording", "read_live", "folder_writer", "LIVE_DIR", "CTL_STOP", "CTL_DONE", "CTL_DEADLINE",
            "CTL_RAW_STATUS", "CTL_N", "CTL_NPRE", "CTL_PHASE", "CTL_PHASE_NS", "CTL_STATUS", "CTL_LEN"]
 
 #: the live recording's folder inside ``--out`` (removed once the result files are saved)
@@ -59,6 +59,24 @@ def _lock_holder(path):
         return None
 
 
+def folder_writer(path):
+    """The writer holding ``path``'s lock ("pid N: r4 run ..., since ..."), or None when no
+    process holds it (tried without waiting, shared: it never blocks a writer)."""
+    try:
+        fd = os.open(os.path.join(path, LOCK_NAME), os.O_RDONLY | os.O_CLOEXEC)
+    except OSError:
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return _lock_holder(path) or "another process"
+    except OSError:
+        return None
+    finally:
+        os.close(fd)
+    return None
+
+
 def lock_folder(path, what):
     """Take the lock of the existing folder ``path`` for this process and return its descriptor
     (close it, after unlinking the lock file, to release; the kernel releases it when the process
@@ -66,12 +84,17 @@ def lock_folder(path, what):
     this lock, so they exclude each other. Raises OutputBusyError naming the holder, OSError when
     the lock file cannot be made."""
     lock = os.path.join(path, LOCK_NAME)
+    tries = 0
     while True:
         fd = os.open(lock, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             os.close(fd)
+            tries += 1
+            if tries < 5:           # a reader's probe (folder_writer) holds it for microseconds
+                time.sleep(0.01)
+                continue
             holder = _lock_holder(path) or "another process"
             raise OutputBusyError(f"output folder '{path}' is being written by another run ({holder}): "
                                   "wait for it to end or choose another --out") from None
@@ -220,6 +243,10 @@ class Recording:
 
     def _files(self, layout):
         d = self.live_dir
+        out = os.path.dirname(os.path.abspath(d))
+        if os.path.islink(d) or (os.path.lexists(d) and not os.path.isdir(d)):
+            raise ConfigError(f"output folder '{out}' holds {LIVE_DIR} as a symbolic link or a file, where a run "
+                              "keeps its live recording: remove it or choose another --out")
         if os.path.isdir(d):
             shutil.rmtree(d)                      # a dead run's leftovers (the folder is locked by us)
         os.makedirs(d)
@@ -233,12 +260,16 @@ class Recording:
             os.replace(os.path.join(d, "layout.json.tmp"), os.path.join(d, "layout.json"))
         except OSError as e:
             failed = (e.errno, e.strerror)
+        except BaseException:
+            # a signal while the files are made (hundreds of MB reserved): none of them stays
+            self.arrays, self._maps = {}, []
+            shutil.rmtree(d, ignore_errors=True)
+            raise
         if failed is None:
             return
         # raised outside the handler, so that no traceback keeps a mapping (and the disk) alive
         self.arrays, self._maps = {}, []
         shutil.rmtree(d, ignore_errors=True)
-        out = os.path.dirname(os.path.abspath(d))
         if failed[0] in (errno.ENOSPC, errno.EDQUOT):
             free = shutil.disk_usage(out).free
             raise ConfigError(f"output folder '{out}' has no room for the recording: no space left on device "
@@ -292,9 +323,17 @@ class Recording:
 
 def read_live(live_dir):
     """The live recording of a run that did not save (layout dict, {name: array of whole rows},
-    ctl): for :meth:`r4cosim.host.run.RunResult.load`."""
-    with open(os.path.join(live_dir, "layout.json"), encoding="utf-8") as f:
-        layout = json.load(f)
+    ctl): for :meth:`r4cosim.host.run.RunResult.load`. ConfigError for a recording whose
+    creation was cut short (no layout.json: not one row was recorded in it)."""
+    try:
+        with open(os.path.join(live_dir, "layout.json"), encoding="utf-8") as f:
+            layout = json.load(f)
+    except FileNotFoundError:
+        raise ConfigError(f"no result in '{os.path.dirname(os.path.abspath(live_dir))}': an unfinished recording "
+                          f"({LIVE_DIR} without its layout: the run was stopped while it was being created, before "
+                          "its first step)") from None
+    except (OSError, ValueError) as e:
+        raise ConfigError(f"the live recording in '{live_dir}' cannot be read: {e}") from None
     ctl = np.load(os.path.join(live_dir, "ctl.npy"))
     k = int(ctl[CTL_DONE])
     out = {}

@@ -24,10 +24,12 @@ arrays; an FMU call stuck for ``step_timeout_s`` is killed. A sweep runs a point
 """
 
 import atexit
+import contextlib
 import functools
 import json
 import math
 import os
+import shutil
 import sys
 import time
 from dataclasses import dataclass, field
@@ -48,7 +50,7 @@ from r4cosim.host.metrics import compute_metrics
 from r4cosim.host.plant import (PLANTS, PLANTS_FMI3, Plant, call_names, identity, prepare, resolve_plant,
                                 stand_in_entry_points, status_text)
 from r4cosim.host.recording import (CTL_DEADLINE, CTL_DONE, CTL_N, CTL_NPRE, CTL_RAW_STATUS, CTL_STATUS, CTL_STOP,
-                                    LIVE_DIR, OutputFolder, Recording, read_live)
+                                    LIVE_DIR, OutputFolder, Recording, folder_writer, read_live)
 from r4cosim.host.stopping import NoGuard, SaveAbandoned, StopRequests
 
 __all__ = ["run", "warm_up", "RunResult", "DEFAULT_GUARDS", "PREPOSITION_MOVE_S", "PREPOSITION_SETTLE_S", "ENDINGS",
@@ -207,34 +209,67 @@ class RunResult:
 
     @classmethod
     def load(cls, out_dir, stem="run"):
-        """The result saved in ``out_dir``, or, when its run's process ended before it could save
-        (SIGKILL, a full disk), the rows of its live recording (``completed`` False)."""
+        """The result saved in ``out_dir``; after a failed save (a full disk), the summary its
+        ``run.json`` kept with the arrays of ``run.npz`` (when whole) or of the live recording;
+        when its run's process ended before it could save (SIGKILL), the rows of its live
+        recording (``completed`` False, cause ``unsaved``); while another process writes the
+        folder, the rows recorded so far (cause ``unsaved``, the status names that process)."""
+        if not isinstance(out_dir, (str, os.PathLike)):
+            raise ConfigError(f"RunResult.load needs a folder path, got {type(out_dir).__name__}")
+        out_dir = os.fspath(out_dir)
         live = os.path.join(out_dir, LIVE_DIR)
         npz, js = os.path.join(out_dir, stem + ".npz"), os.path.join(out_dir, stem + ".json")
-        # a live recording is always the newest: a successful save removes it
-        if not (stem == "run" and os.path.isdir(live)) and os.path.isfile(js) and os.path.isfile(npz):
+        writer = folder_writer(out_dir)
+        has_live = stem == "run" and os.path.isdir(live) and not os.path.islink(live)
+        doc = None
+        if os.path.isfile(js) and writer is None:
             with open(js, encoding="utf-8") as f:
                 doc = json.load(f)
+        failed_save = doc is not None and doc.get("metadata", {}).get("save_error")
+        # a live recording is always the newest: a successful save removes it
+        if doc is not None and os.path.isfile(npz) and (not has_live or (
+                failed_save and f"{stem}.npz" in doc["metadata"].get("saved_files", []))):
             with np.load(npz) as z:
                 a = {k: z[k] for k in z.files if k != "metadata"}
-            s = doc["summary"]
-            return cls(t=a["t"], Xd=a["Xd"], X=a["X"], q=a["q"], tau_cmd=a["tau_cmd"], tau_applied=a["tau_applied"],
-                       w=a["w"], payload=a["payload"], clipped=a["clipped"],
-                       signals={k[4:]: v for k, v in a.items() if k.startswith("sig_")}, status=s["status"],
-                       completed=bool(s["completed"]), metadata=doc["metadata"], metrics=s.get("metrics") or {},
-                       wall_time_s=s.get("wall_time_s") or 0.0, ending=s.get("ending") or {},
-                       run_wall_time_s=s.get("run_wall_time_s") or 0.0)
-        if not os.path.isdir(live):
+            return cls._from_doc(doc, a, {k[4:]: v for k, v in a.items() if k.startswith("sig_")})
+        if not has_live:
+            if writer is not None:
+                raise ConfigError(f"'{out_dir}' is being written by {writer}, which has recorded nothing there yet: "
+                                  "load it once that run has ended")
             raise ConfigError(f"no run result in '{out_dir}' (no {stem}.json and {stem}.npz, no live recording)")
         layout, a, ctl = read_live(live)
         k, n_pre = int(ctl[CTL_DONE]), int(ctl[CTL_NPRE])
-        why = f"the run's process ended before it saved (killed?) at t = {k * H_S:.4f} s; {k} rows recorded"
         sig = a.get("sig", np.zeros((k, 0)))
-        return cls(t=np.arange(k) * H_S - n_pre * H_S, Xd=a["Xd"], X=a["X"], q=a["q"], tau_cmd=a["tau_cmd"],
+        signals = {nm: sig[:, j] for j, nm in enumerate(layout.get("signal_names", []))}
+        a["t"] = np.arange(k) * H_S - n_pre * H_S
+        if failed_save:                      # the save failed after the run: its summary is in run.json
+            n = int(doc["summary"].get("steps", k))
+            return cls._from_doc(doc, {name: v[:n] for name, v in a.items()}, {nm: v[:n] for nm, v in signals.items()})
+        at = _at(k, n_pre)
+        if writer is not None:
+            why = f"being written by {writer} (partial: {k} rows so far, up to {at})"
+        else:
+            why = f"the run's process ended before it saved (killed?) at {at}; {k} rows recorded"
+        return cls(t=a["t"], Xd=a["Xd"], X=a["X"], q=a["q"], tau_cmd=a["tau_cmd"],
                    tau_applied=a["tau_applied"], w=a["w"], payload=a["payload"], clipped=a["clipped"],
-                   signals={nm: sig[:, j] for j, nm in enumerate(layout.get("signal_names", []))}, status=why,
-                   completed=False, metadata=layout.get("metadata", {}),
-                   ending={"cause": "unsaved", "t_s": k * H_S, "rows": k, "signal": None})
+                   signals=signals, status=why, completed=False, metadata=layout.get("metadata", {}),
+                   ending={"cause": "unsaved", "t_s": (k - n_pre) * H_S, "rows": k, "signal": None})
+
+    @classmethod
+    def _from_doc(cls, doc, a, signals):
+        s = doc["summary"]
+        return cls(t=a["t"], Xd=a["Xd"], X=a["X"], q=a["q"], tau_cmd=a["tau_cmd"], tau_applied=a["tau_applied"],
+                   w=a["w"], payload=a["payload"], clipped=a["clipped"], signals=signals, status=s["status"],
+                   completed=bool(s["completed"]), metadata=doc["metadata"], metrics=s.get("metrics") or {},
+                   wall_time_s=s.get("wall_time_s") or 0.0, ending=s.get("ending") or {},
+                   run_wall_time_s=s.get("run_wall_time_s") or 0.0)
+
+
+def _at(k, n_pre, h=H_S):
+    """'t = 0.0100 s' for the step after ``k`` rows, in trajectory time (0 where the experiment
+    starts, as the recorded t axis), saying when it falls in the pre-positioning."""
+    t = f"t = {(k - n_pre) * h:.4f} s"
+    return t + " (during the pre-positioning, before the trajectory's t = 0)" if k < n_pre else t
 
 
 def _jsonable(o):
@@ -437,8 +472,17 @@ def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.
     # -- the run: its folder, its recording, then the plant side here or in a child process
     folder = OutputFolder.acquire(out, f"r4 run {traj.name} --controller {ctrl.name}") if out is not None else None
     try:
-        rec = _new_recording(spec, folder, shared=isolate)
-        with StopRequests(rec.ctl, time_limit_s) as stop:
+        with contextlib.ExitStack() as stack:
+            try:
+                rec = None
+                rec = _new_recording(spec, folder, shared=isolate)
+                stop = stack.enter_context(StopRequests(rec.ctl, time_limit_s))
+            except BaseException:           # a signal while the recording is made: none of it stays
+                if rec is not None:
+                    rec.close(remove=True)
+                elif folder is not None:
+                    shutil.rmtree(folder.file(LIVE_DIR), ignore_errors=True)
+                raise
             show = _Progress(traj.name, rec.ctl, progress)
             t0 = time.perf_counter()
             try:
@@ -908,7 +952,7 @@ def _step_plant(p, spec, rec, between, entry=None):
     try:
         why = _loop_why(status, k, p, spec, A["trip"], n_pre, int(ctl[CTL_RAW_STATUS]))
     except Exception as e:  # noqa: BLE001
-        why = f"loop status {status} at t = {k * h:.4f} s ({type(e).__name__} while describing it)"
+        why = f"loop status {status} at {_at(k, n_pre)} ({type(e).__name__} while describing it)"
     return {"status": int(status), "k": int(k), "why": why, "wall_s": wall, "cpu_s": cpu, "host_error": host_error,
             "fmu_messages": [m for _, _, m in p.log[-20:]]}
 
@@ -920,16 +964,15 @@ def _loop_why(status, k, p, spec, trip, n_pre, raw):
         return None
     if status >= 100:
         code = status - 100
-        why = f"controller stopped at t = {k * h:.4f} s: {STATUS_MESSAGES.get(code, f'status {code}')}"
+        why = f"controller stopped at {_at(k, n_pre)}: {STATUS_MESSAGES.get(code, f'status {code}')}"
         if code == 9 and getattr(ctrl, "error", None) is not None:
             why += f" ({type(ctrl.error).__name__}: {ctrl.error})"
         return why
     if status == 8:
         gname = GUARD_NAMES[int(trip[0])]
-        t_trip = (trip[3] - n_pre) * h
-        return (f"emergency stop at t = {t_trip:.4f} s: guard {gname} tripped (value {trip[1]:.6g}, "
+        return (f"emergency stop at {_at(int(trip[3]), n_pre)}: guard {gname} tripped (value {trip[1]:.6g}, "
                 f"bound {gvals[gname]:.6g}); zero torque for {(k - int(trip[3])) * h * 1e3:.1f} ms, run ended")
-    return f"{STATUS[status].format(raw=status_text(raw, p.fmi3), **p.call_names)} at t = {k * h:.4f} s" \
+    return f"{STATUS[status].format(raw=status_text(raw, p.fmi3), **p.call_names)} at {_at(k, n_pre)}" \
            f"{p.last_message(': ', cause_only=True)}"
 
 
@@ -977,7 +1020,7 @@ def _finalize(spec, rec, end, child, stop, wall, step_timeout_s, time_limit_s):
     h = H_S
     ctl, A = rec.ctl, rec.arrays
     k, n, n_pre = int(ctl[CTL_DONE]), int(ctl[CTL_N]), int(ctl[CTL_NPRE])
-    at = f"t = {k * h:.4f} s"
+    at = _at(k, n_pre)
     names = call_names(spec.fmi3)
     signal_name = stop.signal
     if end is not None:
@@ -1037,7 +1080,7 @@ def _finalize(spec, rec, end, child, stop, wall, step_timeout_s, time_limit_s):
         w=A["w"][:k], payload=A["payload"][:k], clipped=A["clipped"][:k],
         signals={name: sig[:k, j] for j, name in enumerate(spec.ctrl.signal_names)},
         status=why, completed=completed, wall_time_s=wall, metadata=meta,
-        ending={"cause": cause, "t_s": k * h, "rows": k,
+        ending={"cause": cause, "t_s": (k - n_pre) * h, "rows": k,
                 "signal": signal_name if cause in ("interrupted", "plant_crashed") else None})
     try:
         crest = (10.4, 10.6) if spec.traj.name in ("spiral", "vertical") else None

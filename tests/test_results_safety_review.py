@@ -176,3 +176,99 @@ def test_a_second_signal_during_the_save_gives_up_the_csv(tmp_path, monkeypatch,
     assert "not written" in meta["csv_not_written"] and meta["saved_files"] == ["run.npz", "run.json"]
     r = RunResult.load(str(tmp_path))
     assert r.completed and r.steps == 500
+
+
+# ------------------------------------------------------------------ 11. one time base
+
+def test_an_ending_in_the_pre_positioning_uses_the_recorded_time_base(bad, tmp_path):
+    from conftest import rewrite_fmu
+    # no x_start: the host brings the plate to the trajectory's start first (1 s, t < 0)
+    noxs = rewrite_fmu(bad("discard"), tmp_path / "noxs.fmu", lambda x: x.replace('name="x_start[', 'name="xs['))
+    r = run("pick_and_place", "pid", plant=noxs, out=str(tmp_path / "out"))
+    assert r.ending["cause"] == "fmu_error" and r.steps == AFTER and r.metadata["preposition_s"] == 1.0
+    assert r.t[-1] == pytest.approx(-1.0 + (AFTER - 1) * 1e-4)
+    assert r.ending["t_s"] == pytest.approx(r.t[-1] + 1e-4)
+    assert "at t = -0.9900 s (during the pre-positioning, before the trajectory's t = 0)" in r.status, r.status
+    loaded = RunResult.load(str(tmp_path / "out"))
+    assert loaded.status == r.status and loaded.ending["t_s"] == r.ending["t_s"]
+
+
+# ------------------------------------------------------------------ 4. a disk-full save, read back
+
+def test_load_after_a_failed_save_gives_the_completed_result(tmp_path, monkeypatch):
+    import errno
+    import r4cosim.host.run as R
+    from r4cosim.host.errors import SaveError
+    real_write_csv = R.RunResult._write_csv
+
+    def full(self, f):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+    monkeypatch.setattr(R.RunResult, "_write_csv", full)
+    with pytest.raises(SaveError) as e:
+        run(trj.spiral(t_end=0.05), "pid", out=str(tmp_path))
+    saved = e.value.result
+    assert _files(tmp_path) == [LIVE_DIR, "run.json", "run.npz"]
+    r = RunResult.load(str(tmp_path))              # the npz is whole (saved_files): read from it
+    assert r.completed and r.status == "completed" and r.ending["cause"] == "completed"
+    assert r.metrics and set(r.metrics) == set(saved.metrics) and r.steps == 500
+    assert "No space left" in r.metadata["save_error"]
+    # the npz lost too: the arrays come from the live recording, the summary still from run.json
+    os.unlink(tmp_path / "run.npz")
+    r2 = RunResult.load(str(tmp_path))
+    assert r2.completed and r2.steps == 500 and np.array_equal(r2.X, saved.X) and np.array_equal(r2.t, saved.t)
+    monkeypatch.setattr(R.RunResult, "_write_csv", real_write_csv)
+
+
+# ------------------------------------------------------------------ 7. a signal while the recording is made
+
+def test_a_signal_while_the_recording_is_made_leaves_nothing(tmp_path, monkeypatch):
+    from r4cosim.host import recording as REC
+    real = REC.Recording._map_file
+    calls = []
+
+    def interrupted(self, path, shape, dtype):
+        calls.append(path)
+        if len(calls) == 3:
+            raise KeyboardInterrupt        # what SIGINT (or r4's SIGTERM handler) raises there
+        return real(self, path, shape, dtype)
+    monkeypatch.setattr(REC.Recording, "_map_file", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        run(trj.spiral(t_end=1), "pid", out=str(tmp_path))
+    assert not (tmp_path / LIVE_DIR).exists()
+
+
+def test_an_unfinished_recording_is_our_error(tmp_path):
+    (tmp_path / LIVE_DIR).mkdir()
+    np.save(tmp_path / LIVE_DIR / "X.npy", np.zeros((10, 3)))
+    with pytest.raises(ConfigError, match="an unfinished recording"):
+        RunResult.load(str(tmp_path))
+
+
+# ------------------------------------------------------------------ 13. a folder being written
+
+def test_load_of_a_folder_being_written_names_its_writer(plant_fmu, tmp_path):
+    p = _r4("spiral", "--realtime", "--plant", plant_fmu, "--out", tmp_path, "--quiet")
+    try:
+        assert _wait_rows(tmp_path, 500, p)
+        r = RunResult.load(str(tmp_path))
+        assert not r.completed and r.ending["cause"] == "unsaved" and r.steps >= 500
+        assert r.status.startswith(f"being written by pid {p.pid}: r4 run spiral") and "(partial: " in r.status, \
+            r.status
+    finally:
+        p.send_signal(signal.SIGINT)
+        p.communicate(timeout=30)
+    assert RunResult.load(str(tmp_path)).ending["cause"] == "interrupted"
+
+
+# ------------------------------------------------------------------ 14. the live folder as a symlink
+
+def test_a_live_folder_that_is_a_symlink_is_refused_in_one_line(tmp_path):
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "keep.txt").write_text("mine")
+    d = tmp_path / "out"
+    d.mkdir()
+    os.symlink(elsewhere, d / LIVE_DIR)
+    with pytest.raises(ConfigError, match=r"holds \.run\.live as a symbolic link or a file"):
+        run(trj.spiral(t_end=0.01), "pid", out=str(d))
+    assert (elsewhere / "keep.txt").read_text() == "mine" and os.path.islink(d / LIVE_DIR)
