@@ -402,6 +402,7 @@ class Plant:
     parameters: dict = field(default_factory=dict)
     log: list = field(default_factory=list)
     _callbacks: object = None
+    initialized: bool = False
 
     # ------------------------------------------------------------------ loading
     @classmethod
@@ -578,6 +579,7 @@ class Plant:
             if st not in (0, 1):
                 raise PlantError(f"plant FMU '{os.path.basename(self.path)}' failed to initialize: {name} returned "
                                  f"{status_text(st, self.fmi3)}{self.last_message(': ')}")
+        self.initialized = True
 
     def reset(self):
         """fmi2Reset / fmi3Reset: the instance as just instantiated (parameters at their start
@@ -592,14 +594,35 @@ class Plant:
             raise PlantError(f"plant FMU '{os.path.basename(self.path)}': {name} returned "
                              f"{status_text(st, self.fmi3)}{self.last_message(': ')}")
         del self.log[:]
+        self.initialized = False
 
     def get_reals(self, names):
+        """Values of the plant's Real variables ``names`` (a list). PlantError, with the FMU's
+        own message, when the FMU refuses (before :meth:`initialize` too)."""
         slave = self._live()
+        if isinstance(names, (str, bytes)):
+            raise ConfigError(f"get_reals needs a list of variable names of the plant, got {names!r}")
         try:
             vrs = [self.vr[n] for n in names]
         except (KeyError, TypeError):
             raise ConfigError(f"get_reals needs a list of variable names of the plant, got {names!r}") from None
-        return list(slave.getFloat64(vrs) if self.fmi3 else slave.getReal(vrs))
+        get = slave.getFloat64 if self.fmi3 else slave.getReal
+        what = ", ".join(names) if len(names) <= 4 else f"{', '.join(names[:2])} ... ({len(names)} variables)"
+        return list(self._fmpy(f"reading {what}", self.call_names["get_real"], get, vrs))
+
+    def _fmpy(self, what, fmi_name, call, *args):
+        """``call(*args)`` (an fmpy method), its failure a PlantError naming ``fmi_name``, what
+        the host was doing and the FMU's last message (fmpy's exception names only the status)."""
+        try:
+            return call(*args)
+        except (PlantError, ConfigError):
+            raise
+        except Exception as e:  # noqa: BLE001 - fmpy raises FMICallException, ctypes errors
+            st = getattr(e, "status", None)
+            status = f" ({status_text(st, self.fmi3)})" if isinstance(st, int) else ""
+            hint = "" if self.initialized else " (before initialize(): call it first)"
+            raise PlantError(f"plant FMU '{os.path.basename(self.path)}': {fmi_name} failed{status} {what}{hint}"
+                             f"{self.last_message(': ')}") from None
 
     # ------------------------------------------------------------------ loop entry points
     def entry_points(self):

@@ -272,3 +272,32 @@ def test_a_live_folder_that_is_a_symlink_is_refused_in_one_line(tmp_path):
     with pytest.raises(ConfigError, match=r"holds \.run\.live as a symbolic link or a file"):
         run(trj.spiral(t_end=0.01), "pid", out=str(d))
     assert (elsewhere / "keep.txt").read_text() == "mine" and os.path.islink(d / LIVE_DIR)
+
+
+# ------------------------------------------------------------------ 8. a get failure keeps the FMU's words
+
+@pytest.mark.parametrize("isolate", [True, False])
+def test_a_get_failure_after_initialization_names_the_fmus_message(bad, isolate, capsys):
+    from r4cosim import cli
+    rc = cli.main(["run", "spiral", "--t-end", "0.1", "--plant", bad("get_error_at_start"), "--quiet",
+                   "--isolate" if isolate else "--no-isolate"])
+    err = _lines(capsys.readouterr().err)
+    assert rc == 1 and len(err) == 1, err
+    assert err[0].startswith("r4: error: plant FMU 'get_error_at_start.fmu': fmi2GetReal failed (fmi2Error (3)) "
+                             "reading q[1], q[2] ..."), err
+    assert err[0].endswith(": shim: output q[1] cannot be computed here"), err
+
+
+def test_plant_get_reals_before_initialize_is_our_error(plant_fmu):
+    from r4cosim.host.plant import Plant
+    p = Plant.open(plant_fmu)
+    try:
+        with pytest.raises(PlantError, match=r"fmi2GetReal failed .*reading q\[1\] \(before initialize\(\): call it "
+                                             r"first\)"):
+            p.get_reals(["q[1]"])
+        p.initialize()
+        assert len(p.get_reals(["q[1]", "q[2]"])) == 2
+        with pytest.raises(ConfigError, match="needs a list of variable names"):
+            p.get_reals("q[1]")
+    finally:
+        p.close()
