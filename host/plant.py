@@ -295,12 +295,28 @@ def prepare(path):
         have = sorted({n.split("/")[1] for n in names if n.startswith("binaries/") and n.count("/") >= 2})
         raise PlantError(f"plant FMU '{path}' has no {plat.split('/')[1]} binary {plat}{mi}.so "
                          f"(it has: {', '.join(have) or 'no binaries'}); rebuild it for this platform")
-    root = os.path.realpath(unzipdir)
-    lib = os.path.realpath(os.path.join(unzipdir, plat, mi + ".so"))
-    if os.path.commonpath([root, lib]) != root or not os.path.isfile(lib):
-        raise PlantError(f"plant FMU '{path}': its library {plat}{mi}.so resolves to '{lib}', outside the FMU's "
-                         "folder; refusing to load it")
+    _check_library(path, unzipdir, plat + mi + ".so", names)
     return md, names, unzipdir
+
+
+def _check_library(path, unzipdir, member, names):
+    """The library the FMU names must be a regular file inside its unzipped folder. Messages
+    name the archive's members (the unzipped folder is a temporary one)."""
+    root = os.path.realpath(unzipdir)
+    given = os.path.join(unzipdir, member)
+    lib = os.path.realpath(given)
+    if os.path.commonpath([root, lib]) != root:
+        target = os.readlink(given) if os.path.islink(given) else lib
+        raise PlantError(f"plant FMU '{path}': its library {member} is a link to '{target}', outside the FMU; "
+                         "refusing to load it")
+    if not os.path.lexists(given) or not os.path.exists(lib):
+        near = sorted(n for n in names if n.startswith(member) and n != member)
+        raise PlantError(f"plant FMU '{path}' has no library file {member}"
+                         + (f" (the archive has {', '.join(near[:3])})" if near else "")
+                         + "; rebuild it for this platform")
+    if not os.path.isfile(lib):
+        raise PlantError(f"plant FMU '{path}': its library {member} is a folder or a special file, not a library "
+                         "file; rebuild it for this platform")
 
 
 def identity(md, path):

@@ -301,3 +301,33 @@ def test_plant_get_reals_before_initialize_is_our_error(plant_fmu):
             p.get_reals("q[1]")
     finally:
         p.close()
+
+
+# ------------------------------------------------------------------ 12. a missing library is not "outside"
+
+def test_a_missing_library_is_named_as_missing(plant_fmu, tmp_path):
+    import zipfile
+    from r4cosim.host.plant import Plant
+    so = "binaries/linux64/R4Simplified.so"
+
+    def variant(name, rename):
+        dst = tmp_path / name
+        with zipfile.ZipFile(plant_fmu) as zi, zipfile.ZipFile(dst, "w") as zo:
+            for item in zi.infolist():
+                if item.filename == so:
+                    if rename is None:
+                        zo.writestr(so + "/", b"")              # a folder where the library should be
+                        zo.writestr(so + "/x", zi.read(so))
+                    else:
+                        zo.writestr(rename, zi.read(so))
+                else:
+                    zo.writestr(item, zi.read(item.filename))
+        return str(dst)
+    with pytest.raises(PlantError, match=r"has no library file binaries/linux64/R4Simplified\.so \(the archive has "
+                                         r"binaries/linux64/R4Simplified\.so\.1\); rebuild it") as e:
+        Plant.open(variant("so1.fmu", so + ".1"))
+    assert "outside" not in str(e.value) and "r4fmu_" not in str(e.value)
+    with pytest.raises(PlantError, match=r"its library binaries/linux64/R4Simplified\.so is a folder or a special "
+                                         "file") as e:
+        Plant.open(variant("dir.fmu", None))
+    assert "outside" not in str(e.value) and "r4fmu_" not in str(e.value)
