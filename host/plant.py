@@ -143,8 +143,16 @@ def _check_size(path, zinfo):
                          "(set R4_FMU_MAX_MEMBERS to allow more)")
     total = sum(i.file_size for i in zinfo)
     if total > max_bytes:
-        raise PlantError(f"plant '{path}' unzips to {total / 2 ** 20:.0f} MiB, more than the {max_bytes / 2 ** 20:.0f} "
-                         "MiB allowed (set R4_FMU_MAX_BYTES to allow more)")
+        raise PlantError(f"plant '{path}' unzips to {_size(total)}, more than the {_size(max_bytes)} allowed "
+                         "(set R4_FMU_MAX_BYTES to allow more)")
+
+
+def _size(n):
+    """'3 MiB', '100 KiB', '512 bytes'."""
+    for unit, scale in (("MiB", 2 ** 20), ("KiB", 2 ** 10)):
+        if n >= scale:
+            return f"{n / scale:.0f} {unit}"
+    return f"{n} bytes"
 
 
 def _extract(path, zinfo):

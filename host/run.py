@@ -71,7 +71,10 @@ CHUNK_S = 0.01
 REALTIME_FACTOR_COVERS = "the stepping loop: controller, FMU steps and recording (not loading, reference, metrics)"
 #: how a run can end (``RunResult.ending["cause"]``)
 ENDINGS = ("completed", "emergency_stop", "fmu_error", "controller_error", "plant_crashed", "plant_exited",
-           "plant_hung", "time_limit", "interrupted", "host_error")
+           "plant_hung", "time_limit", "interrupted", "host_error",
+           # RunResult.load only: the rows of a live recording whose run did not save (killed), or
+           # that another process is still writing
+           "unsaved")
 
 
 @dataclass
@@ -430,6 +433,10 @@ def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.
         time_limit_s = _seconds("time_limit_s", time_limit_s, 0, math.inf)
     if isolate is not None and not isinstance(isolate, bool):
         raise ConfigError(f"isolate must be True, False or None, got {isolate!r}")
+    for name, v in (("realtime", realtime), ("save_csv", save_csv), ("progress", progress),
+                    ("raise_on_failure", raise_on_failure)):
+        if not isinstance(v, (bool, np.bool_)):         # "no" would be true
+            raise ConfigError(f"{name} must be True or False, got {v!r}")
     if out is not None:
         if not isinstance(out, (str, os.PathLike)):
             raise ConfigError(f"out must be a folder path, got {type(out).__name__}")
@@ -582,6 +589,9 @@ def parse_guards(guards):
     number >= 0 (0 disables the guard; inf too), the z bounds any numbers with z_min < z_max
     (-inf / inf disable them); NaN and unknown names are refused."""
     gvals = dict(DEFAULT_GUARDS)
+    if guards is not None and not isinstance(guards, dict) and (
+            isinstance(guards, (str, bytes)) or not hasattr(guards, "__iter__")):
+        raise ConfigError(f"guards must be a dict of NAME: BOUND or a list of 'NAME=VALUE' strings, got {guards!r}")
     items = guards.items() if isinstance(guards, dict) else [_split_item("--guard", g) for g in guards or ()]
     for k, v in items:
         if k not in gvals:
@@ -996,6 +1006,11 @@ def _run_isolated(spec, rec, stop, step_timeout_s, show):
         return _session(spec, rec, send, entry=entry)
     child = run_isolated(plant_side, ctl, step_timeout_s, stop, watch)
     if child.value is not None:
+        if child.killed == "hung":          # the run's end was sent; then the plant hung (fmi2Terminate)
+            where = PHASES[child.phase].format(**call_names(spec.fmi3))
+            child.value["plant_warning"] = (f"the plant FMU had not returned after {step_timeout_s:g} s while {where}, "
+                                            "after its last step: killed it (the result is whole; --step-timeout "
+                                            "bounds this wait)")
         return child.value, child
     if child.error is not None and int(ctl[CTL_DONE]) == 0:
         raise child.error
@@ -1073,6 +1088,9 @@ def _finalize(spec, rec, end, child, stop, wall, step_timeout_s, time_limit_s):
                                   "t_s": float((trip[3] - n_pre) * h)}
     meta["preposition_s"] = n_pre * h
     meta["fmu_messages"] = list(end["fmu_messages"]) if end is not None else []
+    if end is not None and end.get("plant_warning"):
+        meta["plant_warning"] = end["plant_warning"]
+        print(f"r4: warning: {end['plant_warning']}", file=sys.stderr, flush=True)
     meta["isolated"] = child is not None
     meta["stepping_cpu_s"] = end["cpu_s"] if end is not None else None   # CPU time of the loop (a loaded machine)
     result = RunResult(

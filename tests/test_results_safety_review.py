@@ -331,3 +331,49 @@ def test_a_missing_library_is_named_as_missing(plant_fmu, tmp_path):
                                          "file") as e:
         Plant.open(variant("dir.fmu", None))
     assert "outside" not in str(e.value) and "r4fmu_" not in str(e.value)
+
+
+# ------------------------------------------------------------------ 14. API types, small sizes
+
+@pytest.mark.parametrize("kw,match", [
+    ({"guards": 5}, "guards must be a dict of NAME: BOUND"),
+    ({"guards": "tracking_error_m=1"}, "guards must be a dict of NAME: BOUND"),
+    ({"realtime": "no"}, "realtime must be True or False, got 'no'"),
+    ({"save_csv": "no"}, "save_csv must be True or False"),
+    ({"progress": 0}, "progress must be True or False"),
+    ({"raise_on_failure": None}, "raise_on_failure must be True or False"),
+])
+def test_more_wrong_argument_types_raise_our_errors(kw, match):
+    with pytest.raises(ConfigError, match=match):
+        run(**{"trajectory": "spiral", "controller": "pid", "t_end": 0.01, **kw})
+
+
+def test_small_archive_limits_are_said_in_kib(plant_fmu, monkeypatch):
+    from r4cosim.host.plant import Plant
+    monkeypatch.setenv("R4_FMU_MAX_BYTES", "100k")
+    with pytest.raises(PlantError, match=r"unzips to \d+ KiB, more than the 100 KiB allowed"):
+        Plant.open(plant_fmu)
+    monkeypatch.setenv("R4_FMU_MAX_BYTES", "100")
+    with pytest.raises(PlantError, match=r"more than the 100 bytes allowed"):
+        Plant.open(plant_fmu)
+
+
+def test_unsaved_is_an_ending():
+    from r4cosim.host.run import ENDINGS
+    assert "unsaved" in ENDINGS
+    assert "`unsaved`" in (Path(__file__).resolve().parents[1] / "README.md").read_text()
+
+
+# ------------------------------------------------------------------ 15. a plant that hangs in fmi2Terminate
+
+def test_a_plant_that_hangs_in_terminate_after_its_run_is_said(bad, capfd):
+    from r4cosim import cli
+    t0 = time.monotonic()
+    rc = cli.main(["run", "spiral", "--t-end", "0.05", "--plant", bad("hang_terminate"), "--quiet",
+                   "--step-timeout", "0.5"])
+    wall = time.monotonic() - t0
+    err = _lines(capfd.readouterr().err)
+    assert rc == 0 and wall < 10 and len(err) == 1, err
+    assert err[0] == ("r4: warning: the plant FMU had not returned after 0.5 s while in fmi2Terminate / "
+                      "fmi2FreeInstance, after its last step: killed it (the result is whole; --step-timeout bounds "
+                      "this wait)"), err
