@@ -51,7 +51,7 @@ from r4cosim.host.plant import (PLANTS, PLANTS_FMI3, Plant, call_names, identity
                                 stand_in_entry_points, status_text)
 from r4cosim.host.recording import (CTL_DEADLINE, CTL_DONE, CTL_N, CTL_NPRE, CTL_RAW_STATUS, CTL_STATUS, CTL_STOP,
                                     LIVE_DIR, OutputFolder, Recording, folder_writer, read_live)
-from r4cosim.host.stopping import NoGuard, SaveAbandoned, StopRequests
+from r4cosim.host.stopping import ExitGuard, NoGuard, SaveAbandoned, StopRequests
 
 __all__ = ["run", "warm_up", "RunResult", "DEFAULT_GUARDS", "PREPOSITION_MOVE_S", "PREPOSITION_SETTLE_S", "ENDINGS",
            "REALTIME_FACTOR_COVERS"]
@@ -496,8 +496,11 @@ def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.
                 if isolate:
                     end, child = _run_isolated(spec, rec, stop, step_timeout_s, show)
                 else:
-                    end, child = _session(spec, rec, between=lambda k: (show(k), stop.check_time()),
-                                          warm=is_builtin_plant(plant, path)), None
+                    where = (f"kept in {folder.file(LIVE_DIR)} (RunResult.load('{folder.path}') reads them)"
+                             if folder is not None else "lost (no --out)")
+                    with ExitGuard(rec.ctl, where):           # a plant's exit(0) must not read as success
+                        end, child = _session(spec, rec, between=lambda k: (show(k), stop.check_time()),
+                                              warm=is_builtin_plant(plant, path)), None
             except BaseException:
                 rec.close(remove=True)       # stopped before the first step: nothing was recorded
                 raise

@@ -3,6 +3,8 @@
 at least every 10 ms of wall time), never by an exception in the middle of the recording.
 """
 
+import atexit
+import ctypes
 import os
 import signal
 import threading
@@ -10,7 +12,7 @@ import time
 
 from r4cosim.host.loop import CTL_STOP
 
-__all__ = ["StopRequests", "SaveAbandoned", "NoGuard", "SIGNAL_EXIT_CODES", "STOP_SIGNALS"]
+__all__ = ["StopRequests", "SaveAbandoned", "NoGuard", "ExitGuard", "SIGNAL_EXIT_CODES", "STOP_SIGNALS"]
 
 #: exit codes of ``r4`` after a signal (128 + its number, as a shell reports it)
 SIGNAL_EXIT_CODES = {"SIGINT": 130, "SIGTERM": 143, "SIGHUP": 129}
@@ -143,3 +145,79 @@ class NoGuard:
 
     def leave(self):
         pass
+
+
+# ---------------------------------------------------------------------- a plant's exit() in process
+_libc = None
+_exit_hook = None               # the one ctypes callback (kept alive for the process's life)
+_armed = {}                     # token -> (pid, ctl, where the rows are): the runs stepping in process
+
+
+def _on_plant_exit(token, status):
+    """Runs inside the C library's exit() while a run steps in process: the plant ended the
+    process. One line, then _exit(3) (EXIT_STOPPED), never the exit status the plant chose."""
+    entry = _armed.get(token)
+    if entry is None or entry[0] != os.getpid():     # disarmed, or a forked child's copy
+        return
+    _, ctl, where = entry
+    from r4cosim.host.recording import CTL_DONE, CTL_NPRE
+    k, n_pre = int(ctl[CTL_DONE]), int(ctl[CTL_NPRE])
+    line = (f"r4: error: run stopped: the plant FMU ended the process (exit status {status}) at "
+            f"t = {(k - n_pre) * 1e-4:.4f} s; {k} rows {where} (run it isolated, --isolate, for a saved result)\n")
+    try:
+        os.write(2, line.encode())
+    finally:
+        os._exit(3)
+
+
+@atexit.register
+def _disarm_all():
+    """At the interpreter's exit (a daemon thread may still step in process): no hook may run
+    once the interpreter is gone."""
+    while _armed:
+        token, _ = _armed.popitem()
+        if _libc is not None:
+            _libc[1](token)
+
+
+class ExitGuard:
+    """While active (``with``), a plant that calls the C library's ``exit()`` in this process
+    (a run in process, ``--no-isolate``) ends it with one line on stderr and exit status 3
+    instead of the status it chose (``exit(0)`` would read as success).
+
+    The hook is registered with ``__cxa_atexit`` under a handle of its own and removed by
+    ``__cxa_finalize`` of that handle on exit from the ``with``: nothing of it is left for the
+    interpreter's own exit. Without glibc's symbols it does nothing."""
+
+    def __init__(self, ctl, where):
+        self.ctl, self.where = ctl, where
+        self._token = None
+
+    def __enter__(self):
+        global _libc, _exit_hook
+        try:
+            if _libc is None:
+                # getattr: a double-underscore name in a class body would be mangled
+                libc = ctypes.CDLL(None)
+                reg, fin = getattr(libc, "__cxa_atexit"), getattr(libc, "__cxa_finalize")
+                reg.argtypes, reg.restype = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p], ctypes.c_int
+                fin.argtypes, fin.restype = [ctypes.c_void_p], None
+                _libc = (reg, fin)
+                _exit_hook = ctypes.CFUNCTYPE(None, ctypes.c_void_p, ctypes.c_int)(_on_plant_exit)
+            buf = ctypes.create_string_buffer(1)      # a unique address: the registration's handle
+            token = ctypes.addressof(buf)
+            _armed[token] = (os.getpid(), self.ctl, self.where)
+            if _libc[0](ctypes.cast(_exit_hook, ctypes.c_void_p), token, token) != 0:
+                del _armed[token]
+                return self
+            self._token, self._buf = token, buf
+        except (OSError, AttributeError):
+            pass
+        return self
+
+    def __exit__(self, *exc):
+        if self._token is not None:
+            _armed.pop(self._token, None)
+            _libc[1](self._token)         # runs the hook (disarmed: it returns) and removes it
+            self._token = self._buf = None
+        self.ctl = None                               # let go of the recording's mapping

@@ -377,3 +377,23 @@ def test_a_plant_that_hangs_in_terminate_after_its_run_is_said(bad, capfd):
     assert err[0] == ("r4: warning: the plant FMU had not returned after 0.5 s while in fmi2Terminate / "
                       "fmi2FreeInstance, after its last step: killed it (the result is whole; --step-timeout bounds "
                       "this wait)"), err
+
+
+# ------------------------------------------------------------------ 9. exit(0) of a plant in process
+
+def test_a_plant_exit_in_process_is_not_a_success(bad, tmp_path):
+    p = _r4("spiral", "--t-end", 0.5, "--plant", bad("exit0"), "--no-isolate", "--out", tmp_path, "--quiet")
+    out, err = p.communicate(timeout=120)
+    assert p.returncode == 3 and len(_lines(err)) == 1, (p.returncode, err)
+    assert _lines(err)[0].startswith(f"r4: error: run stopped: the plant FMU ended the process (exit status 0) at "
+                                     f"t = 0.0100 s; {AFTER} rows kept in {tmp_path / LIVE_DIR}"), err
+    r = RunResult.load(str(tmp_path))
+    assert r.steps == AFTER and r.ending["cause"] == "unsaved"
+
+
+def test_the_exit_hook_is_gone_after_the_run(plant_fmu):
+    """A process that ran in-process runs still exits with its own status (the hook removed)."""
+    code = ("import sys; from r4cosim.host.run import run; run('spiral', 'pid', t_end=0.01, plant=sys.argv[1], "
+            "isolate=False); run('spiral', 'pid', t_end=0.01, plant=sys.argv[1], isolate=False); sys.exit(7)")
+    p = subprocess.run([sys.executable, "-c", code, plant_fmu], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 7 and p.stderr == "", p.stderr
