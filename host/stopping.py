@@ -77,7 +77,7 @@ class StopRequests:
         if self._announce and not self.announced:
             self.say(f"r4: stopping ({name}): {self._saving}")
         if self.signals >= 2 and self.give_up_csv is None:
-            self.give_up_csv = f"not written: {name} during the save, after an earlier stop request"
+            self.give_up_csv = f"given up at a second stop request ({name})"
             if self._in_csv:
                 raise SaveAbandoned(self.give_up_csv)
 

@@ -170,10 +170,10 @@ def test_a_second_signal_during_the_save_gives_up_the_csv(tmp_path, monkeypatch,
     assert err[0] == (f"r4: stopping (SIGINT): saving 500 rows to {tmp_path} ...; a second signal gives up "
                       "run.csv"), err
     assert "run completed; SIGINT during the save: run.npz and run.json whole" in err[1], err
-    assert "run.csv not written" in err[1]
+    assert "run.csv given up at a second stop request (SIGINT)" in err[1]
     assert _files(tmp_path) == ["run.json", "run.npz"]
     meta = json.loads((tmp_path / "run.json").read_text())["metadata"]
-    assert "not written" in meta["csv_not_written"] and meta["saved_files"] == ["run.npz", "run.json"]
+    assert "given up" in meta["csv_not_written"] and meta["saved_files"] == ["run.npz", "run.json"]
     r = RunResult.load(str(tmp_path))
     assert r.completed and r.steps == 500
 

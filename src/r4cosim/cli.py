@@ -220,7 +220,7 @@ def _cmd_run(args):
     if not res.completed:
         kept = f"; {res.steps} rows kept in {args.out}" if args.out else f" ({res.steps} rows recorded)"
         if res.metadata.get("csv_not_written"):
-            kept += " (run.npz and run.json; run.csv not written: a second signal during the save)"
+            kept += f" (run.npz and run.json; run.csv {res.metadata['csv_not_written']})"
         print(f"r4: error: run stopped: {res.status}{kept}", file=sys.stderr)
         return code or EXIT_STOPPED
     if code:          # a signal after the run's last step: the result is whole, the exit says the signal
@@ -240,7 +240,7 @@ def completed_but_signalled(res, sig, out):
     skipped = res.metadata.get("csv_not_written")
     if skipped:
         return (f"run completed; {sig} during the save: run.npz and run.json whole in {out}, run.csv {skipped} "
-                "(the run's whole result is in run.npz)")
+                "(run.npz holds the whole result)")
     return f"run completed; {sig} during the save, files whole in {out}"
 
 
