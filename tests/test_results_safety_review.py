@@ -348,14 +348,16 @@ def test_more_wrong_argument_types_raise_our_errors(kw, match):
         run(**{"trajectory": "spiral", "controller": "pid", "t_end": 0.01, **kw})
 
 
-def test_small_archive_limits_are_said_in_kib(plant_fmu, monkeypatch):
+def test_small_archive_limits_are_said_in_kib(plant_fmu, monkeypatch, tmp_path):
     from r4cosim.host.plant import Plant
+    copy = tmp_path / "copy.fmu"              # not unzipped yet in this process (a cache would skip the check)
+    copy.write_bytes(Path(plant_fmu).read_bytes())
     monkeypatch.setenv("R4_FMU_MAX_BYTES", "100k")
     with pytest.raises(PlantError, match=r"unzips to \d+ KiB, more than the 100 KiB allowed"):
-        Plant.open(plant_fmu)
+        Plant.open(str(copy))
     monkeypatch.setenv("R4_FMU_MAX_BYTES", "100")
     with pytest.raises(PlantError, match=r"more than the 100 bytes allowed"):
-        Plant.open(plant_fmu)
+        Plant.open(str(copy))
 
 
 def test_unsaved_is_an_ending():
