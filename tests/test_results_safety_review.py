@@ -16,25 +16,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fuzz.tools import fault_fmu
 from r4cosim.host import trajectories as trj
 from r4cosim.host.errors import ConfigError, PlantError
 from r4cosim.host.recording import CTL_DONE, LIVE_DIR
 from r4cosim.host.run import RunResult, run
 
-AFTER = 100
-
-
-@pytest.fixture(scope="module")
-def bad(tmp_path_factory, plant_fmu):
-    d = tmp_path_factory.mktemp("bad_plants_review")
-    made = {}
-
-    def get(mode):
-        if mode not in made:
-            made[mode] = fault_fmu(plant_fmu, d / f"{mode}.fmu", mode, after=AFTER)
-        return made[mode]
-    return get
+from test_results_safety import AFTER, bad  # noqa: F401 - the misbehaving plants' fixture
 
 
 def _r4(*args, **kw):
