@@ -48,15 +48,16 @@ def test_a_plant_that_forks_a_helper_does_not_keep_r4_waiting(bad, plant_fmu, tm
 
 
 def _forks_of_this_process():
-    """Processes running this very command line (this one, and forks that never exec'd), but
-    for this process's own children."""
+    """Processes of this session running this very command line (this one, and forks that
+    never exec'd), but for this process's own children."""
     me = Path("/proc/self/cmdline").read_bytes()
+    sid = os.getsid(0)
     found = []
     for d in Path("/proc").iterdir():
         try:
             if d.name.isdigit() and (d / "cmdline").read_bytes() == me:
-                ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
-                if ppid != os.getpid():
+                _, ppid, _, session = (d / "stat").read_text().rsplit(")", 1)[1].split()[:4]
+                if int(ppid) != os.getpid() and int(session) == sid:
                     found.append(int(d.name))
         except OSError:
             pass
@@ -65,14 +66,7 @@ def _forks_of_this_process():
 
 def test_signals_are_honoured_while_a_forked_helper_holds_the_pipe(bad, tmp_path):
     p = _r4("spiral", "--t-end", 3, "--realtime", "--plant", bad("fork_helper"), "--out", tmp_path, "--quiet")
-    t0 = time.monotonic()
-    while time.monotonic() - t0 < 60:
-        try:
-            if np.load(tmp_path / LIVE_DIR / "ctl.npy", mmap_mode="r")[CTL_DONE] >= 1000:
-                break
-        except (OSError, ValueError, EOFError):
-            pass
-        time.sleep(0.005)
+    assert _wait_rows(tmp_path, 1000, p)
     p.send_signal(signal.SIGTERM)
     t_sig = time.monotonic()
     out, err = p.communicate(timeout=60)
