@@ -1,4 +1,5 @@
-"""Shared fixtures: the plant FMU built once per test session, and FMUs broken on purpose."""
+"""Shared fixtures: the plant FMU built once per test session, a Dask client per sweep test module,
+and FMUs broken on purpose."""
 
 import zipfile
 
@@ -10,6 +11,17 @@ def plant_fmu(tmp_path_factory):
     """R4Simplified.fmu built from the checkout's sources into a session folder."""
     from r4cosim.fmu.build import build_fmu
     return str(build_fmu("R4Simplified", out_dir=tmp_path_factory.mktemp("plant")))
+
+
+@pytest.fixture(scope="module")
+def client():
+    """A 2-worker local Dask cluster's client, one for each sweep test module."""
+    pytest.importorskip("distributed")
+    from r4cosim import sweep
+    cluster, c = sweep.start_local_cluster(2)
+    yield c
+    c.close()
+    cluster.close()
 
 
 def rewrite_fmu(src, dst, edit_xml=None, drop=()):

@@ -14,14 +14,6 @@ from r4cosim import sweep as S  # noqa: E402
 from r4cosim.host.errors import ConfigError  # noqa: E402
 
 
-@pytest.fixture(scope="module")
-def client():
-    cluster, c = S.start_local_cluster(2)
-    yield c
-    c.close()
-    cluster.close()
-
-
 def _csv_rows(path):
     with open(path, newline="", encoding="utf-8") as f:
         return list(csv.DictReader(f))

@@ -15,14 +15,6 @@ from r4cosim import sweep as S  # noqa: E402
 from r4cosim.sweep import dispatch  # noqa: E402
 
 
-@pytest.fixture(scope="module")
-def client():
-    cluster, c = S.start_local_cluster(2)
-    yield c
-    c.close()
-    cluster.close()
-
-
 @pytest.fixture
 def batch_sizes(monkeypatch):
     sizes = []
