@@ -1,5 +1,5 @@
 """A user's own co-simulation loop: fmpy's FMU2Slave steps the R4 plant FMU every 0.1 ms and
-a controller of r4cosim closes the loop. (r4cosim's host does the same 70x faster.)"""
+a controller of r4cosim closes the loop. (r4cosim's host does the same about 100x faster.)"""
 import numpy as np
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave

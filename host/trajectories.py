@@ -65,6 +65,10 @@ def _grid(t_end, h):
     return np.arange(n + 1) * h
 
 
+#: where eq. 41's modulation is on (s): the spiral and the vertical run hold the plate still before
+KMOD_ON_S = (3.0, 18.0)
+
+
 def kmod(t):
     """Eq. 41's modulation: 0.5 (1 + sin(2 pi t/15 + 11 pi/10)) on [3, 18] s, 0 outside.
 
@@ -73,7 +77,7 @@ def kmod(t):
     """
     w = 2.0 * math.pi / 15.0
     ph = w * t + 1.1 * math.pi
-    on = (t >= 3.0) & (t <= 18.0)
+    on = (t >= KMOD_ON_S[0]) & (t <= KMOD_ON_S[1])
     K = np.where(on, 0.5 * (1.0 + np.sin(ph)), 0.0)
     K1 = np.where(on, 0.5 * w * np.cos(ph), 0.0)
     K2 = np.where(on, -0.5 * w * w * np.sin(ph), 0.0)
@@ -95,7 +99,7 @@ def spiral(h=1e-4, t_end=20.0, radius_m=0.125, f_hz=6.5, z_m=-0.55):
     V[:, 1] = radius_m * (K1 * c - K * w * s)
     A[:, 0] = radius_m * (K2 * s + 2 * K1 * w * c - K * w * w * s)
     A[:, 1] = radius_m * (K2 * c - 2 * K1 * w * s - K * w * w * c)
-    return Trajectory("spiral", t, X, V, A, (3.0, 18.0), paper_label_G=20.0,
+    return Trajectory("spiral", t, X, V, A, KMOD_ON_S, paper_label_G=20.0,
                       info={"f_hz": f_hz, "radius_m": radius_m})
 
 
@@ -109,7 +113,7 @@ def vertical(h=1e-4, t_end=20.0, amplitude_m=0.05, f_hz=22.0, z_m=-0.55):
     X[:, 2] = z_m + K * amplitude_m * s
     V[:, 2] = amplitude_m * (K1 * s + K * w * c)
     A[:, 2] = amplitude_m * (K2 * s + 2 * K1 * w * c - K * w * w * s)
-    return Trajectory("vertical", t, X, V, A, (3.0, 18.0), paper_label_G=100.0,
+    return Trajectory("vertical", t, X, V, A, KMOD_ON_S, paper_label_G=100.0,
                       info={"f_hz": f_hz, "amplitude_m": amplitude_m})
 
 

@@ -100,7 +100,7 @@ def test_cli_adaptive_payload_10(plant_fmu, tmp_path, r4):
     rc, out, err = r4("run", "pick_and_place", "--controller", "adaptive", "--payload", 10, "--plant", plant_fmu,
                       "--out", tmp_path, "--quiet")
     assert rc == 3 and len(err) == 1 and "emergency stop at t = " in err[0] and "rows kept in" in err[0], err
-    assert "theta_hat_final" in out and "RMSE" in out
+    assert "at the end: Mtot_hat" in out and "RMSE" in out
     check_folder(tmp_path)
 
 

@@ -243,4 +243,8 @@ def format_bench(rows):
     host = next((r for r in rows if r["row"] in HOST and "steps" in r), {})
     lines.append(f"steps: spiral {host.get('steps')}, naive rows on the spiral {NAIVE_SPIRAL_STEPS} (at rest); "
                  f"us/step and RTF are wall time (the loop's, as a run reports it)")
+    steps = host.get("steps")
+    if steps and steps * H <= trj.KMOD_ON_S[0]:
+        lines.append(f"note: this spiral ends at {steps * H:g} s and its plate rests until t = {trj.KMOD_ON_S[0]:g} s: "
+                     "the spiral column measures a plate at rest (the default 20 s measures the moving spiral)")
     return "\n".join(lines)

@@ -254,7 +254,8 @@ def format_summary(s):
         f"plant       {s['plant']['modelName']} ({s['plant']['path']}); X from {s['x_source']}",
         f"status      {s['status']}",
         f"window      {m.get('window_s')} s",
-        f"RMSE        {s['rmse_mm']:.4f} mm   per axis {m.get('rmse_axis_mm')}",
+        f"RMSE        {s['rmse_mm']:.4f} mm   per axis "
+        + ", ".join(f"{ax} {v:.4f}" for ax, v in (m.get("rmse_axis_mm") or {}).items()) + " mm",
         "peaks       " + "  ".join(f"{ax} [{v[0]:+.3f}, {v[1]:+.3f}] mm" for ax, v in s["peaks_mm"].items()),
         f"measured    RMSE {s.get('rmse_mm_measured', float('nan')):.4f} mm  peaks "
         + "  ".join(f"{ax} [{v[0]:+.3f}, {v[1]:+.3f}] mm" for ax, v in (s.get("peaks_mm_measured") or {}).items())
@@ -276,9 +277,11 @@ def format_summary(s):
         lines.append(f"paced       per-step latency median {L['median_us']:.1f} us, 99 % {L['p99_us']:.1f} us, "
                      f"99.9 % {L['p999_us']:.1f} us, worst {L['worst_us']:.1f} us; "
                      f"{L['over_budget_steps']} of {L['steps']} steps over the {L['budget_us']:.0f} us budget")
-    for k in ("theta_hat_final", "theta_hat_settled"):
-        if k in m:
-            lines.append(f"{k:<11} {m[k]}")
+    for k, when in (("theta_hat_final", "at the end"), ("theta_hat_settled", "settled (last 10 % of the window)")):
+        th = m.get(k)
+        if th is not None and len(th) == 2:
+            lines.append(f"{'estimates' if k == 'theta_hat_final' else '':<11} {when}: Mtot_hat {th[0]:.4f} kg, "
+                         f"Itot_hat {th[1]:.6f} kg m^2")
     return "\n".join(lines)
 
 

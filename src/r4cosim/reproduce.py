@@ -481,7 +481,7 @@ def _nominal_parallel(plant, path, pvals, compare_with, progress, out, figures, 
     results = {"plant": {"argument": plant, "path": path, "Mtot_kg": Mtot0, "Itot_kg_m2": Itot0,
                          "parameters_set": pvals},
                "graded_on": GRADED_ON, "cells": cells, "claims": claims, "elapsed_s": time.perf_counter() - t0,
-               "processes": n_proc}
+               "processes": n_proc, "elapsed_includes_figures": bool(jobs)}
     if opath is not None:
         other = {i: d for dicts, _, _ in parts[n:] for i, d in dicts.items()}
         ocells = [other[i] for i in range(len(CELLS))]
@@ -566,13 +566,25 @@ TABLES = [
 
 def _processes_text(results):
     n = results.get("processes", 1)
-    return f" (with their figures, in {n} processes)" if n > 1 else ""
+    if n <= 1:
+        return ""
+    return f" ({'with their figures, ' if results.get('elapsed_includes_figures') else ''}in {n} processes)"
+
+
+def _plant_text(plant):
+    """A built-in plant by its name and FMU file (its absolute path is the machine's cache, kept in
+    results.json), an FMU given by path by that path."""
+    from r4cosim.host.run import is_builtin_plant
+    arg = plant["argument"]
+    if isinstance(arg, str) and os.sep not in arg and is_builtin_plant(arg, plant["path"]):
+        return f"built-in `{plant['argument']}` (`{os.path.basename(plant['path'])}`)"
+    return f"`{plant['path']}`"
 
 
 def render_report(results, paper, figs):
     cells = results["cells"]
     L = ["# r4 reproduce: the paper's experiments on our plant", "",
-         f"Plant: `{results['plant']['path']}` (argument `{results['plant']['argument']}`), "
+         f"Plant: {_plant_text(results['plant'])}, "
          f"Mtot = {_fmt(results['plant']['Mtot_kg'])} kg without payload, Itot = {_fmt(results['plant']['Itot_kg_m2'])} kg m^2.",
          f"{len(cells)} runs in {results['elapsed_s']:.1f} s{_processes_text(results)}. Errors e = Xd - X, RMSE by eqs. 45-46 over the experiment "
          "window (spiral and vertical [3, 18] s, pick-and-place the moves). Two positions: *measured*, the forward "
@@ -582,7 +594,8 @@ def render_report(results, paper, figs):
     L += ["## The paper's claims", "",
           "*direction*: the effect the paper states holds on this plant (qualitative claims against the threshold "
           "listed below the table, taken from the paper's text and figures); *magnitude*: where the paper gives a "
-          "number, ours / paper and whether that is within a factor of 2.", ""]
+          "number, ours / paper and whether that is within a factor of 2 (for a claim about a ratio, a ratio of ratios: "
+          "e.g. our RMSE ratio FF / PID against the paper's 1.3 / 3.6 mm).", ""]
     rob = results.get("robustness")
     L += claims_table(results["claims"], rob)
     L.append("")
