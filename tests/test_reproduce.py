@@ -1,9 +1,12 @@
 """r4 reproduce on the simplified plant: the issue's claims, checked on the written results."""
 
 import json
+import re
+from pathlib import Path
 
 import pytest
 
+import r4cosim
 from r4cosim.reproduce import reproduce
 
 
@@ -151,6 +154,10 @@ def test_measured_equals_true_on_the_simplified_plant(results):
 def test_report_stands_alone(results):
     _, out = results
     text = (out / "report.md").read_text()
-    for bad in ("R4_PAPER", "shared/", "../"):
-        assert bad not in text
+    # every file the report names is one a user has: in the checkout, the installed package or the output
+    root, pkg = Path(__file__).resolve().parents[1], Path(r4cosim.__file__).resolve().parent
+    named = set(re.findall(r"[\w./-]+\.(?:md|json|csv|py|mo)\b", text))
+    assert named, "the report names its docs and data"
+    for name in named:
+        assert ".." not in name and any((d / name).exists() for d in (root, pkg, out)), name
     assert "what if: gains x4" in text and "hypothesis" in text
