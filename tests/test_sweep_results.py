@@ -12,6 +12,7 @@ import time
 import pytest
 
 from r4cosim.host.errors import ConfigError, R4Error
+from r4cosim.host.recording import TMP_SUFFIX
 from r4cosim.sweep import cluster, writer
 from r4cosim.sweep.points import make_points, point_key
 from r4cosim.sweep.writer import ResultsFolder, read_journal
@@ -161,7 +162,7 @@ def test_a_full_disk_stops_with_the_count_kept_and_no_temp_file(tmp_path, monkey
         f.add(_row(1, 0.6))
     monkeypatch.undo()
     f.close({})
-    assert not [n for n in os.listdir(out) if n.endswith(writer.TMP_SUFFIX)]
+    assert not [n for n in os.listdir(out) if n.endswith(TMP_SUFFIX)]
 
 
 def test_a_sweep_that_cannot_start_leaves_no_folder(plant_fmu, tmp_path):

@@ -50,11 +50,10 @@ import io
 import json
 import os
 import socket
-import tempfile
 import time
 
 from r4cosim.host.errors import ConfigError, R4Error
-from r4cosim.host.recording import LOCK_NAME, TMP_SUFFIX, lock_folder
+from r4cosim.host.recording import LOCK_NAME, OutputFolder, lock_folder
 from r4cosim.sweep.points import point_key
 
 __all__ = ["RunTable", "ResultsFolder", "CSV_REWRITE_INTERVAL_S", "LOCK_NAME", "read_journal"]
@@ -62,8 +61,6 @@ __all__ = ["RunTable", "ResultsFolder", "CSV_REWRITE_INTERVAL_S", "LOCK_NAME", "
 #: runs.csv and runs.json are rewritten at most this often (s) while runs come in, and at the end
 CSV_REWRITE_INTERVAL_S = 0.5
 JOURNAL, CSV_TABLE, JSON_TABLE = "runs.jsonl", "runs.csv", "runs.json"
-_UMASK = os.umask(0)
-os.umask(_UMASK)
 
 
 def flatten(d, prefix=""):
@@ -160,26 +157,6 @@ def read_journal(path):
     return rows, bad
 
 
-class _FolderLock:
-    """The folder lock runs and sweeps share (:func:`r4cosim.host.recording.lock_folder`)."""
-
-    def __init__(self, folder):
-        self.folder = folder
-        self.path = os.path.join(folder, LOCK_NAME)
-        self.fd = None
-
-    def acquire(self):
-        self.fd = lock_folder(self.folder, f"r4 sweep on {socket.gethostname()}")
-
-    def release(self):
-        if self.fd is None:
-            return
-        with contextlib.suppress(OSError):
-            os.unlink(self.path)
-        os.close(self.fd)
-        self.fd = None
-
-
 def _disk_error(folder, what, e, kept):
     return R4Error(f"cannot write {what} in {folder} ({e.strerror or e}): {kept} run(s) kept in "
                    f"{JOURNAL}; free space, then continue with --resume")
@@ -218,7 +195,7 @@ class ResultsFolder:
         self.n_earlier = 0          # rows found in the journal
         self.skipped_lines = 0
         self.written = 0            # rows appended by this sweep
-        self._lock = _FolderLock(out)
+        self._folder = None         # the locked folder (host.recording.OutputFolder)
         self._created = False
         self._fd = None
         self._last = 0.0
@@ -247,7 +224,9 @@ class ResultsFolder:
             if not os.path.isdir(self.out):
                 os.makedirs(self.out)
                 self._created = True
-            self._lock.acquire()
+            # not OutputFolder.acquire: it removes a dead writer's temporary files at once, and a
+            # sweep that fails to start leaves the folder as it was (they go at the first write)
+            self._folder = OutputFolder(self.out, lock_folder(self.out, f"r4 sweep on {socket.gethostname()}"))
         except OSError as e:
             self._remove_created()
             raise ConfigError(f"output folder '{self.out}' cannot be written ({e.strerror}): choose another --out") from None
@@ -305,7 +284,7 @@ class ResultsFolder:
     def write_tables(self, extra=None):
         """runs.csv and runs.json from the table, each under a temporary name, then renamed."""
         if not self._last:
-            _remove_stale_temporaries(self.out)
+            self._folder._remove_stale_temporaries()
         self._last = time.perf_counter()
         if extra:
             self.meta.update(extra)
@@ -313,8 +292,11 @@ class ResultsFolder:
             if self._fd is not None:
                 os.fsync(self._fd)
         doc = json.dumps({**self.meta, "runs": self.table.rows()}, indent=1)
-        for key, text in (("csv", self.table.csv_text()), ("json", doc)):
-            _atomic_write(self.paths[key], text, self.out, len(self.table))
+        for name, text in ((CSV_TABLE, self.table.csv_text()), (JSON_TABLE, doc)):
+            try:
+                self._folder.replace(name, lambda f, data=text.encode("utf-8"): _write_synced(f, data))
+            except OSError as e:
+                raise _disk_error(self.out, name, e, len(self.table)) from None
 
     # -- closing
     def close(self, extra=None):
@@ -324,16 +306,21 @@ class ResultsFolder:
                 self.write_tables(extra)
         finally:
             self._close_journal()
-            self._lock.release()
+            self._release()
             if not self.written and not self.n_earlier:
                 self._remove_created()
 
     def abandon(self):
         """Unlock, leaving the folder as it was (a start that failed)."""
         self._close_journal()
-        self._lock.release()
+        self._release()
         if not self.written:
             self._remove_created()
+
+    def _release(self):
+        if self._folder is not None:
+            self._folder.release()
+            self._folder = None
 
     def _close_journal(self):
         if self._fd is not None:
@@ -355,28 +342,11 @@ def _ends_with_newline(path):
         return f.read(1) == b"\n"
 
 
-def _remove_stale_temporaries(folder):
-    # called holding the lock: a temporary file here is what a killed writer left
-    for name in os.listdir(folder):
-        if name.startswith(".") and name.endswith(TMP_SUFFIX):
-            with contextlib.suppress(OSError):
-                os.unlink(os.path.join(folder, name))
-
-
-def _atomic_write(path, text, folder, kept):
-    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(path) or ".", prefix="." + os.path.basename(path) + ".",
-                               suffix=TMP_SUFFIX)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as f:
-            os.fchmod(f.fileno(), 0o666 & ~_UMASK)      # mkstemp makes it private; a table is not
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except OSError as e:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise _disk_error(folder, os.path.basename(path), e, kept) from None
+def _write_synced(f, data):
+    # on disk before the rename: after a power loss the table is the old one or the new one, whole
+    f.write(data)
+    f.flush()
+    os.fsync(f.fileno())
 
 
 def _setup_difference(old, new):
