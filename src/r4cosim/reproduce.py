@@ -131,6 +131,16 @@ def internal_torque_demo(hold_s=SEC2C_HOLD_S, X=SEC2C_HOLD_X, plant=SEC2C_PLANT,
     return out
 
 
+def _sec2c_demo_and_claim():
+    """The Sec. II-C demonstration (None when it cannot run) and its claim."""
+    demo, err = None, None
+    try:
+        demo = internal_torque_demo()
+    except Exception as e:  # noqa: BLE001 - a plant without the geometry parameters: say so, go on
+        err = e
+    return demo, _internal_torque_claim(demo, err)
+
+
 def _internal_torque_claim(demo, error=None):
     base = {"id": "sec2c_internal_torque", "magnitude": None, "threshold": "joint-space PID's internal torque "
             "grows by more than 10 x the Cartesian PID's largest over the hold", "graded_on": "commanded torque",
@@ -431,12 +441,7 @@ def _run_group(path, pvals, cell_idx, fig_names, demo, out, paper, progress, lab
     figs = write_figures(runs, out, {"cells": dicts}, paper, only=set(fig_names), rmse=False) if fig_names else []
     claim = None
     if demo:
-        d, err = None, None
-        try:
-            d = internal_torque_demo()
-        except Exception as e:  # noqa: BLE001 - a plant without the geometry parameters: say so, go on
-            err = e
-        claim = _internal_torque_claim(d, err)
+        d, claim = _sec2c_demo_and_claim()
         if out is not None and d is not None:
             figs.append(_plot_demo(d, out))
     return dict(zip(cell_idx, dicts)), figs, claim
@@ -451,11 +456,7 @@ def _nominal_parallel(plant, path, pvals, compare_with, progress, out, figures, 
     Mtot0, Itot0 = _plant_masses(plant_start_values(path, pvals))
     jobs = figure_jobs(out, paper) if figures else []
     groups = _groups(CELLS, jobs)
-    opath = None
-    if compare_with and compare_with != plant:
-        opath = resolve_plant(compare_with)
-        if _model_name(opath) == _model_name(path):
-            opath = None
+    opath = _other_plant(plant, path, compare_with)
     # loaded here once, shared by the forked processes (each would load them again): matplotlib,
     # numba's cached code of the loop, of the laws and of the kernels
     if figures:
@@ -477,17 +478,13 @@ def _nominal_parallel(plant, path, pvals, compare_with, progress, out, figures, 
     cells = [mine[i] for i in range(len(CELLS))]
     figs = [f for _, fs, _ in parts[:n] for f in fs]
     claim = next(c for _, _, c in parts[:n] if c is not None)
-    claims = evaluate_claims(cells, Mtot0, internal_torque=claim)
-    results = {"plant": {"argument": plant, "path": path, "Mtot_kg": Mtot0, "Itot_kg_m2": Itot0,
-                         "parameters_set": pvals},
-               "graded_on": GRADED_ON, "cells": cells, "claims": claims, "elapsed_s": time.perf_counter() - t0,
-               "processes": n_proc, "elapsed_includes_figures": bool(jobs)}
+    other = None
     if opath is not None:
-        other = {i: d for dicts, _, _ in parts[n:] for i, d in dicts.items()}
-        ocells = [other[i] for i in range(len(CELLS))]
-        oM, oI = _plant_masses(plant_start_values(opath, {}))
-        results["compared_with"] = {"plant": {"argument": compare_with, "path": opath, "Mtot_kg": oM, "Itot_kg_m2": oI},
-                                    "cells": ocells, "claims": evaluate_claims(ocells, oM)}
+        theirs = {i: d for dicts, _, _ in parts[n:] for i, d in dicts.items()}
+        other = (compare_with, opath, _plant_masses(plant_start_values(opath, {})),
+                 [theirs[i] for i in range(len(CELLS))])
+    results = _results(plant, path, pvals, (Mtot0, Itot0), cells, claim, time.perf_counter() - t0, other,
+                       processes=n_proc, elapsed_includes_figures=bool(jobs))
     order = {name: k for k, (name, _, _) in enumerate(jobs)}
     figs.sort(key=lambda f: order.get(os.path.basename(f), len(order)))
     return results, figs
@@ -501,24 +498,36 @@ GRADED_ON = ("rmse_mm_measured: forward kinematics of the recorded encoder angle
 def _nominal(plant, path, pvals, compare_with, progress):
     cells, runs, Mtot0, Itot0, elapsed = run_cells(path, pvals, progress=progress)
     other = None
-    if compare_with and compare_with != plant:
-        opath = resolve_plant(compare_with)
-        if _model_name(opath) != _model_name(path):
-            ocells, _, oM, oI, _ = run_cells(opath, {}, progress=progress, label=f"({compare_with}) ", keep_runs=False)
-            other = {"plant": {"argument": compare_with, "path": opath, "Mtot_kg": oM, "Itot_kg_m2": oI},
-                     "cells": ocells, "claims": evaluate_claims(ocells, oM)}
-    demo, err = None, None
-    try:
-        demo = internal_torque_demo()
-    except Exception as e:  # noqa: BLE001 - a plant without the geometry parameters: say so, go on
-        err = e
-    claims = evaluate_claims(cells, Mtot0, internal_torque=_internal_torque_claim(demo, err))
+    opath = _other_plant(plant, path, compare_with)
+    if opath is not None:
+        ocells, _, oM, oI, _ = run_cells(opath, {}, progress=progress, label=f"({compare_with}) ", keep_runs=False)
+        other = (compare_with, opath, (oM, oI), ocells)
+    demo, claim = _sec2c_demo_and_claim()
+    return _results(plant, path, pvals, (Mtot0, Itot0), cells, claim, elapsed, other), runs, demo
+
+
+def _other_plant(plant, path, compare_with):
+    """The FMU of the plant the report sets beside ``plant``, or None (none asked, or the same model)."""
+    if not compare_with or compare_with == plant:
+        return None
+    opath = resolve_plant(compare_with)
+    return None if _model_name(opath) == _model_name(path) else opath
+
+
+def _results(plant, path, pvals, masses, cells, internal_torque, elapsed_s, other=None, **extra):
+    """results.json's plant, cells and graded claims; ``other``: ``(argument, path, (Mtot, Itot), cells)``
+    of the plant set beside it; ``extra``: how the cells were run."""
+    Mtot0, Itot0 = masses
     results = {"plant": {"argument": plant, "path": path, "Mtot_kg": Mtot0, "Itot_kg_m2": Itot0,
                          "parameters_set": pvals},
-               "graded_on": GRADED_ON, "cells": cells, "claims": claims, "elapsed_s": elapsed}
+               "graded_on": GRADED_ON, "cells": cells,
+               "claims": evaluate_claims(cells, Mtot0, internal_torque=internal_torque), "elapsed_s": elapsed_s,
+               **extra}
     if other is not None:
-        results["compared_with"] = other
-    return results, runs, demo
+        name, opath, (oM, oI), ocells = other
+        results["compared_with"] = {"plant": {"argument": name, "path": opath, "Mtot_kg": oM, "Itot_kg_m2": oI},
+                                    "cells": ocells, "claims": evaluate_claims(ocells, oM)}
+    return results
 
 
 # ------------------------------------------------------------------------------ the report
