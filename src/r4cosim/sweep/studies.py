@@ -8,7 +8,7 @@ import numpy as np
 from r4cosim.sweep.cluster import SharedCluster, DEFAULT_CONNECT_TIMEOUT_S
 from r4cosim.sweep.driver import sweep
 from r4cosim.sweep.figures import _plt, _save, completed_runs, plot_rmse_histogram
-from r4cosim.sweep.points import parse_vary, plant_parameters, tidy
+from r4cosim.sweep.points import parse_vary, tidy
 
 __all__ = ["kffc_curve", "move_time_curve", "monte_carlo", "KFFC_CASES", "MC_DEFAULT"]
 
@@ -17,14 +17,11 @@ KFFC_CASES = (("no load, t_move 0.08 s", 0.0, 0.08), ("200 g, t_move 0.1 s", 0.2
 
 
 def _plant_mtot(plant_path, params=None):
+    """The plant's lumped Mtot (kg, eq. 1) with ``params`` set, as ``r4 reproduce`` tunes Kffc; None
+    when the plant does not expose M_plate and M_forearm."""
     from r4cosim.host.run import parse_param_values
-    pars = plant_parameters(plant_path)
-    start = {k: v.start for k, v in pars.items()}
-    start.update(parse_param_values(params))
-    try:
-        return float(start["M_plate"]) + 2.0 * float(start["M_forearm"])
-    except (KeyError, TypeError, ValueError):
-        return None
+    from r4cosim.reproduce import _plant_masses, plant_start_values
+    return _plant_masses(plant_start_values(plant_path, parse_param_values(params)))[0]
 
 
 def kffc_curve(out="r4_sweep_kffc", plant="simplified", start=0.425, stop=1.025, n=7, params=None,
