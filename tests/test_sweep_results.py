@@ -211,3 +211,26 @@ def test_workers_are_capped_by_cores_and_runs(plant_fmu, tmp_path, monkeypatch):
     with pytest.raises(ConfigError, match="--workers sets the size of the local cluster"):
         sweep("pick_and_place", "ff", vary=["Kffc=0.5:0.6:3"], plant=plant_fmu, workers=2,
               scheduler="tcp://127.0.0.1:1", out=None)
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGHUP"])
+def test_stop_signals_end_a_sweep_as_ctrl_c(sig):
+    """SIGTERM and SIGHUP raise KeyboardInterrupt inside a sweep (which then keeps its rows, as
+    Ctrl-C does), the handlers are put back after it, and an ignored signal (nohup) stays ignored."""
+    import signal as sg
+    from r4cosim.sweep.driver import _stop_signals_as_interrupt
+    s = getattr(sg, sig)
+    before = sg.getsignal(s)
+    sg.signal(s, sg.SIG_DFL)
+    try:
+        with pytest.raises(KeyboardInterrupt, match=sig), _stop_signals_as_interrupt():
+            os.kill(os.getpid(), s)
+            time.sleep(1)
+        assert sg.getsignal(s) == sg.SIG_DFL
+        sg.signal(s, sg.SIG_IGN)
+        with _stop_signals_as_interrupt():
+            os.kill(os.getpid(), s)
+            time.sleep(0.05)
+        assert sg.getsignal(s) == sg.SIG_IGN
+    finally:
+        sg.signal(s, before)

@@ -122,21 +122,28 @@ class _Progress:
 
 
 @contextlib.contextmanager
-def _sigterm_as_interrupt():
-    """SIGTERM (what timeout, systemd and batch schedulers send) ends a sweep as Ctrl-C does:
-    the runs not finished are cancelled, the tables written, the cluster closed."""
+def _stop_signals_as_interrupt():
+    """SIGTERM (what timeout, systemd and batch schedulers send) and SIGHUP (a closed terminal)
+    end a sweep as Ctrl-C does, as they end a run (host.stopping.STOP_SIGNALS): the runs not
+    finished are cancelled, the tables written, the cluster closed. A signal someone set to be
+    ignored (nohup) or handled stays so."""
+    from r4cosim.host.stopping import STOP_SIGNALS
+
     def handler(signum, frame):
-        raise KeyboardInterrupt("SIGTERM")
-    old = None
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+    old = {}
     if threading.current_thread() is threading.main_thread():
-        with contextlib.suppress(ValueError, OSError):
-            if signal.getsignal(signal.SIGTERM) == signal.SIG_DFL:
-                old = signal.signal(signal.SIGTERM, handler)
+        for sig in STOP_SIGNALS:
+            if sig == signal.SIGINT:
+                continue
+            with contextlib.suppress(ValueError, OSError):
+                if signal.getsignal(sig) == signal.SIG_DFL:
+                    old[sig] = signal.signal(sig, handler)
     try:
         yield
     finally:
-        if old is not None:
-            signal.signal(signal.SIGTERM, old)
+        for sig, h in old.items():
+            signal.signal(sig, h)
 
 
 def sweep(trajectory="pick_and_place", controller="ff", vary=None, random=None, samples=None, seed=0,
@@ -289,7 +296,7 @@ def sweep(trajectory="pick_and_place", controller="ff", vary=None, random=None, 
                 table.add(row)
             prog.update(len(new_rows), failed, final=len(new_rows) == len(todo))
 
-        with _sigterm_as_interrupt():
+        with _stop_signals_as_interrupt():
             if todo:
                 try:
                     cl = source.get(len(todo), prog.say)
