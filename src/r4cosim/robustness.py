@@ -39,7 +39,7 @@ MAX_SAMPLES = 100_000
 #: 10 ms and costs throughput, as a run holds the GIL in compiled code. Workers log nothing below
 #: CRITICAL: when the cluster shuts down, a worker whose heartbeat meets the closed scheduler logs
 #: an ERROR traceback that is no error of the study (a failed task reaches us through its future)
-_DASK_CONFIG = {"distributed.worker.profile.enabled": False, "distributed.logging.distributed": "critical"}
+_DASK_CONFIG = {"distributed.logging.distributed": "critical", "distributed.scheduler.allowed-failures": 3}
 
 
 def wilson(k, n, confidence=0.95):
@@ -98,22 +98,13 @@ class RobustnessStudy:
         if self.workers == 0:
             return
         try:
-            import dask
-            import distributed
+            import distributed  # noqa: F401 - missing: the study's own advice, not the sweep's
         except ImportError:
             raise ConfigError("--robustness runs on Dask: pip install 'dask[distributed]' (or --workers 0)") from None
-        for name in ("distributed", "distributed.worker", "distributed.scheduler", "distributed.nanny", "tornado"):
-            logging.getLogger(name).setLevel(logging.ERROR)
-        # Dask's nanny sets MALLOC_TRIM_THRESHOLD_ in its workers, which also fixes glibc's mmap
-        # threshold: every recording array of a run is then mapped and faulted in afresh (measured:
-        # 0.3 s of system time per plant, about 10 % of its cost); our workers keep glibc's default
-        env = {k: v for k, v in (dask.config.get("distributed.nanny.pre-spawn-environ", {}) or {}).items()
-               if k != "MALLOC_TRIM_THRESHOLD_"}
-        with warnings.catch_warnings(), dask.config.set({**_DASK_CONFIG, "distributed.nanny.pre-spawn-environ": env}):
-            warnings.simplefilter("ignore")
-            self._cluster = distributed.LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                                     dashboard_address=None, silence_logs=logging.CRITICAL)
-            self._client = distributed.Client(self._cluster)
+        from r4cosim.sweep.cluster import start_local_cluster
+        # a sample whose worker died goes to another worker (Dask's retries), unlike a sweep's run
+        self._cluster, self._client = start_local_cluster(self.workers, config=_DASK_CONFIG,
+                                                          silence_logs=logging.CRITICAL)
         self._futures = self._client.map(run_sample, range(self.n), self.params, [self.path] * self.n, pure=False)
 
     def _results(self):

@@ -79,12 +79,16 @@ def cap_workers(requested, n_runs, cores=None):
     return n, note
 
 
-def start_local_cluster(n_workers):
+def start_local_cluster(n_workers, config=None, silence_logs=logging.ERROR):
     """A LocalCluster of ``n_workers`` single-threaded worker processes and its Client, quiet.
 
     Parameters
     ----------
     n_workers : int
+    config : dict, optional
+        Dask settings over :data:`LOCAL_CLUSTER_CONFIG` (the robustness study keeps Dask's retries).
+    silence_logs : int
+        The workers' log level.
 
     Returns
     -------
@@ -93,11 +97,18 @@ def start_local_cluster(n_workers):
     import dask
     distributed = import_distributed()
     quiet_dask()
-    with warnings.catch_warnings(), dask.config.set(LOCAL_CLUSTER_CONFIG):
+    # Dask's nanny sets MALLOC_TRIM_THRESHOLD_ in its workers, which also fixes glibc's mmap
+    # threshold: every recording array of a run is then mapped and faulted in afresh (measured on
+    # the robustness study: 0.3 s of system time per plant, about 10 % of its cost); our workers
+    # keep glibc's default
+    env = {k: v for k, v in (dask.config.get("distributed.nanny.pre-spawn-environ", {}) or {}).items()
+           if k != "MALLOC_TRIM_THRESHOLD_"}
+    settings = {**LOCAL_CLUSTER_CONFIG, **(config or {}), "distributed.nanny.pre-spawn-environ": env}
+    with warnings.catch_warnings(), dask.config.set(settings):
         warnings.simplefilter("ignore")
         cluster = distributed.LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
                                            dashboard_address=None, worker_dashboard_address=None,
-                                           silence_logs=logging.ERROR)
+                                           silence_logs=silence_logs)
         try:
             client = distributed.Client(cluster)
         except BaseException:
