@@ -82,10 +82,25 @@ def _leg_vectors(X, q, geo, i):
 @njit(cache=True, nogil=True, inline="always")
 def _leg_vectors_cs(X, c, s, geo, i):
     """_leg_vectors given c = cos q_i and s = sin q_i."""
-    rb, rtp, l = geo[0], geo[1], geo[2]
-    radial = rtp - rb - l * c
-    return (X[0] + radial * _CA[i], X[1] + radial * _SA[i], X[2] + l * s,
-            -l * s * _CA[i], -l * s * _SA[i], -l * c)
+    l = geo[2]
+    return _leg_vectors_arm(X, l * c, l * s, geo, i)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _leg_vectors_arm(X, lc, ls, geo, i):
+    """_leg_vectors given the arm's lc = l cos q_i and ls = l sin q_i."""
+    radial = geo[1] - geo[0] - lc
+    return (X[0] + radial * _CA[i], X[1] + radial * _SA[i], X[2] + ls,
+            -ls * _CA[i], -ls * _SA[i], -lc)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _jm_row_into(Jm_out, i, d0, d1, d2, r0, r1, r2):
+    """Row i of the inverse Jacobian from leg i's vectors d_i, r_i: d_i^T / (d_i . r_i)."""
+    dr = d0 * r0 + d1 * r1 + d2 * r2
+    Jm_out[i, 0] = d0 / dr
+    Jm_out[i, 1] = d1 / dr
+    Jm_out[i, 2] = d2 / dr
 
 
 @njit(cache=True, nogil=True)
@@ -93,10 +108,7 @@ def jacobian_into(X, q, geo, Jm_out):
     """Inverse Jacobian Jm (4 x 3), row i = d_i^T / (d_i . r_i), at a consistent (X, q)."""
     for i in range(4):
         d0, d1, d2, r0, r1, r2 = _leg_vectors(X, q, geo, i)
-        dr = d0 * r0 + d1 * r1 + d2 * r2
-        Jm_out[i, 0] = d0 / dr
-        Jm_out[i, 1] = d1 / dr
-        Jm_out[i, 2] = d2 / dr
+        _jm_row_into(Jm_out, i, d0, d1, d2, r0, r1, r2)
 
 
 @njit(cache=True, nogil=True)
@@ -132,10 +144,7 @@ def jacobian_jdot_into(X, q, V, geo, Jm_out, jdx_out):
     for i in range(4):
         c, s = math.cos(q[i]), math.sin(q[i])
         d0, d1, d2, r0, r1, r2 = _leg_vectors_cs(X, c, s, geo, i)
-        dr = d0 * r0 + d1 * r1 + d2 * r2
-        Jm_out[i, 0] = d0 / dr
-        Jm_out[i, 1] = d1 / dr
-        Jm_out[i, 2] = d2 / dr
+        _jm_row_into(Jm_out, i, d0, d1, d2, r0, r1, r2)
         jdx_out[i] = _jdot_xdot_leg(d0, d1, d2, r0, r1, r2, c, s, V, geo[2], i)
 
 
@@ -214,15 +223,9 @@ def fk_jacobian_into(q, geo, X_guess, X_out, Jm_out, max_iter, tol):
     n = _fk_solve(lc, ls, geo, X_guess, X_out, max_iter, tol)
     if n < 0:
         return n
-    rb, rtp = geo[0], geo[1]
     for i in range(4):
-        radial = rtp - rb - lc[i]
-        d0, d1, d2 = X_out[0] + radial * _CA[i], X_out[1] + radial * _SA[i], X_out[2] + ls[i]
-        r0, r1, r2 = -ls[i] * _CA[i], -ls[i] * _SA[i], -lc[i]
-        dr = d0 * r0 + d1 * r1 + d2 * r2
-        Jm_out[i, 0] = d0 / dr
-        Jm_out[i, 1] = d1 / dr
-        Jm_out[i, 2] = d2 / dr
+        d0, d1, d2, r0, r1, r2 = _leg_vectors_arm(X_out, lc[i], ls[i], geo, i)
+        _jm_row_into(Jm_out, i, d0, d1, d2, r0, r1, r2)
     return n
 
 
