@@ -13,10 +13,8 @@ from numba import carray, njit, types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
-from r4cosim.controllers.kinematics import fk_jacobian_into, gram4x3, ik_into, inv3_sym, jacobian_jdot_into
-
-FK_ITER = 20
-FK_TOL = 1e-12
+from r4cosim.controllers.kinematics import (FK_ITER, FK_TOL, fk_jacobian_into, gram4x3, ik_into, inv3_sym,
+                                            jacobian_jdot_into)
 
 
 @intrinsic(prefer_literal=True)

@@ -25,7 +25,7 @@ __all__ = [
     "inverse_kinematics", "forward_kinematics", "jacobian", "jacobian_dot_times",
     "pseudo_inverse", "min_singular_value", "cartesian_mass_matrix",
     "ik_into", "solve3_sym", "inv3_sym", "gram4x3", "jacobian_into", "jdot_xdot_into", "jacobian_jdot_into", "fk_into", "fk_jacobian_into",
-    "sigma_min_above", "first_unfit_pose", "check_pose", "internal_torque",
+    "sigma_min_above", "first_unfit_pose", "check_pose", "internal_torque", "FK_ITER", "FK_TOL",
 ]
 
 #: Field order of a geometry vector: base radius, plate radius, arm length, forearm length (m).
@@ -39,6 +39,11 @@ _SA = np.sin(_ALPHA)
 # cos(pi/2) is 6e-17, not 0: snap so that legs 2 and 4 are exactly in their planes.
 _CA[np.abs(_CA) < 1e-15] = 0.0
 _SA[np.abs(_SA) < 1e-15] = 0.0
+
+#: Gauss-Newton settings of the forward kinematics of measured arm angles, wherever it runs (the
+#: controllers' measurement, the loop's X when the plant gives none, the metrics' measured X)
+FK_ITER = 20
+FK_TOL = 1e-12
 
 
 class WorkspaceError(ValueError):

@@ -28,7 +28,7 @@ import numpy as np
 from numba import njit
 from numba.extending import overload
 
-from r4cosim.controllers.kinematics import fk_into, jacobian_into, sigma_min_above
+from r4cosim.controllers.kinematics import FK_ITER, FK_TOL, fk_into, jacobian_into, sigma_min_above
 
 __all__ = ["step_chunk", "bind", "compiled", "STATUS", "GUARD_NAMES", "monotonic_clock", "CTL_STOP", "CTL_DONE",
            "CTL_DEADLINE", "CTL_RAW_STATUS"]
@@ -116,7 +116,7 @@ def step_chunk(k0, k1, h, comp, set_real, get_real, do_step, get_int,
         if i_x >= 0:
             for j in range(3):
                 X_meas[j] = y[i_x + j]
-        elif fk_into(y[0:4], geo, X_meas, X_meas, 20, 1e-12) < 0:
+        elif fk_into(y[0:4], geo, X_meas, X_meas, FK_ITER, FK_TOL) < 0:
             return 7, k
         for j in range(3):
             rec_X[k, j] = X_meas[j]

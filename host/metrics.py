@@ -16,7 +16,7 @@ import math
 import numpy as np
 from numba import njit
 
-from r4cosim.controllers.kinematics import fk_into
+from r4cosim.controllers.kinematics import FK_ITER, FK_TOL, fk_into
 
 __all__ = ["compute_metrics", "rmse_mm", "measured_positions", "TAU_PEAK_NM"]
 
@@ -32,7 +32,7 @@ def rmse_mm(e):
 @njit(cache=True, nogil=True)
 def _fk_rows(q, geo, X_guess, out):
     for k in range(q.shape[0]):
-        if fk_into(q[k], geo, X_guess[k], out[k], 20, 1e-12) < 0:
+        if fk_into(q[k], geo, X_guess[k], out[k], FK_ITER, FK_TOL) < 0:
             out[k, :] = np.nan
 
 
@@ -86,7 +86,7 @@ def _window_sums(sel, crest, Xd, X, q, geo, tau_applied, tau_cmd, w, clipped, me
         for j in range(3):
             _add(stats, S_SQ, C_E + j, Xd[k, j] - X[k, j], n)
         if measured:
-            if fk_into(q[k], geo, X[k], Xm, 20, 1e-12) < 0:
+            if fk_into(q[k], geo, X[k], Xm, FK_ITER, FK_TOL) < 0:
                 Xm[:] = np.nan
             d2 = 0.0
             for j in range(3):
