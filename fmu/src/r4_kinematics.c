@@ -68,31 +68,37 @@ double r4_leg_reach(const R4Geometry *g, int i, const double X[3], double grad[3
     return E * E + F * F - G * G;
 }
 
+/* leg i's vectors at X with its arm at (cos q, sin q): d = B - A, r = dA/dq and s = d2A/dq2 */
+static inline void leg_vectors(const R4Geometry *g, int i, const double X[3], double cq, double sq, double d[3],
+                        double r[3], double s[3])
+{
+    const double ux = UX[i], uy = UY[i];
+    /* d = B - A = X + rtp u - (rb + l cos q) u + l sin q e_z */
+    const double radial = g->rtp - g->rb - g->l * cq;
+    d[0] = X[0] + radial * ux;
+    d[1] = X[1] + radial * uy;
+    d[2] = X[2] + g->l * sq;
+    r[0] = -g->l * sq * ux;
+    r[1] = -g->l * sq * uy;
+    r[2] = -g->l * cq;
+    s[0] = -g->l * cq * ux;
+    s[1] = -g->l * cq * uy;
+    s[2] = g->l * sq;
+}
+
 /* leg i at (X, V): q (as cos, sin), its row of Jm, its speed and (Jm_dot V)_i into k; d = B - A,
  * r = dA/dq and s = d2A/dq2 into the caller's arrays */
 static int leg_kinematics(const R4Geometry *g, int i, const double X[3], const double V[3], double mu_ext,
                           R4Kinematics *k, double d[3], double r[3], double sv[3])
 {
-    const double ux = UX[i], uy = UY[i], s_ext = mu_ext * g->L;
+    const double s_ext = mu_ext * g->L;
     double cq, sq, dr_, inv, qd, dd[3];
     const int ik = leg_ik_ext(g, i, X, s_ext * s_ext, &cq, &sq);
     if (ik == R4_KIN_UNREACHABLE)
         return R4_KIN_UNREACHABLE;
     if (ik == R4_KIN_EXTENDED)
         k->ext |= 1u << i;
-    /* d = B - A = X + rtp u - (rb + l cos q) u + l sin q e_z */
-    {
-        const double radial = g->rtp - g->rb - g->l * cq;
-        d[0] = X[0] + radial * ux;
-        d[1] = X[1] + radial * uy;
-        d[2] = X[2] + g->l * sq;
-    }
-    r[0] = -g->l * sq * ux;
-    r[1] = -g->l * sq * uy;
-    r[2] = -g->l * cq;
-    sv[0] = -g->l * cq * ux;
-    sv[1] = -g->l * cq * uy;
-    sv[2] = g->l * sq;
+    leg_vectors(g, i, X, cq, sq, d, r, sv);
     dr_ = d[0] * r[0] + d[1] * r[1] + d[2] * r[2];
     if (!(fabs(dr_) > 1e-9 * g->l * g->L))
         return R4_KIN_SINGULAR;
@@ -136,14 +142,13 @@ double r4_angle(double cq, double sq)
 int r4_leg_transmission(const R4Geometry *g, int i, const double X[3], double cq, double sq, double *mu,
                         double grad_mu[3])
 {
-    const double ux = UX[i], uy = UY[i], radial = g->rtp - g->rb - g->l * cq;
-    const double d[3] = {X[0] + radial * ux, X[1] + radial * uy, X[2] + g->l * sq};
-    const double r[3] = {-g->l * sq * ux, -g->l * sq * uy, -g->l * cq};
-    const double s[3] = {-g->l * cq * ux, -g->l * cq * uy, g->l * sq};
-    const double D = d[0] * r[0] + d[1] * r[1] + d[2] * r[2];
-    const double sd = s[0] * d[0] + s[1] * d[1] + s[2] * d[2];
-    const double lL = g->l * g->L, sign = D > 0.0 ? 1.0 : -1.0;
+    double d[3], r[3], s[3], D, sd, sign;
+    const double lL = g->l * g->L;
     int k;
+    leg_vectors(g, i, X, cq, sq, d, r, s);
+    D = d[0] * r[0] + d[1] * r[1] + d[2] * r[2];
+    sd = s[0] * d[0] + s[1] * d[1] + s[2] * d[2];
+    sign = D > 0.0 ? 1.0 : -1.0;
     if (D == 0.0)
         return 1;
     *mu = sign * D / lL;
