@@ -14,7 +14,7 @@
  *
  * The states of both plants start with X = x[0..2], V = x[3..5]. ModelData (config.h) must have,
  * besides r[] and i[], the fields kin (the kinematics of the model's own type), double kin_x[6],
- * int kin_valid and double stop_trig[5]. Each model file keeps only its own physics and its own
+ * int kin_valid and double stop_trig[8]. Each model file keeps only its own physics and its own
  * extra variables.
  *
  * Bits of the flags that model_rhs OR-s: 1 << i motor i clipped, 16 << i leg i at a stop (of its arm
@@ -188,6 +188,19 @@ static inline void r4_elbow_stop(const ModelInstance *c, const R4Geometry *g, in
         F[k] += f * gb[k];
     *P_stop += f * pdot;
     *flags |= 16u << i;
+}
+
+/* Both stops of leg i at the kinematics k: returns the arm stop's torque (r4_stop_torque) and takes
+ * its power tau_stop w from *P_stop; adds the elbow stop's plate force to F and its power to *P_stop
+ * (r4_elbow_stop). What each plant's dynamics calls per leg. */
+static inline double r4_leg_stops(const ModelInstance *c, const R4Geometry *g, int i, const double X[3],
+                                  const double V[3], const R4Kinematics *k, double F[3], double *P_stop,
+                                  unsigned *flags)
+{
+    const double tau = r4_stop_torque(c, i, k->c[i], k->s[i], k->w[i], flags);
+    *P_stop -= tau * k->w[i];
+    r4_elbow_stop(c, g, i, X, V, k->c[i], k->s[i], k->Jm[i], (k->ext >> i) & 1u, F, P_stop, flags);
+    return tau;
 }
 
 /* mu_ext of the kinematics (r4_kinematics.h): sin(beta_stop / 2) with the stops on (continued

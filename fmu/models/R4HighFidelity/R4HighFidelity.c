@@ -143,9 +143,7 @@ static int evaluate(const ModelInstance *c, const double x[NX], R4KinematicsLegs
             e->P_fric += tf * w;
         }
         e->P_motor += ta * w;
-        e->tau_stop[i] = r4_stop_torque(c, i, k->k.c[i], k->k.s[i], w, flags);
-        e->P_stop -= e->tau_stop[i] * w;
-        r4_elbow_stop(c, &g[i], i, X, V, k->k.c[i], k->k.s[i], J, (k->k.ext >> i) & 1u, Fe, &e->P_stop, flags);
+        e->tau_stop[i] = r4_leg_stops(c, &g[i], i, X, V, &k->k, Fe, &e->P_stop, flags);
         /* generalized force Q_i and velocity term Itot jdv_i: f = Q_i - Itot jdv_i */
         f = ta - tf - Itot * jdv + e->tau_stop[i];
         if (grav)

@@ -48,9 +48,7 @@ static int plate_acceleration(const ModelInstance *c, const double X[3], const d
         aux[i] = r4_envelope(R(R4_VR_TAU[i]), k->w[i], R(VR_tau_peak), R(VR_w_corner), R(VR_w_max), &cl);
         if (cl)
             *flags |= 1u << i;
-        aux[4 + i] = r4_stop_torque(c, i, k->c[i], k->s[i], k->w[i], flags);
-        aux[8] -= aux[4 + i] * k->w[i];
-        r4_elbow_stop(c, &g, i, X, V, k->c[i], k->s[i], k->Jm[i], (k->ext >> i) & 1u, Fe, aux + 8, flags);
+        aux[4 + i] = r4_leg_stops(c, &g, i, X, V, k, Fe, aux + 8, flags);
     }
     /* M = Mtot I + Itot Jm^T Jm, b = Jm^T (tau_applied + tau_stop - Itot Jm_dot Xdot) */
     for (i = 0; i < 3; i++) {
