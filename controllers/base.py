@@ -28,11 +28,11 @@ neither the host nor fmpy: each law is testable on arrays alone.
 
 import ctypes
 import math
-import weakref
 
 import numpy as np
 from numba import types
 
+from r4cosim.controllers._frozen import FrozenArrayCache
 from r4cosim.controllers.kinematics import GEOMETRY_NOMINAL, inverse_kinematics
 
 __all__ = ["Controller", "STEP_SIGNATURE", "STEP_PROTOTYPE", "N_REF", "REF_WIDTH", "GainError",
@@ -59,19 +59,9 @@ STATUS_MESSAGES = {
 }
 
 
-#: joint-space reference rows of read-only trajectories, by the arrays' identity and the
-#: geometry: a sweep, a reproduction or a benchmark runs the same trajectory many times, and the
-#: rows of a 20 s spiral cost 40 ms (Controller.reference_rows)
-_ROWS = {}
-
-
-def _frozen_key(Xd, Xd_dot, Xd_ddot, geometry):
-    """The cache key of three arrays nobody can change under us (read-only, owning their data),
-    else None."""
-    arrays = (Xd, Xd_dot, Xd_ddot)
-    if not all(isinstance(a, np.ndarray) and a.base is None and not a.flags.writeable for a in arrays):
-        return None
-    return tuple(id(a) for a in arrays) + (np.asarray(geometry, dtype=np.float64).tobytes(),)
+#: joint-space reference rows of read-only trajectories, by the arrays and the geometry: the rows
+#: of a 20 s spiral cost 40 ms (Controller.reference_rows)
+_ROWS = FrozenArrayCache(4)
 
 
 class step_cfunc:
@@ -179,10 +169,10 @@ class Controller:
 
         For read-only arrays (a built-in trajectory's, see r4cosim.host.trajectories.build) the
         rows are computed once per process and geometry, and returned read-only."""
-        key = _frozen_key(Xd, Xd_dot, Xd_ddot, self.geometry)
-        hit = _ROWS.get(key) if key is not None else None
-        if hit is not None and all(ref() is a for ref, a in zip(hit[0], (Xd, Xd_dot, Xd_ddot))):
-            return hit[1]
+        arrays, geo = (Xd, Xd_dot, Xd_ddot), np.asarray(self.geometry, dtype=np.float64).tobytes()
+        hit = _ROWS.get(arrays, geo)
+        if hit is not None:
+            return hit
         from r4cosim.controllers._core import joint_reference_rows
         rows = np.empty((np.shape(Xd)[0], REF_WIDTH))
         rows[:, 0:3], rows[:, 3:6], rows[:, 6:9] = Xd, Xd_dot, Xd_ddot
@@ -191,11 +181,9 @@ class Controller:
             from r4cosim.controllers.kinematics import WorkspaceError
             raise WorkspaceError(f"reference sample {bad} at X = {tuple(float(v) for v in rows[bad, :3])} m "
                                  f"is out of reach of controller '{self.name}''s model")
-        if key is not None:
+        if _ROWS.frozen(arrays):
             rows.flags.writeable = False
-            if len(_ROWS) >= 4:
-                _ROWS.pop(next(iter(_ROWS)))
-            _ROWS[key] = (tuple(weakref.ref(a) for a in (Xd, Xd_dot, Xd_ddot)), rows)
+            _ROWS.put(arrays, geo, rows)
         return rows
 
     def config(self):

@@ -10,10 +10,10 @@ import dataclasses
 from dataclasses import dataclass, field
 import hashlib
 import math
-import weakref
 
 import numpy as np
 
+from r4cosim.controllers._frozen import FrozenArrayCache
 from r4cosim.host.errors import R4Error
 
 __all__ = ["Trajectory", "TrajectoryError", "spiral", "pick_and_place", "vertical",
@@ -327,8 +327,8 @@ def check_name(name):
 #: digests of (Xd, geometry, stride) already checked in this process: a sweep or a reproduction runs
 #: the same trajectories many times, and the pose-by-pose check costs more than a 20 s HF run's loop
 _CHECKED = set()
-#: the same for read-only samples, by identity: (id, geometry, stride) -> weak reference
-_CHECKED_FROZEN = {}
+#: the same for read-only samples, by identity and (geometry, stride)
+_CHECKED_FROZEN = FrozenArrayCache(256)
 
 
 def check_workspace(traj, geo=None, stride=10):
@@ -344,12 +344,11 @@ def check_workspace(traj, geo=None, stride=10):
                                                  check_pose, first_unfit_pose)
     g = np.asarray(GEOMETRY_NOMINAL if geo is None else geo, dtype=np.float64)
     Xd = traj.Xd
-    frozen = isinstance(Xd, np.ndarray) and Xd.base is None and not Xd.flags.writeable
+    frozen = _CHECKED_FROZEN.frozen((Xd,))
     if frozen:
         # a built-in trajectory's samples (read-only, see build): known by identity, no digest
-        key = (id(Xd), g.tobytes(), stride)
-        ref = _CHECKED_FROZEN.get(key)
-        if ref is not None and ref() is Xd:
+        key = (g.tobytes(), stride)
+        if _CHECKED_FROZEN.get((Xd,), key):
             return
     else:
         key = hashlib.blake2b(np.ascontiguousarray(Xd, dtype=np.float64).tobytes() + g.tobytes()
@@ -371,9 +370,7 @@ def check_workspace(traj, geo=None, stride=10):
             raise TrajectoryError(f"trajectory {traj.name} leaves the workspace at t = {traj.t[i]:.4f} s, "
                                   f"X = ({p}) m: {why}")
     if frozen:
-        if len(_CHECKED_FROZEN) > 256:
-            _CHECKED_FROZEN.clear()
-        _CHECKED_FROZEN[key] = weakref.ref(traj.Xd)
+        _CHECKED_FROZEN.put((traj.Xd,), key, True)
         return
     if len(_CHECKED) > 256:
         _CHECKED.clear()

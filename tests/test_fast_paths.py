@@ -202,3 +202,30 @@ def test_reproduce_in_processes_equals_one_process(tmp_path):
     got = json.loads(p.stdout.strip().splitlines()[-1])
     assert got["processes"][0] > 1 and got["processes"][1] is None, (got, p.stderr[-500:])
     assert all(got["same"].values()), got
+
+
+def test_frozen_array_cache_answers_only_for_the_same_live_read_only_arrays():
+    from r4cosim.controllers._frozen import FrozenArrayCache
+    cache = FrozenArrayCache(2)
+    a = np.arange(3.0)
+    a.flags.writeable = False
+    cache.put((a,), "g", 1)
+    assert cache.get((a,), "g") == 1 and cache.get((a,), "other") is None
+    w = np.arange(3.0)                          # writable: never stored, never answered
+    cache.put((w,), "g", 2)
+    assert cache.get((w,), "g") is None
+    assert cache.get((a[:2],), "g") is None     # a view does not own its data
+    cache.put((a,), "h", 3)
+    cache.put((a,), "i", 4)                     # the oldest entry ("g") goes
+    assert cache.get((a,), "g") is None and cache.get((a,), "h") == 3 and cache.get((a,), "i") == 4
+    dead = np.zeros(3)
+    dead.flags.writeable = False
+    cache.put((dead,), "g", "old")
+    old_id = id(dead)
+    del dead
+    for _ in range(1000):                       # a new array that may reuse the dead one's id
+        new = np.zeros(3)
+        new.flags.writeable = False
+        if id(new) == old_id:
+            break
+    assert cache.get((new,), "g") is None
