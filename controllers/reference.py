@@ -88,7 +88,7 @@ class LibraryKinematics:
         return kin.jacobian_dot_times(X, V, self.geo)
 
     def fk(self, q, X):
-        return kin.forward_kinematics(q, X, self.geo, max_iter=20, tol=1e-12)
+        return kin.forward_kinematics(q, X, self.geo, max_iter=kin.FK_ITER, tol=kin.FK_TOL)
 
 
 class _Measured:
