@@ -286,10 +286,11 @@ def classify_names(names, controller, plant_path):
         For a name found nowhere (the message lists the valid names), or a gain that takes
         several numbers (it cannot be swept as one value).
     """
-    from r4cosim.controllers import CONTROLLERS
-    cls = CONTROLLERS.get(controller)
-    if cls is None:
-        raise ConfigError(f"unknown controller '{controller}': choose one of {', '.join(CONTROLLERS)}")
+    from r4cosim.controllers import CONTROLLERS, unknown_controller
+    why = unknown_controller(controller)
+    if why:
+        raise ConfigError(why)
+    cls = CONTROLLERS[controller]
     names = list(names)
     params = plant_parameters(plant_path) if any(n not in cls.GAINS and n not in RUN_OPTIONS
                                                  for n in names) else {}
