@@ -18,6 +18,7 @@ process when a process was killed before it could remove them.
 
 import atexit
 import ctypes
+import functools
 import math
 import operator
 import os
@@ -30,7 +31,7 @@ from dataclasses import dataclass, field
 
 from r4cosim.host.errors import ContractError, ConfigError, PlantError
 
-__all__ = ["Plant", "check_contract", "resolve_plant", "prepare", "identity", "REQUIRED", "OPTIONAL", "PLANTS",
+__all__ = ["Plant", "check_contract", "resolve_plant", "is_builtin_plant", "prepare", "identity", "REQUIRED", "OPTIONAL", "PLANTS",
            "MAX_UNZIPPED_BYTES", "MAX_MEMBERS"]
 
 #: Built-in plant names accepted by ``--plant`` and the FMU model they build (FMI 2.0).
@@ -62,15 +63,28 @@ def _record(log, status, category, message):
     del log[:-200]   # keep the last messages only: a chatty FMU must not grow memory
 
 
+def is_builtin_name(plant):
+    """True for a built-in plant's name (``--plant simplified`` ...)."""
+    return isinstance(plant, str) and (plant in PLANTS or plant in PLANTS_FMI3)
+
+
+#: built-in plant name -> its FMU file, once ensure_fmu has checked it in this process (the
+#: up-to-date check regenerates the model's C header: 8 ms of every run of a sweep)
+_RESOLVED = {}
+
+
 def resolve_plant(plant):
-    """Path of the FMU for ``--plant``: a built-in name (built on first use) or a file path."""
+    """Path of the FMU for ``--plant``: a built-in name (built on first use, checked once per
+    process) or a file path."""
     if plant is None:
         plant = "simplified"
-    if plant in PLANTS or plant in PLANTS_FMI3:
-        from r4cosim.fmu.build import ensure_fmu
-        if plant in PLANTS:
-            return str(ensure_fmu(PLANTS[plant]))
-        return str(ensure_fmu(PLANTS_FMI3[plant], fmi_version="3.0"))
+    if is_builtin_name(plant):
+        path = _RESOLVED.get(plant)
+        if path is None or not os.path.isfile(path):
+            from r4cosim.fmu.build import ensure_fmu
+            path = _RESOLVED[plant] = str(ensure_fmu(PLANTS[plant]) if plant in PLANTS else
+                                          ensure_fmu(PLANTS_FMI3[plant], fmi_version="3.0"))
+        return path
     if not isinstance(plant, (str, os.PathLike)):
         raise ConfigError(f"plant must be a built-in name or the path of an .fmu file, got {type(plant).__name__}")
     plant = os.fspath(plant)
@@ -90,6 +104,20 @@ def resolve_plant(plant):
                 else "a FIFO" if stat.S_ISFIFO(st.st_mode) else "a socket" if stat.S_ISSOCK(st.st_mode) else "special")
         raise PlantError(f"plant '{plant}' is not a regular file ({kind}): give the .fmu file")
     return os.path.abspath(plant)
+
+
+@functools.lru_cache(maxsize=1)
+def _builtin_paths():
+    """The FMU files of the built-in plants (what `r4 fmu build` writes), resolved (once per
+    process: every run asks)."""
+    from r4cosim.fmu.build import default_build_dir, fmu_file_name
+    d = default_build_dir()
+    return {os.path.realpath(d / fmu_file_name(m, v)) for m in PLANTS.values() for v in ("2.0", "3.0")}
+
+
+def is_builtin_plant(plant, path):
+    """True for a built-in plant: by name, or the FMU file the build writes for one."""
+    return is_builtin_name(plant) or os.path.realpath(path) in _builtin_paths()
 
 
 #: FMUs already unzipped in this process: (path, mtime, size) -> (description, members, folder).

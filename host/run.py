@@ -25,7 +25,6 @@ arrays; an FMU call stuck for ``step_timeout_s`` is killed. A sweep runs a point
 
 import atexit
 import contextlib
-import functools
 import json
 import math
 import os
@@ -47,7 +46,7 @@ from r4cosim.host.isolation import (PHASES, PH_CLOSE, PH_DONE, PH_INIT, PH_LOAD,
                                     run_isolated, set_phase)
 from r4cosim.host.loop import STATUS, GUARD_NAMES, bind, compiled, monotonic_clock
 from r4cosim.host.metrics import compute_metrics
-from r4cosim.host.plant import (PLANTS, PLANTS_FMI3, Plant, call_names, identity, prepare, resolve_plant,
+from r4cosim.host.plant import (Plant, call_names, identity, is_builtin_plant, prepare, resolve_plant,
                                 stand_in_entry_points, status_text)
 from r4cosim.host.recording import (CTL_DEADLINE, CTL_DONE, CTL_N, CTL_NPRE, CTL_RAW_STATUS, CTL_STATUS, CTL_STOP,
                                     LIVE_DIR, OutputFolder, Recording, folder_writer, read_live)
@@ -328,35 +327,6 @@ def parse_param_values(params):
     return out
 
 
-#: built-in plant name -> its FMU file, once ensure_fmu has checked it in this process (the
-#: up-to-date check regenerates the model's C header: 8 ms of every run)
-_RESOLVED = {}
-
-
-def _resolve_plant(plant):
-    if isinstance(plant, str) and (plant in PLANTS or plant in PLANTS_FMI3):
-        path = _RESOLVED.get(plant)
-        if path is None or not os.path.isfile(path):
-            path = _RESOLVED[plant] = resolve_plant(plant)
-        return path
-    return resolve_plant(plant)
-
-
-@functools.lru_cache(maxsize=1)
-def _builtin_paths():
-    """The FMU files of the built-in plants (what `r4 fmu build` writes), resolved (once per
-    process: every run asks)."""
-    from r4cosim.fmu.build import default_build_dir, fmu_file_name
-    d = default_build_dir()
-    return {os.path.realpath(d / fmu_file_name(m, v)) for m in PLANTS.values() for v in ("2.0", "3.0")}
-
-
-def is_builtin_plant(plant, path):
-    """True for a built-in plant: by name, or the FMU file the build writes for one."""
-    return (isinstance(plant, str) and (plant in PLANTS or plant in PLANTS_FMI3)) or \
-        os.path.realpath(path) in _builtin_paths()
-
-
 def _seconds(what, v, lo, hi, note=""):
     """``v`` as float seconds in (lo, hi], or ConfigError (also for a string or a bool)."""
     if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or \
@@ -442,7 +412,7 @@ def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.
             raise ConfigError(f"out must be a folder path, got {type(out).__name__}")
         out = os.fspath(out)
         _check_writable(out)
-    path = _resolve_plant(plant)                # a missing or special file is refused at once
+    path = resolve_plant(plant)                 # a missing or special file is refused at once
     if isinstance(controller, Controller):
         ctrl = controller
     elif isinstance(controller, str):
@@ -472,8 +442,9 @@ def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.
 
     # -- the plant's files (read, never run here), the reference
     md, _, _ = prepare(path)
+    builtin = is_builtin_plant(plant, path)
     if isolate is None:
-        isolate = not is_builtin_plant(plant, path)
+        isolate = not builtin
     spec = _prepare_spec(path, md, plant, traj, ctrl, payload_kg, pvals, delay, gvals, realtime)
 
     # -- the run: its folder, its recording, then the plant side here or in a child process
@@ -500,7 +471,7 @@ def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.
                              if folder is not None else "lost (no --out)")
                     with ExitGuard(rec.ctl, where):           # a plant's exit(0) must not read as success
                         end, child = _session(spec, rec, between=lambda k: (show(k), stop.check_time()),
-                                              warm=is_builtin_plant(plant, path)), None
+                                              warm=builtin), None
             except BaseException:
                 rec.close(remove=True)       # stopped before the first step: nothing was recorded
                 raise

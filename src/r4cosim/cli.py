@@ -182,13 +182,13 @@ def _check_run_names(args):
     (numba, the compiled code) load: a typo costs a tenth of a second, not a second."""
     from r4cosim.controllers import unknown_controller
     from r4cosim.host.errors import ConfigError
-    from r4cosim.host.plant import PLANTS, PLANTS_FMI3, resolve_plant
+    from r4cosim.host.plant import is_builtin_name, resolve_plant
     from r4cosim.host.trajectories import check_name
     why = unknown_controller(args.controller)
     if why:
         raise ConfigError(why)
     check_name(args.trajectory)
-    if args.plant not in PLANTS and args.plant not in PLANTS_FMI3:
+    if not is_builtin_name(args.plant):
         resolve_plant(args.plant)
 
 
