@@ -10,7 +10,7 @@ import os
 
 from r4cosim.host.errors import ConfigError
 
-__all__ = ["load_gains"]
+__all__ = ["load_gains", "split_item", "name_values"]
 
 
 def _read_file(path):
@@ -45,14 +45,30 @@ def _read_file(path):
     return data
 
 
+def split_item(flag, item):
+    """``'NAME=VALUE'`` as (name, value), both stripped; ConfigError naming ``flag`` otherwise."""
+    if not isinstance(item, str) or "=" not in item:
+        raise ConfigError(f"{flag} needs NAME=VALUE, got '{item}'")
+    k, v = item.split("=", 1)
+    return k.strip(), v.strip()
+
+
+def name_values(items, flag, what):
+    """(name, value) pairs of a dict or of ``'NAME=VALUE'`` strings (as ``flag`` takes them; None:
+    none); anything else is refused with ``what`` (e.g. "guards must be a dict of NAME: BOUND")."""
+    if items is None:
+        return []
+    if isinstance(items, dict):
+        return list(items.items())
+    if isinstance(items, (str, bytes)) or not hasattr(items, "__iter__"):
+        raise ConfigError(f"{what} or a list of 'NAME=VALUE' strings, got {items!r}")
+    return [split_item(flag, item) for item in items]
+
+
 def load_gains(config_path=None, gain_items=()):
     """Merge a config file and NAME=VALUE strings into one dict of gains (strings or numbers)."""
     gains = {}
     if config_path:
         gains.update(_read_file(config_path))
-    for item in gain_items or ():
-        if "=" not in item:
-            raise ConfigError(f"--gain needs NAME=VALUE, got '{item}'")
-        k, v = item.split("=", 1)
-        gains[k.strip()] = v.strip()
+    gains.update(split_item("--gain", item) for item in gain_items or ())
     return gains

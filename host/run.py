@@ -41,6 +41,7 @@ from r4cosim.controllers.base import STATUS_MESSAGES, STEP_PROTOTYPE, REF_WIDTH
 from r4cosim.controllers.kinematics import (WorkspaceError, forward_kinematics, inverse_kinematics, jacobian,
                                             jacobian_dot_times)
 from r4cosim.host import trajectories as trj
+from r4cosim.host.config import name_values
 from r4cosim.host.errors import ConfigError, PlantError, RunError, RunInterrupted, SaveError
 from r4cosim.host.isolation import (PHASES, PH_CLOSE, PH_DONE, PH_INIT, PH_LOAD, PH_PARAMS, PH_PYTHON, PH_STEP,
                                     run_isolated, set_phase)
@@ -312,19 +313,7 @@ N_PREPOSITION = int(round(PREPOSITION_MOVE_S / H_S)) + int(round(PREPOSITION_SET
 
 def parse_param_values(params):
     """Accept a dict or 'NAME=VALUE' strings; values stay strings for the plant to check."""
-    if params is None:
-        return {}
-    if isinstance(params, dict):
-        return dict(params)
-    if isinstance(params, (str, bytes)) or not hasattr(params, "__iter__"):
-        raise ConfigError(f"plant parameters must be a dict or a list of 'NAME=VALUE' strings, got {params!r}")
-    out = {}
-    for item in params:
-        if not isinstance(item, str) or "=" not in item:
-            raise ConfigError(f"--param needs NAME=VALUE, got '{item}'")
-        k, v = item.split("=", 1)
-        out[k.strip()] = v.strip()
-    return out
+    return dict(name_values(params, "--param", "plant parameters must be a dict"))
 
 
 def _seconds(what, v, lo, hi, note=""):
@@ -563,11 +552,7 @@ def parse_guards(guards):
     number >= 0 (0 disables the guard; inf too), the z bounds any numbers with z_min < z_max
     (-inf / inf disable them); NaN and unknown names are refused."""
     gvals = dict(DEFAULT_GUARDS)
-    if guards is not None and not isinstance(guards, dict) and (
-            isinstance(guards, (str, bytes)) or not hasattr(guards, "__iter__")):
-        raise ConfigError(f"guards must be a dict of NAME: BOUND or a list of 'NAME=VALUE' strings, got {guards!r}")
-    items = guards.items() if isinstance(guards, dict) else [_split_item("--guard", g) for g in guards or ()]
-    for k, v in items:
+    for k, v in name_values(guards, "--guard", "guards must be a dict of NAME: BOUND"):
         if k not in gvals:
             raise ConfigError(f"unknown guard '{k}'; guards: {', '.join(gvals)}")
         try:
@@ -580,13 +565,6 @@ def parse_guards(guards):
     if not gvals["z_min_m"] < gvals["z_max_m"]:
         raise ConfigError(f"guard z_min_m ({gvals['z_min_m']}) must be below z_max_m ({gvals['z_max_m']})")
     return gvals
-
-
-def _split_item(what, item):
-    if not isinstance(item, str) or "=" not in item:
-        raise ConfigError(f"{what} needs NAME=VALUE, got '{item}'")
-    k, v = item.split("=", 1)
-    return k.strip(), v.strip()
 
 
 def _finite_nonneg(what, v):
