@@ -197,7 +197,7 @@ def _cmd_run(args):
     from r4cosim.host.errors import RunInterrupted, SaveError
     from r4cosim.host.run import run, _jsonable
     from r4cosim.host.stopping import SIGNAL_EXIT_CODES
-    code, error = 0, None
+    code, error, signame = 0, None, None
     try:
         res = run(args.trajectory, controller=args.controller, plant=args.plant, payload_kg=args.payload,
                   t_move=args.t_move, t_end=args.t_end, params=args.param, gains=_gains(args), delay=args.delay,
@@ -205,7 +205,8 @@ def _cmd_run(args):
                   progress=not (args.quiet or args.json), realtime=args.realtime, isolate=args.isolate,
                   step_timeout_s=args.step_timeout)
     except RunInterrupted as e:
-        res, code = e.result, SIGNAL_EXIT_CODES.get(e.signal, 130)
+        res, signame = e.result, e.signal
+        code = SIGNAL_EXIT_CODES.get(signame, 130)
     except SaveError as e:
         res, code, error = e.result, EXIT_NOT_SAVED, str(e)
     s = res.summary()
@@ -224,13 +225,8 @@ def _cmd_run(args):
         print(f"r4: error: run stopped: {res.status}{kept}", file=sys.stderr)
         return code or EXIT_STOPPED
     if code:          # a signal after the run's last step: the result is whole, the exit says the signal
-        print(f"r4: {completed_but_signalled(res, signal_of(code), args.out)}", file=sys.stderr)
+        print(f"r4: {completed_but_signalled(res, signame or 'a signal', args.out)}", file=sys.stderr)
     return code
-
-
-def signal_of(code):
-    from r4cosim.host.stopping import SIGNAL_EXIT_CODES
-    return next((k for k, v in SIGNAL_EXIT_CODES.items() if v == code), "a signal")
 
 
 def completed_but_signalled(res, sig, out):
@@ -339,12 +335,8 @@ class _Terminated(KeyboardInterrupt):
 
 
 def _on_sigterm(signum, frame):
-    raise _Terminated(signal_name(signum))
-
-
-def signal_name(signum):
     import signal
-    return signal.Signals(signum).name
+    raise _Terminated(signal.Signals(signum).name)
 
 
 def main(argv=None):
