@@ -614,7 +614,7 @@ class Plant:
             start_time = float(start_time)
         except (TypeError, ValueError):
             raise ConfigError(f"initialize: start_time must be a number of seconds, got {start_time!r}") from None
-        dll, c = self._live().dll, self.slave.component
+        c = self._live().component
         if self.fmi3:
             calls = (("fmi3EnterInitializationMode", [_vp, ctypes.c_bool, _dbl, _dbl, ctypes.c_bool, _dbl],
                       (c, False, 0.0, start_time, False, 0.0)),
@@ -625,28 +625,28 @@ class Plant:
                      ("fmi2EnterInitializationMode", [_vp], (c,)),
                      ("fmi2ExitInitializationMode", [_vp], (c,)))
         for name, argtypes, args in calls:
-            f = dll[name]
-            f.argtypes, f.restype = argtypes, _i32
-            st = f(*args)
-            if st not in (0, 1):
-                raise PlantError(f"plant FMU '{os.path.basename(self.path)}' failed to initialize: {name} returned "
-                                 f"{status_text(st, self.fmi3)}{self.last_message(': ')}")
+            self._call(name, argtypes, args, " failed to initialize")
         self.initialized = True
 
     def reset(self):
         """fmi2Reset / fmi3Reset: the instance as just instantiated (parameters at their start
         values), for a next run without loading and instantiating the FMU again; its log is
         emptied. Raises PlantError when the FMU refuses."""
-        dll, c = self._live().dll, self.slave.component
-        name = "fmi3Reset" if self.fmi3 else "fmi2Reset"
-        f = dll[name]
-        f.argtypes, f.restype = [_vp], _i32
-        st = f(c)
-        if st not in (0, 1):
-            raise PlantError(f"plant FMU '{os.path.basename(self.path)}': {name} returned "
-                             f"{status_text(st, self.fmi3)}{self.last_message(': ')}")
+        self._call("fmi3Reset" if self.fmi3 else "fmi2Reset", [_vp], (self._live().component,))
         del self.log[:]
         self.initialized = False
+
+    def _call(self, name, argtypes, args, doing=""):
+        """The library's ``name`` called straight (``dll[name]`` is a new function object: fmpy's
+        prototypes stay untouched), its status checked against the standard's values: a
+        PlantError naming the call, the status and the FMU's last message otherwise."""
+        f = self._live().dll[name]
+        f.argtypes, f.restype = argtypes, _i32
+        st = f(*args)
+        if st not in (0, 1):
+            raise PlantError(f"plant FMU '{os.path.basename(self.path)}'{doing}: {name} returned "
+                             f"{status_text(st, self.fmi3)}{self.last_message(': ')}")
+        return st
 
     def get_reals(self, names):
         """Values of the plant's Real variables ``names`` (a list). PlantError, with the FMU's
