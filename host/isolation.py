@@ -149,20 +149,16 @@ def _child(target, w, parent):
         _die_with_parent(parent)
         sent = []
 
-        def send(value):
+        def send(value, key="value"):
             if not sent:
                 sent.append(True)
-                data = json.dumps({"value": value}, default=str).encode()
+                data = json.dumps({key: value}, default=str).encode()
                 while data:
                     data = data[os.write(w, data):]
         try:
             target(send)
         except BaseException as e:  # noqa: BLE001 - every exception goes to the parent
-            if not sent:
-                data = json.dumps({"error": {"module": type(e).__module__, "type": type(e).__qualname__,
-                                             "message": str(e)}}).encode()
-                while data:
-                    data = data[os.write(w, data):]
+            send({"module": type(e).__module__, "type": type(e).__qualname__, "message": str(e)}, "error")
     finally:
         os._exit(0)
 
