@@ -77,6 +77,10 @@ ENDINGS = ("completed", "emergency_stop", "fmu_error", "controller_error", "plan
            "unsaved")
 
 
+#: RunResult's arrays of one row per step, as they are saved, loaded and recorded
+ROW_ARRAYS = ("t", "Xd", "X", "q", "tau_cmd", "tau_applied", "w", "payload", "clipped")
+
+
 @dataclass
 class RunResult:
     """Everything a run recorded (SI units; arrays have one row per completed step)."""
@@ -156,10 +160,9 @@ class RunResult:
                 folder.release()
 
     def _save(self, folder, stem, csv, csv_guard):
-        arrays = dict(t=self.t, Xd=self.Xd, X=self.X, error=self.error, q=self.q, tau_cmd=self.tau_cmd,
-                      tau_applied=self.tau_applied, w=self.w, payload=self.payload, clipped=self.clipped,
-                      **{f"sig_{k}": v for k, v in self.signals.items()})
-        doc = _jsonable({"metadata": self.metadata, "summary": self.summary()})
+        arrays = {n: getattr(self, n) for n in ROW_ARRAYS}
+        arrays.update(error=self.error, **{f"sig_{k}": v for k, v in self.signals.items()})
+        doc = self._doc()
         meta = json.dumps(doc)
         paths = {}
         name = stem + ".npz"
@@ -181,7 +184,7 @@ class RunResult:
                 finally:
                     csv_guard.leave()
             name = stem + ".json"
-            paths["json"] = folder.replace(name, lambda f: f.write(json.dumps(doc, indent=2)), binary=False)
+            paths["json"] = _write_json(folder, name, doc)
         except OSError as e:
             for kind in ("npz", "csv"):    # a previous result's file must never stay beside this one
                 if kind not in paths:
@@ -253,19 +256,25 @@ class RunResult:
             why = f"being written by {writer} (partial: {k} rows so far, up to {at})"
         else:
             why = f"the run's process ended before it saved (killed?) at {at}; {k} rows recorded"
-        return cls(t=a["t"], Xd=a["Xd"], X=a["X"], q=a["q"], tau_cmd=a["tau_cmd"],
-                   tau_applied=a["tau_applied"], w=a["w"], payload=a["payload"], clipped=a["clipped"],
-                   signals=signals, status=why, completed=False, metadata=layout.get("metadata", {}),
+        return cls(**{n: a[n] for n in ROW_ARRAYS}, signals=signals, status=why, completed=False,
+                   metadata=layout.get("metadata", {}),
                    ending={"cause": "unsaved", "t_s": (k - n_pre) * H_S, "rows": k, "signal": None})
 
     @classmethod
     def _from_doc(cls, doc, a, signals):
         s = doc["summary"]
-        return cls(t=a["t"], Xd=a["Xd"], X=a["X"], q=a["q"], tau_cmd=a["tau_cmd"], tau_applied=a["tau_applied"],
-                   w=a["w"], payload=a["payload"], clipped=a["clipped"], signals=signals, status=s["status"],
+        return cls(**{n: a[n] for n in ROW_ARRAYS}, signals=signals, status=s["status"],
                    completed=bool(s["completed"]), metadata=doc["metadata"], metrics=s.get("metrics") or {},
                    wall_time_s=s.get("wall_time_s") or 0.0, ending=s.get("ending") or {},
                    run_wall_time_s=s.get("run_wall_time_s") or 0.0)
+
+    def _doc(self):
+        """What run.json holds (and run.npz's ``metadata``): plain JSON types."""
+        return _jsonable({"metadata": self.metadata, "summary": self.summary()})
+
+
+def _write_json(folder, name, doc):
+    return folder.replace(name, lambda f: f.write(json.dumps(doc, indent=2)), binary=False)
 
 
 def _at(k, n_pre, h=H_S):
@@ -533,8 +542,7 @@ def _save_run(result, folder, rec, save_csv, csv_guard=None):
     result.metadata["save_error"] = msg
     result.metadata["saved_files"] = sorted(os.path.basename(p) for p in getattr(failed, "written", {}).values())
     try:
-        doc = _jsonable({"metadata": result.metadata, "summary": result.summary()})
-        folder.replace("run.json", lambda f: f.write(json.dumps(doc, indent=2)), binary=False)
+        _write_json(folder, "run.json", result._doc())
     except OSError:
         pass
     rec.close()
@@ -543,7 +551,7 @@ def _save_run(result, folder, rec, save_csv, csv_guard=None):
 
 def _own_arrays(result):
     """Copies of the arrays that view the live files, so that the files can go."""
-    for name in ("t", "Xd", "X", "q", "tau_cmd", "tau_applied", "w", "payload", "clipped"):
+    for name in ROW_ARRAYS:
         setattr(result, name, np.array(getattr(result, name)))
     result.signals = {k: np.array(v) for k, v in result.signals.items()}
 
@@ -1046,8 +1054,7 @@ def _finalize(spec, rec, end, child, stop, wall, step_timeout_s, time_limit_s):
     meta["isolated"] = child is not None
     meta["stepping_cpu_s"] = end["cpu_s"] if end is not None else None   # CPU time of the loop (a loaded machine)
     result = RunResult(
-        t=t, Xd=A["Xd"][:k], X=A["X"][:k], q=A["q"][:k], tau_cmd=A["tau_cmd"][:k], tau_applied=A["tau_applied"][:k],
-        w=A["w"][:k], payload=A["payload"][:k], clipped=A["clipped"][:k],
+        t=t, **{n: A[n][:k] for n in ROW_ARRAYS[1:]},
         signals={name: sig[:k, j] for j, name in enumerate(spec.ctrl.signal_names)},
         status=why, completed=completed, wall_time_s=wall, metadata=meta,
         ending={"cause": cause, "t_s": (k - n_pre) * h, "rows": k,
