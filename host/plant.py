@@ -31,8 +31,8 @@ from dataclasses import dataclass, field
 
 from r4cosim.host.errors import ContractError, ConfigError, PlantError
 
-__all__ = ["Plant", "check_contract", "resolve_plant", "is_builtin_plant", "prepare", "identity", "REQUIRED", "OPTIONAL", "PLANTS",
-           "MAX_UNZIPPED_BYTES", "MAX_MEMBERS"]
+__all__ = ["Plant", "check_contract", "resolve_plant", "is_builtin_plant", "prepare", "identity", "REQUIRED",
+           "OPTIONAL", "PLANTS", "MAX_UNZIPPED_BYTES", "MAX_MEMBERS"]
 
 #: Built-in plant names accepted by ``--plant`` and the FMU model they build (FMI 2.0).
 PLANTS = {"simplified": "R4Simplified", "highfidelity": "R4HighFidelity"}
