@@ -33,8 +33,8 @@ import numpy as np
 from r4cosim.host.errors import ConfigError, OutputBusyError
 from r4cosim.host.loop import CTL_STOP, CTL_DONE, CTL_DEADLINE, CTL_RAW_STATUS
 
-__all__ = ["OutputFolder", "Recording", "read_live", "folder_writer", "LIVE_DIR", "CTL_STOP", "CTL_DONE", "CTL_DEADLINE",
-           "CTL_RAW_STATUS", "CTL_N", "CTL_NPRE", "CTL_PHASE", "CTL_PHASE_NS", "CTL_STATUS", "CTL_LEN"]
+__all__ = ["OutputFolder", "Recording", "read_live", "replace_file", "folder_writer", "LIVE_DIR", "CTL_STOP",
+           "CTL_DONE", "CTL_DEADLINE", "CTL_RAW_STATUS", "CTL_N", "CTL_NPRE", "CTL_PHASE", "CTL_PHASE_NS", "CTL_STATUS", "CTL_LEN"]
 
 #: the live recording's folder inside ``--out`` (removed once the result files are saved)
 LIVE_DIR = ".run.live"
@@ -148,22 +148,8 @@ class OutputFolder:
         return os.path.join(self.path, name)
 
     def replace(self, name, write, binary=True):
-        """Write ``name`` through ``write(file_object)`` under a temporary name, then rename it into
-        place. On any error the temporary is removed and the error raised (the previous file, if
-        any, stays untouched)."""
-        final = self.file(name)
-        tmp = self.file(f".{name}.{os.getpid()}{TMP_SUFFIX}")
-        try:
-            with open(tmp, "wb" if binary else "w", **({} if binary else {"encoding": "utf-8"})) as f:
-                write(f)
-            os.replace(tmp, final)
-        except BaseException:
-            try:
-                os.unlink(tmp)
-            except OSError:
-                pass
-            raise
-        return final
+        """:func:`replace_file` of ``name`` in this folder."""
+        return replace_file(self.file(name), write, binary)
 
     def remove(self, name):
         try:
@@ -194,6 +180,25 @@ class OutputFolder:
             self.release()
         except Exception:
             pass
+
+
+def replace_file(final, write, binary=True):
+    """Write ``final`` through ``write(file_object)`` under a temporary name beside it
+    (``.NAME.PID.r4tmp``), then rename it into place. On any error the temporary is removed and
+    the error raised (the previous file, if any, stays untouched)."""
+    folder, name = os.path.split(final)
+    tmp = os.path.join(folder, f".{name}.{os.getpid()}{TMP_SUFFIX}")
+    try:
+        with open(tmp, "wb" if binary else "w", **({} if binary else {"encoding": "utf-8"})) as f:
+            write(f)
+        os.replace(tmp, final)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    return final
 
 
 def _nan_fill(dtype):
@@ -255,9 +260,8 @@ class Recording:
         try:
             for name, (shape, dtype) in self.spec.items():
                 self.arrays[name] = self._map_file(os.path.join(d, name + ".npy"), shape, dtype)
-            with open(os.path.join(d, "layout.json.tmp"), "w", encoding="utf-8") as f:
-                json.dump({"arrays": {k: [list(s), t] for k, (s, t) in self.spec.items()}, **layout}, f)
-            os.replace(os.path.join(d, "layout.json.tmp"), os.path.join(d, "layout.json"))
+            doc = {"arrays": {k: [list(s), t] for k, (s, t) in self.spec.items()}, **layout}
+            replace_file(os.path.join(d, "layout.json"), lambda f: json.dump(doc, f), binary=False)
         except OSError as e:
             failed = (e.errno, e.strerror)
         except BaseException:
