@@ -439,6 +439,23 @@ def _whole_int32(name, value):
     return v
 
 
+def _finite_real(name, value):
+    val = float(value)
+    if not math.isfinite(val):
+        raise ValueError
+    return val
+
+
+#: parameter type -> (value check, FMI 2 setter, FMI 3 setter, their C value types)
+_SETTERS = {
+    "Real": (_finite_real, "fmi2SetReal", "fmi3SetFloat64", ctypes.c_double, ctypes.c_double),
+    "Integer": (_whole_int32, "fmi2SetInteger", "fmi3SetInt32", ctypes.c_int32, ctypes.c_int32),
+    "Boolean": (lambda name, value: str(value).lower() in ("1", "true", "yes"), "fmi2SetBoolean", "fmi3SetBoolean",
+                ctypes.c_int, ctypes.c_bool),
+}
+_SETTERS["Float64"], _SETTERS["Int32"] = _SETTERS["Real"], _SETTERS["Integer"]
+
+
 @dataclass
 class Plant:
     """One instantiated plant FMU, ready for the loop.
@@ -578,21 +595,17 @@ class Plant:
             info = self.parameters.get(name)
             if info is None:
                 raise ConfigError(f"unknown plant parameter '{name}'; valid: {', '.join(sorted(self.parameters))}")
+            setter = _SETTERS.get(info.type)
+            if setter is None:
+                raise ConfigError(f"plant parameter '{name}' has type {info.type}, which --param does not set")
+            convert, fmi2_name, fmi3_name, ctype2, ctype3 = setter
             try:
-                if info.type in ("Real", "Float64"):
-                    val = float(value)
-                    if not math.isfinite(val):
-                        raise ValueError
-                    vr, v = (ctypes.c_uint * 1)(info.vr), (ctypes.c_double * 1)(val)
-                    st = (self.slave.fmi3SetFloat64(self.slave.component, vr, 1, v, 1) if self.fmi3
-                          else self.slave.fmi2SetReal(self.slave.component, vr, 1, v))
-                    self._check(st, f"setting {name} = {val}")
-                elif info.type in ("Integer", "Int32"):
-                    (self.slave.setInt32 if self.fmi3 else self.slave.setInteger)([info.vr], [_whole_int32(name, value)])
-                elif info.type == "Boolean":
-                    self.slave.setBoolean([info.vr], [str(value).lower() in ("1", "true", "yes")])
-                else:
-                    raise ConfigError(f"plant parameter '{name}' has type {info.type}, which --param does not set")
+                val = convert(name, value)
+                # the FMI function itself (fmpy's setInteger / setBoolean drop the status it returns)
+                c, vr = self.slave.component, (ctypes.c_uint * 1)(info.vr)
+                st = (getattr(self.slave, fmi3_name)(c, vr, 1, (ctype3 * 1)(val), 1) if self.fmi3
+                      else getattr(self.slave, fmi2_name)(c, vr, 1, (ctype2 * 1)(val)))
+                self._check(st, f"setting {name} = {val}")
             except (ValueError, TypeError):
                 raise ConfigError(f"plant parameter '{name}' needs a finite number, got '{value}'") from None
             except (PlantError, ConfigError):
