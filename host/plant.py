@@ -183,8 +183,8 @@ def _size(n):
     return f"{n} bytes"
 
 
-def _extract(path, zinfo):
-    _check_size(path, zinfo)
+def _extract(path):
+    """Unzip an FMU that _read_description has checked (its size limits included)."""
     from fmpy import extract
     _remove_orphans()
     d = tempfile.mkdtemp(prefix=f"{_PREFIX}{os.getpid()}_")
@@ -207,9 +207,7 @@ def _extracted(path):
         md, names = _read_description(path)
         if check_contract(md, path):
             return md, names, None           # refused by the caller; nothing to keep
-        with zipfile.ZipFile(path) as z:
-            zinfo = z.infolist()
-        hit = _EXTRACTED[key] = (md, names, _extract(path, zinfo))
+        hit = _EXTRACTED[key] = (md, names, _extract(path))
     return hit
 
 
@@ -254,7 +252,6 @@ def _read_description(path):
 
 def _fmi_version(path):
     """The fmiVersion attribute of modelDescription.xml, or None if it cannot be read."""
-    import re
     try:
         with zipfile.ZipFile(path) as z:
             head = z.read("modelDescription.xml")[:4096].decode("utf-8", "replace")
