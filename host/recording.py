@@ -34,7 +34,7 @@ from r4cosim.host.errors import ConfigError, OutputBusyError
 from r4cosim.host.loop import CTL_STOP, CTL_DONE, CTL_DEADLINE, CTL_RAW_STATUS
 
 __all__ = ["OutputFolder", "Recording", "read_live", "replace_file", "folder_writer", "LIVE_DIR", "CTL_STOP",
-           "CTL_DONE", "CTL_DEADLINE", "CTL_RAW_STATUS", "CTL_N", "CTL_NPRE", "CTL_PHASE", "CTL_PHASE_NS", "CTL_STATUS", "CTL_LEN"]
+           "CTL_DONE", "CTL_DEADLINE", "CTL_RAW_STATUS", "CTL_N", "CTL_NPRE", "CTL_PHASE", "CTL_LEN"]
 
 #: the live recording's folder inside ``--out`` (removed once the result files are saved)
 LIVE_DIR = ".run.live"
@@ -45,8 +45,6 @@ TMP_SUFFIX = ".r4tmp"
 CTL_N = 4             # steps of the run (known once the plant is initialized; 0 before)
 CTL_NPRE = 5          # pre-positioning steps before the trajectory's t = 0
 CTL_PHASE = 6         # what the plant's process is doing (see r4cosim.host.isolation.PHASES)
-CTL_PHASE_NS = 7      # CLOCK_MONOTONIC ns when that phase began
-CTL_STATUS = 8        # the loop's final status (-1 while running)
 CTL_LEN = 16
 _MADV_POPULATE_WRITE = 23      # <linux/mman.h>; Python 3.11's mmap module does not name it
 
@@ -232,7 +230,6 @@ class Recording:
             for name, (shape, dtype) in self.spec.items():
                 self.arrays[name] = np.full(shape, _nan_fill(dtype), dtype=dtype)
         self.ctl = self.arrays["ctl"]
-        self.ctl[CTL_STATUS] = -1
 
     def _anonymous(self):
         offsets, total = {}, 0
@@ -311,9 +308,6 @@ class Recording:
             if a.size and not a.flags.owndata:
                 b = a.reshape(-1).view(np.uint8)
                 b[::4096] = b[::4096]
-
-    def rows(self, name, k):
-        return self.arrays[name][:k]
 
     def close(self, remove=False):
         """Forget the mappings (each goes with the last array that views it) and, with ``remove``,

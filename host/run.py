@@ -49,7 +49,7 @@ from r4cosim.host.loop import STATUS, GUARD_NAMES, bind, compiled, monotonic_clo
 from r4cosim.host.metrics import compute_metrics
 from r4cosim.host.plant import (Plant, call_names, identity, is_builtin_plant, prepare, resolve_plant,
                                 stand_in_entry_points, status_text)
-from r4cosim.host.recording import (CTL_DEADLINE, CTL_DONE, CTL_N, CTL_NPRE, CTL_RAW_STATUS, CTL_STATUS, CTL_STOP,
+from r4cosim.host.recording import (CTL_DEADLINE, CTL_DONE, CTL_N, CTL_NPRE, CTL_RAW_STATUS, CTL_STOP,
                                     LIVE_DIR, OutputFolder, Recording, folder_writer, read_live)
 from r4cosim.host.stopping import ExitGuard, NoGuard, SaveAbandoned, StopRequests
 
@@ -918,7 +918,6 @@ def _step_plant(p, spec, rec, between, entry=None):
         k = int(ctl[CTL_DONE])
     wall, cpu = time.perf_counter() - t_start, time.process_time() - cpu_start
     set_phase(ctl, PH_PYTHON)
-    ctl[CTL_STATUS] = status
     try:
         why = _loop_why(status, k, p, spec, A["trip"], n_pre, int(ctl[CTL_RAW_STATUS]))
     except Exception as e:  # noqa: BLE001
