@@ -18,6 +18,7 @@ process when a process was killed before it could remove them.
 
 import atexit
 import ctypes
+import functools
 import math
 import operator
 import os
@@ -30,8 +31,8 @@ from dataclasses import dataclass, field
 
 from r4cosim.host.errors import ContractError, ConfigError, PlantError
 
-__all__ = ["Plant", "check_contract", "resolve_plant", "prepare", "identity", "REQUIRED", "OPTIONAL", "PLANTS",
-           "MAX_UNZIPPED_BYTES", "MAX_MEMBERS"]
+__all__ = ["Plant", "check_contract", "resolve_plant", "is_builtin_plant", "prepare", "identity", "REQUIRED",
+           "OPTIONAL", "PLANTS", "MAX_UNZIPPED_BYTES", "MAX_MEMBERS"]
 
 #: Built-in plant names accepted by ``--plant`` and the FMU model they build (FMI 2.0).
 PLANTS = {"simplified": "R4Simplified", "highfidelity": "R4HighFidelity"}
@@ -62,15 +63,28 @@ def _record(log, status, category, message):
     del log[:-200]   # keep the last messages only: a chatty FMU must not grow memory
 
 
+def is_builtin_name(plant):
+    """True for a built-in plant's name (``--plant simplified`` ...)."""
+    return isinstance(plant, str) and (plant in PLANTS or plant in PLANTS_FMI3)
+
+
+#: built-in plant name -> its FMU file, once ensure_fmu has checked it in this process (the
+#: up-to-date check regenerates the model's C header: 8 ms of every run of a sweep)
+_RESOLVED = {}
+
+
 def resolve_plant(plant):
-    """Path of the FMU for ``--plant``: a built-in name (built on first use) or a file path."""
+    """Path of the FMU for ``--plant``: a built-in name (built on first use, checked once per
+    process) or a file path."""
     if plant is None:
         plant = "simplified"
-    if plant in PLANTS or plant in PLANTS_FMI3:
-        from r4cosim.fmu.build import ensure_fmu
-        if plant in PLANTS:
-            return str(ensure_fmu(PLANTS[plant]))
-        return str(ensure_fmu(PLANTS_FMI3[plant], fmi_version="3.0"))
+    if is_builtin_name(plant):
+        path = _RESOLVED.get(plant)
+        if path is None or not os.path.isfile(path):
+            from r4cosim.fmu.build import ensure_fmu
+            path = _RESOLVED[plant] = str(ensure_fmu(PLANTS[plant]) if plant in PLANTS else
+                                          ensure_fmu(PLANTS_FMI3[plant], fmi_version="3.0"))
+        return path
     if not isinstance(plant, (str, os.PathLike)):
         raise ConfigError(f"plant must be a built-in name or the path of an .fmu file, got {type(plant).__name__}")
     plant = os.fspath(plant)
@@ -90,6 +104,20 @@ def resolve_plant(plant):
                 else "a FIFO" if stat.S_ISFIFO(st.st_mode) else "a socket" if stat.S_ISSOCK(st.st_mode) else "special")
         raise PlantError(f"plant '{plant}' is not a regular file ({kind}): give the .fmu file")
     return os.path.abspath(plant)
+
+
+@functools.lru_cache(maxsize=1)
+def _builtin_paths():
+    """The FMU files of the built-in plants (what `r4 fmu build` writes), resolved (once per
+    process: every run asks)."""
+    from r4cosim.fmu.build import default_build_dir, fmu_file_name
+    d = default_build_dir()
+    return {os.path.realpath(d / fmu_file_name(m, v)) for m in PLANTS.values() for v in ("2.0", "3.0")}
+
+
+def is_builtin_plant(plant, path):
+    """True for a built-in plant: by name, or the FMU file the build writes for one."""
+    return is_builtin_name(plant) or os.path.realpath(path) in _builtin_paths()
 
 
 #: FMUs already unzipped in this process: (path, mtime, size) -> (description, members, folder).
@@ -155,8 +183,8 @@ def _size(n):
     return f"{n} bytes"
 
 
-def _extract(path, zinfo):
-    _check_size(path, zinfo)
+def _extract(path):
+    """Unzip an FMU that _read_description has checked (its size limits included)."""
     from fmpy import extract
     _remove_orphans()
     d = tempfile.mkdtemp(prefix=f"{_PREFIX}{os.getpid()}_")
@@ -179,9 +207,7 @@ def _extracted(path):
         md, names = _read_description(path)
         if check_contract(md, path):
             return md, names, None           # refused by the caller; nothing to keep
-        with zipfile.ZipFile(path) as z:
-            zinfo = z.infolist()
-        hit = _EXTRACTED[key] = (md, names, _extract(path, zinfo))
+        hit = _EXTRACTED[key] = (md, names, _extract(path))
     return hit
 
 
@@ -226,7 +252,6 @@ def _read_description(path):
 
 def _fmi_version(path):
     """The fmiVersion attribute of modelDescription.xml, or None if it cannot be read."""
-    import re
     try:
         with zipfile.ZipFile(path) as z:
             head = z.read("modelDescription.xml")[:4096].decode("utf-8", "replace")
@@ -411,6 +436,23 @@ def _whole_int32(name, value):
     return v
 
 
+def _finite_real(name, value):
+    val = float(value)
+    if not math.isfinite(val):
+        raise ValueError
+    return val
+
+
+#: parameter type -> (value check, FMI 2 setter, FMI 3 setter, their C value types)
+_SETTERS = {
+    "Real": (_finite_real, "fmi2SetReal", "fmi3SetFloat64", ctypes.c_double, ctypes.c_double),
+    "Integer": (_whole_int32, "fmi2SetInteger", "fmi3SetInt32", ctypes.c_int32, ctypes.c_int32),
+    "Boolean": (lambda name, value: str(value).lower() in ("1", "true", "yes"), "fmi2SetBoolean", "fmi3SetBoolean",
+                ctypes.c_int, ctypes.c_bool),
+}
+_SETTERS["Float64"], _SETTERS["Int32"] = _SETTERS["Real"], _SETTERS["Integer"]
+
+
 @dataclass
 class Plant:
     """One instantiated plant FMU, ready for the loop.
@@ -550,21 +592,17 @@ class Plant:
             info = self.parameters.get(name)
             if info is None:
                 raise ConfigError(f"unknown plant parameter '{name}'; valid: {', '.join(sorted(self.parameters))}")
+            setter = _SETTERS.get(info.type)
+            if setter is None:
+                raise ConfigError(f"plant parameter '{name}' has type {info.type}, which --param does not set")
+            convert, fmi2_name, fmi3_name, ctype2, ctype3 = setter
             try:
-                if info.type in ("Real", "Float64"):
-                    val = float(value)
-                    if not math.isfinite(val):
-                        raise ValueError
-                    vr, v = (ctypes.c_uint * 1)(info.vr), (ctypes.c_double * 1)(val)
-                    st = (self.slave.fmi3SetFloat64(self.slave.component, vr, 1, v, 1) if self.fmi3
-                          else self.slave.fmi2SetReal(self.slave.component, vr, 1, v))
-                    self._check(st, f"setting {name} = {val}")
-                elif info.type in ("Integer", "Int32"):
-                    (self.slave.setInt32 if self.fmi3 else self.slave.setInteger)([info.vr], [_whole_int32(name, value)])
-                elif info.type == "Boolean":
-                    self.slave.setBoolean([info.vr], [str(value).lower() in ("1", "true", "yes")])
-                else:
-                    raise ConfigError(f"plant parameter '{name}' has type {info.type}, which --param does not set")
+                val = convert(name, value)
+                # the FMI function itself (fmpy's setInteger / setBoolean drop the status it returns)
+                c, vr = self.slave.component, (ctypes.c_uint * 1)(info.vr)
+                st = (getattr(self.slave, fmi3_name)(c, vr, 1, (ctype3 * 1)(val), 1) if self.fmi3
+                      else getattr(self.slave, fmi2_name)(c, vr, 1, (ctype2 * 1)(val)))
+                self._check(st, f"setting {name} = {val}")
             except (ValueError, TypeError):
                 raise ConfigError(f"plant parameter '{name}' needs a finite number, got '{value}'") from None
             except (PlantError, ConfigError):
@@ -586,7 +624,7 @@ class Plant:
             start_time = float(start_time)
         except (TypeError, ValueError):
             raise ConfigError(f"initialize: start_time must be a number of seconds, got {start_time!r}") from None
-        dll, c = self._live().dll, self.slave.component
+        c = self._live().component
         if self.fmi3:
             calls = (("fmi3EnterInitializationMode", [_vp, ctypes.c_bool, _dbl, _dbl, ctypes.c_bool, _dbl],
                       (c, False, 0.0, start_time, False, 0.0)),
@@ -597,28 +635,28 @@ class Plant:
                      ("fmi2EnterInitializationMode", [_vp], (c,)),
                      ("fmi2ExitInitializationMode", [_vp], (c,)))
         for name, argtypes, args in calls:
-            f = dll[name]
-            f.argtypes, f.restype = argtypes, _i32
-            st = f(*args)
-            if st not in (0, 1):
-                raise PlantError(f"plant FMU '{os.path.basename(self.path)}' failed to initialize: {name} returned "
-                                 f"{status_text(st, self.fmi3)}{self.last_message(': ')}")
+            self._call(name, argtypes, args, " failed to initialize")
         self.initialized = True
 
     def reset(self):
         """fmi2Reset / fmi3Reset: the instance as just instantiated (parameters at their start
         values), for a next run without loading and instantiating the FMU again; its log is
         emptied. Raises PlantError when the FMU refuses."""
-        dll, c = self._live().dll, self.slave.component
-        name = "fmi3Reset" if self.fmi3 else "fmi2Reset"
-        f = dll[name]
-        f.argtypes, f.restype = [_vp], _i32
-        st = f(c)
-        if st not in (0, 1):
-            raise PlantError(f"plant FMU '{os.path.basename(self.path)}': {name} returned "
-                             f"{status_text(st, self.fmi3)}{self.last_message(': ')}")
+        self._call("fmi3Reset" if self.fmi3 else "fmi2Reset", [_vp], (self._live().component,))
         del self.log[:]
         self.initialized = False
+
+    def _call(self, name, argtypes, args, doing=""):
+        """The library's ``name`` called straight (``dll[name]`` is a new function object: fmpy's
+        prototypes stay untouched), its status checked against the standard's values: a
+        PlantError naming the call, the status and the FMU's last message otherwise."""
+        f = self._live().dll[name]
+        f.argtypes, f.restype = argtypes, _i32
+        st = f(*args)
+        if st not in (0, 1):
+            raise PlantError(f"plant FMU '{os.path.basename(self.path)}'{doing}: {name} returned "
+                             f"{status_text(st, self.fmi3)}{self.last_message(': ')}")
+        return st
 
     def get_reals(self, names):
         """Values of the plant's Real variables ``names`` (a list). PlantError, with the FMU's

@@ -25,7 +25,6 @@ arrays; an FMU call stuck for ``step_timeout_s`` is killed. A sweep runs a point
 
 import atexit
 import contextlib
-import functools
 import json
 import math
 import os
@@ -42,14 +41,15 @@ from r4cosim.controllers.base import STATUS_MESSAGES, STEP_PROTOTYPE, REF_WIDTH
 from r4cosim.controllers.kinematics import (WorkspaceError, forward_kinematics, inverse_kinematics, jacobian,
                                             jacobian_dot_times)
 from r4cosim.host import trajectories as trj
+from r4cosim.host.config import name_values
 from r4cosim.host.errors import ConfigError, PlantError, RunError, RunInterrupted, SaveError
 from r4cosim.host.isolation import (PHASES, PH_CLOSE, PH_DONE, PH_INIT, PH_LOAD, PH_PARAMS, PH_PYTHON, PH_STEP,
                                     run_isolated, set_phase)
 from r4cosim.host.loop import STATUS, GUARD_NAMES, bind, compiled, monotonic_clock
 from r4cosim.host.metrics import compute_metrics
-from r4cosim.host.plant import (PLANTS, PLANTS_FMI3, Plant, call_names, identity, prepare, resolve_plant,
+from r4cosim.host.plant import (Plant, call_names, identity, is_builtin_plant, prepare, resolve_plant,
                                 stand_in_entry_points, status_text)
-from r4cosim.host.recording import (CTL_DEADLINE, CTL_DONE, CTL_N, CTL_NPRE, CTL_RAW_STATUS, CTL_STATUS, CTL_STOP,
+from r4cosim.host.recording import (CTL_DEADLINE, CTL_DONE, CTL_N, CTL_NPRE, CTL_RAW_STATUS, CTL_STOP,
                                     LIVE_DIR, OutputFolder, Recording, folder_writer, read_live)
 from r4cosim.host.stopping import ExitGuard, NoGuard, SaveAbandoned, StopRequests
 
@@ -75,6 +75,10 @@ ENDINGS = ("completed", "emergency_stop", "fmu_error", "controller_error", "plan
            # RunResult.load only: the rows of a live recording whose run did not save (killed), or
            # that another process is still writing
            "unsaved")
+
+
+#: RunResult's arrays of one row per step, as they are saved, loaded and recorded
+ROW_ARRAYS = ("t", "Xd", "X", "q", "tau_cmd", "tau_applied", "w", "payload", "clipped")
 
 
 @dataclass
@@ -156,10 +160,9 @@ class RunResult:
                 folder.release()
 
     def _save(self, folder, stem, csv, csv_guard):
-        arrays = dict(t=self.t, Xd=self.Xd, X=self.X, error=self.error, q=self.q, tau_cmd=self.tau_cmd,
-                      tau_applied=self.tau_applied, w=self.w, payload=self.payload, clipped=self.clipped,
-                      **{f"sig_{k}": v for k, v in self.signals.items()})
-        doc = _jsonable({"metadata": self.metadata, "summary": self.summary()})
+        arrays = {n: getattr(self, n) for n in ROW_ARRAYS}
+        arrays.update(error=self.error, **{f"sig_{k}": v for k, v in self.signals.items()})
+        doc = self._doc()
         meta = json.dumps(doc)
         paths = {}
         name = stem + ".npz"
@@ -181,7 +184,7 @@ class RunResult:
                 finally:
                     csv_guard.leave()
             name = stem + ".json"
-            paths["json"] = folder.replace(name, lambda f: f.write(json.dumps(doc, indent=2)), binary=False)
+            paths["json"] = _write_json(folder, name, doc)
         except OSError as e:
             for kind in ("npz", "csv"):    # a previous result's file must never stay beside this one
                 if kind not in paths:
@@ -253,19 +256,25 @@ class RunResult:
             why = f"being written by {writer} (partial: {k} rows so far, up to {at})"
         else:
             why = f"the run's process ended before it saved (killed?) at {at}; {k} rows recorded"
-        return cls(t=a["t"], Xd=a["Xd"], X=a["X"], q=a["q"], tau_cmd=a["tau_cmd"],
-                   tau_applied=a["tau_applied"], w=a["w"], payload=a["payload"], clipped=a["clipped"],
-                   signals=signals, status=why, completed=False, metadata=layout.get("metadata", {}),
+        return cls(**{n: a[n] for n in ROW_ARRAYS}, signals=signals, status=why, completed=False,
+                   metadata=layout.get("metadata", {}),
                    ending={"cause": "unsaved", "t_s": (k - n_pre) * H_S, "rows": k, "signal": None})
 
     @classmethod
     def _from_doc(cls, doc, a, signals):
         s = doc["summary"]
-        return cls(t=a["t"], Xd=a["Xd"], X=a["X"], q=a["q"], tau_cmd=a["tau_cmd"], tau_applied=a["tau_applied"],
-                   w=a["w"], payload=a["payload"], clipped=a["clipped"], signals=signals, status=s["status"],
+        return cls(**{n: a[n] for n in ROW_ARRAYS}, signals=signals, status=s["status"],
                    completed=bool(s["completed"]), metadata=doc["metadata"], metrics=s.get("metrics") or {},
                    wall_time_s=s.get("wall_time_s") or 0.0, ending=s.get("ending") or {},
                    run_wall_time_s=s.get("run_wall_time_s") or 0.0)
+
+    def _doc(self):
+        """What run.json holds (and run.npz's ``metadata``): plain JSON types."""
+        return _jsonable({"metadata": self.metadata, "summary": self.summary()})
+
+
+def _write_json(folder, name, doc):
+    return folder.replace(name, lambda f: f.write(json.dumps(doc, indent=2)), binary=False)
 
 
 def _at(k, n_pre, h=H_S):
@@ -313,48 +322,7 @@ N_PREPOSITION = int(round(PREPOSITION_MOVE_S / H_S)) + int(round(PREPOSITION_SET
 
 def parse_param_values(params):
     """Accept a dict or 'NAME=VALUE' strings; values stay strings for the plant to check."""
-    if params is None:
-        return {}
-    if isinstance(params, dict):
-        return dict(params)
-    if isinstance(params, (str, bytes)) or not hasattr(params, "__iter__"):
-        raise ConfigError(f"plant parameters must be a dict or a list of 'NAME=VALUE' strings, got {params!r}")
-    out = {}
-    for item in params:
-        if not isinstance(item, str) or "=" not in item:
-            raise ConfigError(f"--param needs NAME=VALUE, got '{item}'")
-        k, v = item.split("=", 1)
-        out[k.strip()] = v.strip()
-    return out
-
-
-#: built-in plant name -> its FMU file, once ensure_fmu has checked it in this process (the
-#: up-to-date check regenerates the model's C header: 8 ms of every run)
-_RESOLVED = {}
-
-
-def _resolve_plant(plant):
-    if isinstance(plant, str) and (plant in PLANTS or plant in PLANTS_FMI3):
-        path = _RESOLVED.get(plant)
-        if path is None or not os.path.isfile(path):
-            path = _RESOLVED[plant] = resolve_plant(plant)
-        return path
-    return resolve_plant(plant)
-
-
-@functools.lru_cache(maxsize=1)
-def _builtin_paths():
-    """The FMU files of the built-in plants (what `r4 fmu build` writes), resolved (once per
-    process: every run asks)."""
-    from r4cosim.fmu.build import default_build_dir, fmu_file_name
-    d = default_build_dir()
-    return {os.path.realpath(d / fmu_file_name(m, v)) for m in PLANTS.values() for v in ("2.0", "3.0")}
-
-
-def is_builtin_plant(plant, path):
-    """True for a built-in plant: by name, or the FMU file the build writes for one."""
-    return (isinstance(plant, str) and (plant in PLANTS or plant in PLANTS_FMI3)) or \
-        os.path.realpath(path) in _builtin_paths()
+    return dict(name_values(params, "--param", "plant parameters must be a dict"))
 
 
 def _seconds(what, v, lo, hi, note=""):
@@ -442,7 +410,7 @@ def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.
             raise ConfigError(f"out must be a folder path, got {type(out).__name__}")
         out = os.fspath(out)
         _check_writable(out)
-    path = _resolve_plant(plant)                # a missing or special file is refused at once
+    path = resolve_plant(plant)                 # a missing or special file is refused at once
     if isinstance(controller, Controller):
         ctrl = controller
     elif isinstance(controller, str):
@@ -472,8 +440,9 @@ def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.
 
     # -- the plant's files (read, never run here), the reference
     md, _, _ = prepare(path)
+    builtin = is_builtin_plant(plant, path)
     if isolate is None:
-        isolate = not is_builtin_plant(plant, path)
+        isolate = not builtin
     spec = _prepare_spec(path, md, plant, traj, ctrl, payload_kg, pvals, delay, gvals, realtime)
 
     # -- the run: its folder, its recording, then the plant side here or in a child process
@@ -500,7 +469,7 @@ def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.
                              if folder is not None else "lost (no --out)")
                     with ExitGuard(rec.ctl, where):           # a plant's exit(0) must not read as success
                         end, child = _session(spec, rec, between=lambda k: (show(k), stop.check_time()),
-                                              warm=is_builtin_plant(plant, path)), None
+                                              warm=builtin), None
             except BaseException:
                 rec.close(remove=True)       # stopped before the first step: nothing was recorded
                 raise
@@ -573,8 +542,7 @@ def _save_run(result, folder, rec, save_csv, csv_guard=None):
     result.metadata["save_error"] = msg
     result.metadata["saved_files"] = sorted(os.path.basename(p) for p in getattr(failed, "written", {}).values())
     try:
-        doc = _jsonable({"metadata": result.metadata, "summary": result.summary()})
-        folder.replace("run.json", lambda f: f.write(json.dumps(doc, indent=2)), binary=False)
+        _write_json(folder, "run.json", result._doc())
     except OSError:
         pass
     rec.close()
@@ -583,7 +551,7 @@ def _save_run(result, folder, rec, save_csv, csv_guard=None):
 
 def _own_arrays(result):
     """Copies of the arrays that view the live files, so that the files can go."""
-    for name in ("t", "Xd", "X", "q", "tau_cmd", "tau_applied", "w", "payload", "clipped"):
+    for name in ROW_ARRAYS:
         setattr(result, name, np.array(getattr(result, name)))
     result.signals = {k: np.array(v) for k, v in result.signals.items()}
 
@@ -592,11 +560,7 @@ def parse_guards(guards):
     number >= 0 (0 disables the guard; inf too), the z bounds any numbers with z_min < z_max
     (-inf / inf disable them); NaN and unknown names are refused."""
     gvals = dict(DEFAULT_GUARDS)
-    if guards is not None and not isinstance(guards, dict) and (
-            isinstance(guards, (str, bytes)) or not hasattr(guards, "__iter__")):
-        raise ConfigError(f"guards must be a dict of NAME: BOUND or a list of 'NAME=VALUE' strings, got {guards!r}")
-    items = guards.items() if isinstance(guards, dict) else [_split_item("--guard", g) for g in guards or ()]
-    for k, v in items:
+    for k, v in name_values(guards, "--guard", "guards must be a dict of NAME: BOUND"):
         if k not in gvals:
             raise ConfigError(f"unknown guard '{k}'; guards: {', '.join(gvals)}")
         try:
@@ -609,13 +573,6 @@ def parse_guards(guards):
     if not gvals["z_min_m"] < gvals["z_max_m"]:
         raise ConfigError(f"guard z_min_m ({gvals['z_min_m']}) must be below z_max_m ({gvals['z_max_m']})")
     return gvals
-
-
-def _split_item(what, item):
-    if not isinstance(item, str) or "=" not in item:
-        raise ConfigError(f"{what} needs NAME=VALUE, got '{item}'")
-    k, v = item.split("=", 1)
-    return k.strip(), v.strip()
 
 
 def _finite_nonneg(what, v):
@@ -961,7 +918,6 @@ def _step_plant(p, spec, rec, between, entry=None):
         k = int(ctl[CTL_DONE])
     wall, cpu = time.perf_counter() - t_start, time.process_time() - cpu_start
     set_phase(ctl, PH_PYTHON)
-    ctl[CTL_STATUS] = status
     try:
         why = _loop_why(status, k, p, spec, A["trip"], n_pre, int(ctl[CTL_RAW_STATUS]))
     except Exception as e:  # noqa: BLE001
@@ -1097,8 +1053,7 @@ def _finalize(spec, rec, end, child, stop, wall, step_timeout_s, time_limit_s):
     meta["isolated"] = child is not None
     meta["stepping_cpu_s"] = end["cpu_s"] if end is not None else None   # CPU time of the loop (a loaded machine)
     result = RunResult(
-        t=t, Xd=A["Xd"][:k], X=A["X"][:k], q=A["q"][:k], tau_cmd=A["tau_cmd"][:k], tau_applied=A["tau_applied"][:k],
-        w=A["w"][:k], payload=A["payload"][:k], clipped=A["clipped"][:k],
+        t=t, **{n: A[n][:k] for n in ROW_ARRAYS[1:]},
         signals={name: sig[:k, j] for j, name in enumerate(spec.ctrl.signal_names)},
         status=why, completed=completed, wall_time_s=wall, metadata=meta,
         ending={"cause": cause, "t_s": (k - n_pre) * h, "rows": k,
