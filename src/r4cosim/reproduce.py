@@ -583,9 +583,8 @@ def _processes_text(results):
 def _plant_text(plant):
     """A built-in plant by its name and FMU file (its absolute path is the machine's cache, kept in
     results.json), an FMU given by path by that path."""
-    from r4cosim.host.run import is_builtin_plant
-    arg = plant["argument"]
-    if isinstance(arg, str) and os.sep not in arg and is_builtin_plant(arg, plant["path"]):
+    from r4cosim.host.plant import is_builtin_name
+    if is_builtin_name(plant["argument"]):
         return f"built-in `{plant['argument']}` (`{os.path.basename(plant['path'])}`)"
     return f"`{plant['path']}`"
 

@@ -103,11 +103,10 @@ def read_row(path):
 
 
 def _write_row(path, row):
-    tmp = path + ".tmp"
+    from r4cosim.host.recording import replace_file
     with contextlib.suppress(OSError, TypeError, ValueError):
-        with open(tmp, "w", encoding="utf-8") as f:
-            f.write(json.dumps(row))      # dumps: the C encoder (dump to a file encodes in Python, 1 ms a row)
-        os.replace(tmp, path)
+        text = json.dumps(row)      # dumps: the C encoder (dump to a file encodes in Python, 1 ms a row)
+        replace_file(path, lambda f: f.write(text), binary=False)
 
 
 def setup_plugin(quiet_stdout=False, shared_dir=None, warm=None):
@@ -158,9 +157,8 @@ def _setup_worker(worker, quiet_stdout, shared_dir):
 
 
 def _write_text(path, text):
-    with open(path + ".tmp", "w", encoding="utf-8") as f:
-        f.write(text)
-    os.replace(path + ".tmp", path)
+    from r4cosim.host.recording import replace_file
+    replace_file(path, lambda f: f.write(text), binary=False)
 
 
 def warm_worker(plant, controller, dask_worker=None):
