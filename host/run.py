@@ -54,7 +54,7 @@ from r4cosim.host.recording import (CTL_DEADLINE, CTL_DONE, CTL_N, CTL_NPRE, CTL
 from r4cosim.host.stopping import ExitGuard, NoGuard, SaveAbandoned, StopRequests
 
 __all__ = ["run", "warm_up", "RunResult", "DEFAULT_GUARDS", "PREPOSITION_MOVE_S", "PREPOSITION_SETTLE_S", "ENDINGS",
-           "REALTIME_FACTOR_COVERS"]
+           "REALTIME_FACTOR_COVERS", "jsonable", "check_writable"]
 
 H_S = 1e-4
 #: duration of the quintic that brings the plate to the trajectory's start when the FMU has no
@@ -270,7 +270,7 @@ class RunResult:
 
     def _doc(self):
         """What run.json holds (and run.npz's ``metadata``): plain JSON types."""
-        return _jsonable({"metadata": self.metadata, "summary": self.summary()})
+        return jsonable({"metadata": self.metadata, "summary": self.summary()})
 
 
 def _write_json(folder, name, doc):
@@ -284,15 +284,15 @@ def _at(k, n_pre, h=H_S):
     return t + " (during the pre-positioning, before the trajectory's t = 0)" if k < n_pre else t
 
 
-def _jsonable(o):
+def jsonable(o):
     """Plain JSON types: numpy scalars and arrays converted, NaN as null, infinities as "inf" /
     "-inf" (strict JSON has neither; a gain margin can be infinite)."""
     if isinstance(o, dict):
-        return {str(k): _jsonable(v) for k, v in o.items()}
+        return {str(k): jsonable(v) for k, v in o.items()}
     if isinstance(o, (list, tuple)):
-        return [_jsonable(v) for v in o]
+        return [jsonable(v) for v in o]
     if isinstance(o, np.ndarray):
-        return _jsonable(o.tolist())
+        return jsonable(o.tolist())
     if isinstance(o, (bool, np.bool_)):
         return bool(o)
     if isinstance(o, (np.floating, float)):
@@ -409,7 +409,7 @@ def run(trajectory="spiral", controller="pid", plant="simplified", payload_kg=0.
         if not isinstance(out, (str, os.PathLike)):
             raise ConfigError(f"out must be a folder path, got {type(out).__name__}")
         out = os.fspath(out)
-        _check_writable(out)
+        check_writable(out)
     path = resolve_plant(plant)                 # a missing or special file is refused at once
     if isinstance(controller, Controller):
         ctrl = controller
@@ -615,7 +615,7 @@ def _check_memory(n_steps, saving):
                           "in segments")
 
 
-def _check_writable(out):
+def check_writable(out):
     try:
         os.makedirs(out, exist_ok=True)
         probe = os.path.join(out, ".r4_write_test")
@@ -692,7 +692,7 @@ def _new_recording(spec, folder, shared=True):
     if spec.realtime:
         arrays["latency"] = ((cap,), f8)
     layout = None if folder is None else {"capacity": cap, "step_s": H_S, "signal_names": list(spec.ctrl.signal_names),
-                                          "metadata": _jsonable(spec.metadata)}     # for the live files
+                                          "metadata": jsonable(spec.metadata)}     # for the live files
     rec = Recording(arrays, live_dir=None if folder is None else folder.file(LIVE_DIR), layout=layout, shared=shared)
     rec.arrays["trip"][:] = (-1.0, 0.0, -1.0, -1.0)
     return rec

@@ -195,7 +195,7 @@ def _check_run_names(args):
 def _cmd_run(args):
     _check_run_names(args)
     from r4cosim.host.errors import RunInterrupted, SaveError
-    from r4cosim.host.run import run, _jsonable
+    from r4cosim.host.run import run, jsonable
     from r4cosim.host.stopping import SIGNAL_EXIT_CODES
     code, error, signame = 0, None, None
     try:
@@ -212,7 +212,7 @@ def _cmd_run(args):
     s = res.summary()
     s["command_wall_time_s"] = _process_elapsed_s()      # this r4 command so far, end to end
     try:
-        print(json.dumps(_jsonable(s)) if args.json else format_summary(s), flush=True)
+        print(json.dumps(jsonable(s)) if args.json else format_summary(s), flush=True)
     except (OSError, ValueError):     # a closed stdout must not hide the reason on stderr
         pass
     if error is not None:
@@ -282,8 +282,8 @@ def format_summary(s):
 
 
 def _check_out(out):
-    from r4cosim.host.run import _check_writable
-    _check_writable(out)
+    from r4cosim.host.run import check_writable
+    check_writable(out)
 
 
 def _cmd_reproduce(args):

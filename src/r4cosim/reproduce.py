@@ -30,7 +30,7 @@ from r4cosim.host import trajectories as trj
 from r4cosim.host.errors import ConfigError, R4Error
 from r4cosim.host.plant import resolve_plant
 from r4cosim.controllers import make_controller
-from r4cosim.host.run import run, _jsonable, parse_param_values, warm_up
+from r4cosim.host.run import run, jsonable, parse_param_values, warm_up
 from r4cosim.paper import paper_cell, paper_results
 from r4cosim.plants_report import compare_plants, claims_table
 
@@ -367,7 +367,7 @@ def reproduce(plant="simplified", out="r4_results", params=None, progress=True, 
 
 def _write(out, results, paper, figs):
     with open(os.path.join(out, "results.json"), "w", encoding="utf-8") as f:
-        json.dump(_jsonable(results), f, indent=1)
+        json.dump(jsonable(results), f, indent=1)
     with open(os.path.join(out, "report.md"), "w", encoding="utf-8") as f:
         f.write(render_report(results, paper, figs))
 

@@ -83,8 +83,8 @@ def _cmd_stability(args):
     grid = parse_grid(args.grid, args.large_grid) if args.map else None
     out = args.out or ("r4_stability" if args.map else None)
     if out:
-        from r4cosim.host.run import _check_writable
-        _check_writable(out)
+        from r4cosim.host.run import check_writable
+        check_writable(out)
     res = analyze(args.controller, args.plant, at, args.param, gains, args.delay, args.method, args.payload,
                   verify=args.verify)
     if args.map:

@@ -88,5 +88,5 @@ def finite_or_none(v):
 
 
 def jsonable(o):
-    from r4cosim.host.run import _jsonable   # one JSON conversion for the product
-    return _jsonable(o)
+    from r4cosim.host.run import jsonable as convert   # one JSON conversion for the product
+    return convert(o)

@@ -66,7 +66,7 @@ def register(subparsers):
 
 def _cmd_sweep(args):
     from r4cosim.host.config import load_gains
-    from r4cosim.host.run import _jsonable
+    from r4cosim.host.run import jsonable
     progress = not (args.json or args.quiet)
     out = args.out or DEFAULT_OUT
     for opt in ("payload", "t_move", "t_end"):
@@ -102,7 +102,7 @@ def _cmd_sweep(args):
         if not args.quiet:
             for note in res.get("notes") or []:
                 print(f"r4: note: {note}", file=sys.stderr)
-        print(json.dumps(_jsonable(res)))
+        print(json.dumps(jsonable(res)))
     else:
         print(format_result(res))
     parts = [res["ff"], res["adaptive"]] if "ff" in res and "adaptive" in res else [res]

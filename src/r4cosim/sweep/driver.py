@@ -91,8 +91,8 @@ def content_digest(path):
 
 
 def _plain(obj):
-    from r4cosim.host.run import _jsonable
-    return json.loads(json.dumps(_jsonable(obj)))
+    from r4cosim.host.run import jsonable
+    return json.loads(json.dumps(jsonable(obj)))
 
 
 class _Progress:

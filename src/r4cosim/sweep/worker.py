@@ -209,7 +209,7 @@ def run_point(index, values, spec, row_file=None):
         passed the time limit; ``"error"`` for a run that raised, e.g. a refused value), ``error``
         (None, or one line), ``wall_time_s``, ``worker``.
     """
-    from r4cosim.host.run import run, _jsonable
+    from r4cosim.host.run import run, jsonable
     gains, params = dict(spec.get("gains") or {}), dict(spec.get("params") or {})
     opts = {"payload": spec.get("payload", 0.0), "t_move": spec.get("t_move")}
     for name, v in values.items():
@@ -229,7 +229,7 @@ def run_point(index, values, spec, row_file=None):
                   payload_kg=opts["payload"], t_move=opts["t_move"], t_end=spec.get("t_end"), params=params,
                   gains=gains, delay=spec.get("delay", 0), progress=False,
                   time_limit_s=spec.get("time_limit_s"))
-        metrics = _jsonable(res.metrics)
+        metrics = jsonable(res.metrics)
         if res.completed:
             rec.update(metrics=metrics, status=res.status, completed=True, failure=None, error=None)
         else:
