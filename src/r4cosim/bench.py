@@ -31,7 +31,6 @@ import numpy as np
 from numba import njit
 
 from r4cosim.controllers import make_controller
-from r4cosim.controllers.open_loop import TorqueReplay
 from r4cosim.host import trajectories as trj
 from r4cosim.host.loop import fmi_do_step, fmi_get, fmi_set
 from r4cosim.host.plant import Plant, resolve_plant

@@ -1,7 +1,6 @@
 """What every part of ``r4 stability`` shares: the loop period, the rest point, argument checks,
 the plant's FMI version and interfaces, the encoder quantizer switch."""
 
-import math
 import re
 import zipfile
 
@@ -81,10 +80,6 @@ def provides_directional_derivatives(md, path):
 def auto_method(path):
     """``me`` when the FMU has Model Exchange with directional derivatives, else ``cs``."""
     return "me" if provides_directional_derivatives(read_description(path), path) else "cs"
-
-
-def finite_or_none(v):
-    return float(v) if v is not None and math.isfinite(v) else None
 
 
 def jsonable(o):
