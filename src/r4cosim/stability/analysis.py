@@ -10,7 +10,8 @@ import scipy.optimize
 from r4cosim.controllers import make_controller, GainError
 from r4cosim.controllers.kinematics import inverse_kinematics, jacobian_into
 from r4cosim.host.errors import ConfigError
-from r4cosim.stability.common import H_S, HOME, auto_method, check_rest_point, parse_params, read_description, resolve
+from r4cosim.stability.common import (H_S, HOME, auto_method, check_rest_point, param_value, parse_params,
+                                      read_description, resolve)
 from r4cosim.stability.hidden import TOL as PBH_TOL, hidden_modes
 from r4cosim.stability.linearize import discretize, linearize_plant
 from r4cosim.stability.loop import closed_loop, controller_model, delay_margin_samples, loop_transfers
@@ -29,21 +30,9 @@ COVERS = ("the plant's linearization only: the FMU differentiated again by the o
           "closed-loop assembly and the verdict code (checked by the co-simulation of --verify)")
 
 
-def _param_value(path, params, name, default=None):
-    """A plant parameter's value: the user's, else the FMU's start value."""
-    pv = parse_params(params)
-    if name in pv:
-        return float(pv[name])
-    try:
-        v = {v.name: v for v in read_description(path).modelVariables}.get(name)
-        return float(v.start) if v is not None and v.start is not None else default
-    except Exception:
-        return default
-
-
 def _plant_mass(path, params):
     """(Mtot, Itot) of the plant for Theorem 1: the FMU's parameters if it has them."""
-    vals = [_param_value(path, params, n) for n in ("M_plate", "M_forearm", "I_act", "I_arm")]
+    vals = [param_value(path, params, n) for n in ("M_plate", "M_forearm", "I_act", "I_arm")]
     if all(v is not None for v in vals):
         return vals[0] + 2 * vals[1], vals[2] + vals[3]
     return thm.MTOT_DEFAULT, thm.ITOT_DEFAULT
@@ -181,7 +170,7 @@ def route_check(path, X, params, method, payload_kg, controller, gains, delay, g
 
 def _drive_note(path, params):
     """The drive lag's pole both ways, from the FMU's own tau_drive and h_internal ('' without them)."""
-    tau, hi = _param_value(path, params, "tau_drive"), _param_value(path, params, "h_internal", H_S)
+    tau, hi = param_value(path, params, "tau_drive"), param_value(path, params, "h_internal", H_S)
     if not tau or not hi or tau <= 0 or hi <= 0:
         return ""
     x = -hi / tau
@@ -191,7 +180,7 @@ def _drive_note(path, params):
 
 
 def _quantizer_note(path, params, lc):
-    counts = _param_value(path, params, "counts_per_rev")
+    counts = param_value(path, params, "counts_per_rev")
     if counts is None or counts <= 0:
         return ("encoder quantization bypassed for the linearization (quantization_on = 0): a quantized q has no "
                 "derivative; in the loop it acts as measurement noise of one count")

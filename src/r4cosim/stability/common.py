@@ -64,6 +64,21 @@ def read_description(path):
     return _read_description(path)[0]
 
 
+def param_value(path, params, name, default=None):
+    """A plant parameter's value (float): the user's (``params``: dict or 'NAME=VALUE' list), else
+    the FMU's start value, else ``default`` (no such parameter, or no start value)."""
+    pv = parse_params(params)
+    if name in pv:
+        v = pv[name]
+    else:
+        var = next((v for v in read_description(path).modelVariables if v.name == name), None)
+        v = None if var is None else var.start
+    if v is None:
+        return default
+    s = str(v).strip().lower()
+    return 1.0 if s in ("true", "yes") else 0.0 if s in ("false", "no") else float(v)
+
+
 def provides_directional_derivatives(md, path):
     """Model Exchange with directional derivatives? fmpy reads the FMI 2 attribute
     (providesDirectionalDerivative) but not FMI 3's (providesDirectionalDerivatives)."""

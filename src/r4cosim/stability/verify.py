@@ -46,7 +46,7 @@ import math
 
 import numpy as np
 
-from r4cosim.stability.common import H_S, NONSMOOTH_SWITCH, parse_params
+from r4cosim.stability.common import H_S, NONSMOOTH_SWITCH, param_value, parse_params
 
 __all__ = ["verify", "rest_setup", "PERTURBATION_M", "RAMP_S", "N_MAX"]
 
@@ -515,18 +515,11 @@ def _fmt(v, f="{:.3g}"):
 
 
 def _has_quantizer(path, pv):
-    from r4cosim.stability.common import read_description
-    names = {v.name: v for v in read_description(path).modelVariables}
-    if NONSMOOTH_SWITCH not in names:
-        return False
-    v = pv.get(NONSMOOTH_SWITCH, names[NONSMOOTH_SWITCH].start)
-    return str(v).strip() not in ("0", "0.0", "false", "False")
+    return param_value(path, pv, NONSMOOTH_SWITCH, 0.0) != 0.0
 
 
 def _count_m(path, pv, lc):
-    from r4cosim.stability.common import read_description
-    names = {v.name: v for v in read_description(path).modelVariables}
-    counts = float(pv.get("counts_per_rev", names["counts_per_rev"].start)) if "counts_per_rev" in names else None
+    counts = param_value(path, pv, "counts_per_rev")
     if not counts:
         return 0.0
     dx_dq = lc.Mq if lc.Mq.shape[0] == 3 else np.linalg.pinv(lc.Rr)     # m per rad of one encoder
