@@ -13,7 +13,7 @@ pole).
 
 import numpy as np
 
-from r4cosim.stability.common import H_S
+from r4cosim.stability.verify import host_torques, rest_setup
 
 __all__ = ["check_controller", "EPS_RAD", "EPS_M", "N_LAGS", "TOL"]
 
@@ -45,22 +45,10 @@ def _markov_linear(lc, n):
     return out
 
 
-def _host_torques(ctrl, geo, X, q0, rows, dq=None, k_dq=K0):
-    """Commanded torques of the host's controller over len(rows) samples at rest (measured
-    angles q0, reference rows), with dq added to the measurement at sample k_dq."""
-    n = rows.shape[0]
-    ctrl.reset(H_S, geo, X)
-    ref = np.ascontiguousarray(np.hstack([rows, np.vstack([rows[1:], rows[-1:]])]))
-    tau, sig = np.zeros(4), np.zeros(max(1, len(ctrl.signal_names)))
-    out = np.empty((n, 4))
-    for k in range(n):
-        q = np.array(q0, float)
-        if dq is not None and k == k_dq:
-            q = q + dq
-        st = ctrl.step(k, k * H_S, q, ref[k], tau, sig)
-        if st:
-            raise RuntimeError(f"the host's controller returned status {st} at rest")
-        out[k] = tau
+def _host_torques(ctrl, geo, X, q0, Xd, dq=None, k_dq=K0):
+    out, st = host_torques(ctrl, geo, X, q0, Xd, dq, k_dq)
+    if st:
+        raise RuntimeError(f"the host's controller returned status {st} at rest")
     return out
 
 
@@ -71,15 +59,12 @@ def check_controller(controller, gains, X, lc, info, n=N_LAGS):
     point (``q0``, ``tau0``). Returns a dict (``agrees``, ``max_rel_difference``, ``worst``...)."""
     from r4cosim.controllers import make_controller
     from r4cosim.controllers.kinematics import inverse_kinematics, jacobian_into
-    from r4cosim.stability.verify import rest_setup
     X = np.asarray(X, float)
     geo = make_controller(controller, **(gains or {})).geometry
     X_ref, _, law, rest, _ = rest_setup(lc, info, X, geo, controller, gains)
     ctrl = law()
     q0 = info["q0"]
-    z = np.zeros((n + K0, 3))
     Xd = np.tile(X_ref, (n + K0, 1))
-    rows = ctrl.reference_rows(Xd, z, z)
     hq, hr = _markov_linear(lc, n)
     if lc.kind == "joint-pid":
         # the model keeps the integral on range(Jm) only (a rigid plate moves q there): impulses
@@ -93,14 +78,14 @@ def check_controller(controller, gains, X, lc, info, n=N_LAGS):
     for kind, dirs, H, eps in (("q", dirs_q, hq, EPS_RAD), ("r", list(np.eye(3)), hr, EPS_M)):
         for j, d in enumerate(dirs):
             if kind == "q":
-                tp = _host_torques(ctrl, geo, X, q0, rows, eps * d)
-                tm = _host_torques(ctrl, geo, X, q0, rows, -eps * d)
+                tp = _host_torques(ctrl, geo, X, q0, Xd, eps * d)
+                tm = _host_torques(ctrl, geo, X, q0, Xd, -eps * d)
             else:
-                rp, rm = rows.copy(), rows.copy()
-                rp[K0] = ctrl.reference_rows(Xd[K0:K0 + 1] + eps * d, z[:1], z[:1])[0]
-                rm[K0] = ctrl.reference_rows(Xd[K0:K0 + 1] - eps * d, z[:1], z[:1])[0]
-                tp = _host_torques(ctrl, geo, X, q0, rp)
-                tm = _host_torques(ctrl, geo, X, q0, rm)
+                Xp, Xm = Xd.copy(), Xd.copy()
+                Xp[K0] += eps * d
+                Xm[K0] -= eps * d
+                tp = _host_torques(ctrl, geo, X, q0, Xp)
+                tm = _host_torques(ctrl, geo, X, q0, Xm)
             host = (tp - tm)[K0:] / (2 * eps)
             lin = H @ d if kind == "q" else H[:, :, j]
             scale = np.maximum(np.max(np.abs(lin), axis=1), 1e-6 * np.max(np.abs(lin)))

@@ -125,14 +125,37 @@ def _preloaded(controller, gains, I_host):
     return Preloaded(**(gains or {}))
 
 
+def _still(Xd, name="verify"):
+    """The reference positions Xd (n, 3) as a Trajectory at rest (zero velocity and acceleration)."""
+    from r4cosim.host.trajectories import Trajectory
+    t = np.arange(Xd.shape[0]) * H_S
+    z = np.zeros_like(Xd)
+    return Trajectory(name, t, Xd, z, z.copy(), (0.0, t[-1]))
+
+
+def host_torques(ctrl, geo, X, q0, Xd, dq=None, k_dq=0):
+    """The host controller's step (``Controller.step``) from a reset at X over the still reference
+    positions Xd (n, 3), measuring q0 at every sample (q0 + dq at sample ``k_dq``): (commanded
+    torques (n, 4), status). A nonzero status ends the torques at that sample."""
+    ctrl.reset(H_S, geo, X)
+    ref = np.ascontiguousarray(ctrl.reference(_still(np.atleast_2d(Xd))))
+    tau, sig = np.zeros(4), np.zeros(max(1, len(ctrl.signal_names)))
+    out = np.empty((ref.shape[0], 4))
+    for k in range(ref.shape[0]):
+        q = np.array(q0, float)
+        if dq is not None and k == k_dq:
+            q = q + dq
+        st = ctrl.step(k, k * H_S, q, ref[k], tau, sig)
+        out[k] = tau
+        if st:
+            return out[:k + 1], st
+    return out, 0
+
+
 def _rest_torque(ctrl, geo, X, q0, Xd):
     """The host controller's first torque at the rest measurement q0 with the reference at Xd."""
-    ctrl.reset(H_S, geo, X)
-    rows = ctrl.reference_rows(np.atleast_2d(Xd), np.zeros((1, 3)), np.zeros((1, 3)))
-    ref = np.ascontiguousarray(np.hstack([rows, rows])[0])
-    tau, sig = np.zeros(4), np.zeros(max(1, len(ctrl.signal_names)))
-    status = ctrl.step(0, 0.0, np.asarray(q0, float), ref, tau, sig)
-    return tau, status
+    taus, status = host_torques(ctrl, geo, X, q0, Xd)
+    return taus[0], status
 
 
 # ----------------------------------------------------------------- the linear prediction
@@ -196,11 +219,7 @@ def _growth(idx, dev):
 
 def _run(controller_obj, path, pv, Xd, gains, payload_kg, delay):
     from r4cosim.host.run import run
-    from r4cosim.host.trajectories import Trajectory
-    n = Xd.shape[0]
-    t = np.arange(n) * H_S
-    z = np.zeros_like(Xd)
-    traj = Trajectory("verify", t, Xd, z, z.copy(), (0.0, t[-1]))
+    traj = _still(Xd)
     p = dict(pv)
     for i in range(3):      # the plate starts at the reference (run() would pre-position it otherwise)
         p[f"x_start[{i + 1}]"] = float(Xd[0, i])
