@@ -76,8 +76,7 @@ def disk_margin(L, omega=None, h=H_S):
                 "omega_rad_s": float(omega[i]),
                 "method": "control.disk_margins" + (" (slycot ab13md)" if not L.issiso() else "")}
     n = L.ninputs
-    fr = L.frequency_response(omega)
-    Lj = np.asarray(fr.frdata if hasattr(fr, 'frdata') else fr.fresp).reshape(n, n, -1).transpose(2, 0, 1)
+    Lj = np.asarray(L.frequency_response(omega).frdata).reshape(n, n, -1).transpose(2, 0, 1)
     I = np.eye(n)
     Ms = np.linalg.inv(I[None] + Lj) - 0.5 * I[None]
     sig = np.linalg.norm(Ms, 2, axis=(1, 2))
