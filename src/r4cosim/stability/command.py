@@ -220,7 +220,7 @@ def _theorem_lines(t, indent=""):
     if not t:
         return []
     if not t.get("applies"):
-        return [f"Theorem 1    does not apply: {t.get('why') or t.get('reason')}"]
+        return [f"Theorem 1    does not apply: {t['why']}"]
     b = t["condition_b_at"]
     lines = [f"{indent}Theorem 1    (sufficient only) Kpc {t['Kpc']:g} N/m, lambda0 {t['lambda0']} 1/s, |M| at rest "
              f"point {t['M_norm_at']:.3f} kg/m, lambda_max(Meq) {t['lambda_max_Meq_at_kg']:.3f} kg",
