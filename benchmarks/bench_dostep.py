@@ -148,11 +148,13 @@ def python_ctypes(fmu, steps):
 
 def compare(fmu, baseline, steps, repeats):
     """doStep of ``fmu`` against ``baseline``, interleaved, best of ``repeats``."""
-    best = {"fmu": math.inf, "baseline": math.inf}
-    for _ in range(repeats):
-        for key, path in (("fmu", fmu), ("baseline", baseline)):
-            loop, no_step = c_driver(path, steps, cpu_time=True)
-            best[key] = min(best[key], loop - no_step)
+    from r4cosim.bench import interleaved
+
+    def do_step(path):
+        loop, no_step = c_driver(path, steps, cpu_time=True)
+        return loop - no_step
+    best = {k: min(v) for k, v in interleaved({"fmu": lambda: do_step(fmu), "baseline": lambda: do_step(baseline)},
+                                              repeats).items()}
     print(f"fmi2DoStep, best of {repeats} interleaved runs of {steps} steps (C driver, joint PD closed loop; "
           "process CPU time)")
     print(f"{'FMU':10s} {'us/step':>8s}  path")

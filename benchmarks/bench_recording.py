@@ -19,6 +19,7 @@ exit, the parent's watch). Targets: < 5 % per step for the files, < 0.5 s per is
 """
 
 import argparse
+import functools
 import json
 import mmap
 import os
@@ -26,6 +27,7 @@ import shutil
 import tempfile
 import time
 
+from r4cosim.bench import interleaved
 from r4cosim.host import recording
 from r4cosim.host import trajectories as trj
 from r4cosim.host.plant import resolve_plant
@@ -73,16 +75,12 @@ def main(argv=None):
         for m in modes:                                         # warm-up: caches, page cache
             per_step(m, trj.spiral(t_end=0.5), plant, tmp)
             start(m == "isolated", short, plant)
-        us = {m: [] for m in modes}
-        cpu = {m: [] for m in modes}
-        starts = {False: [], True: []}
-        for _ in range(a.rounds):
-            for m in modes:
-                w, c = per_step(m, long, plant, tmp)
-                us[m].append(w)
-                cpu[m].append(c)
-            for iso in (False, True):
-                starts[iso].append(start(iso, short, plant))
+        measures = {m: functools.partial(per_step, m, long, plant, tmp) for m in modes}
+        measures.update({("start", iso): functools.partial(start, iso, short, plant) for iso in (False, True)})
+        rounds = interleaved(measures, a.rounds)
+        us = {m: [w for w, _ in rounds[m]] for m in modes}
+        cpu = {m: [c for _, c in rounds[m]] for m in modes}
+        starts = {iso: rounds[("start", iso)] for iso in (False, True)}
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     best = {m: min(v) for m, v in us.items()}

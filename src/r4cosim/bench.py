@@ -36,7 +36,7 @@ from r4cosim.host.loop import fmi_do_step, fmi_get, fmi_set
 from r4cosim.host.plant import Plant, resolve_plant
 from r4cosim.host.run import input_names, output_layout, run
 
-__all__ = ["run_bench", "format_bench", "naive_fmpy_loop", "floor_replay", "ROWS", "COLUMNS"]
+__all__ = ["run_bench", "format_bench", "naive_fmpy_loop", "floor_replay", "interleaved", "ROWS", "COLUMNS"]
 
 H = 1e-4
 COLUMNS = ("spiral", "pick_and_place")
@@ -54,6 +54,17 @@ NAIVE = {"b": "pid-numpy", "g": "adaptive-numpy"}
 NAIVE_SPIRAL_STEPS = 4000
 #: the bench's runs trip no guard on a transient (the Python row's first samples)
 GUARDS = {"tracking_error_m": 0.0}
+
+
+def interleaved(measures, repeats):
+    """``repeats`` rounds, each calling every measure once, in turn, so that the load of a shared
+    machine hits them alike (the benchmarks' comparisons): key -> its values, in round order;
+    the caller takes the best of them."""
+    out = {key: [] for key in measures}
+    for _ in range(repeats):
+        for key, measure in measures.items():
+            out[key].append(measure())
+    return out
 
 
 def naive_fmpy_loop(fmu_path, controller, traj, n_steps):
