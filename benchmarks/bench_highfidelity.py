@@ -2,12 +2,12 @@
 
     python benchmarks/bench_highfidelity.py [--repeat N] [--no-dostep]
 
-1. Cost of one 0.1 ms fmi2DoStep of each FMU through ctypes (the C driver of
-   benchmarks/bench_dostep.py loads R4Simplified.so by name only).
+1. Cost of one 0.1 ms fmi2DoStep of each FMU through ctypes, with the effects switched on or off
+   (the C driver of benchmarks/bench_dostep.py sets no parameters).
 2. Real-time factor of closed-loop runs through the host (compiled loop): the adaptive
    pick-and-place (30 G, 0.74 s, the run a plant-swap check makes) and the
-   20 s spiral with the Cartesian PID, on both plants; best of N repeats (first call warms up
-   numba and the FMU build).
+   20 s spiral with the Cartesian PID, on both plants; best of N + 1 repeats, the two plants
+   interleaved (the first call warms up numba and the FMU build).
 Not part of the test suite.
 """
 
@@ -15,10 +15,12 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import functools
 import sys
 import time
 from pathlib import Path
 
+from r4cosim.bench import interleaved
 from r4cosim.fmu.build import ensure_fmu
 from r4cosim.host.run import run
 
@@ -64,15 +66,15 @@ def main(argv=None) -> int:
         print(f"  R4HighFidelity, all off      {dostep_us('R4HighFidelity', {s: 0 for s in SWITCHES}):.2f}")
     cases = [("pick_and_place", "adaptive", {}), ("spiral", "pid", {})]
     print("\n| run | plant | sim time (s) | wall (s) | RTF |\n|---|---|---|---|---|")
+    def timed(traj, ctrl, name, kw):
+        r = run(traj, ctrl, plant=name, **kw)
+        return r.wall_time_s, r.summary()      # not the run: its recording would pile up over the repeats
+
     for traj, ctrl, kw in cases:
+        runs = interleaved({name: functools.partial(timed, traj, ctrl, name, kw) for name in plants}, a.repeat + 1)
         for name in plants:
-            best = None
-            for _ in range(a.repeat + 1):
-                r = run(traj, ctrl, plant=name, **kw)
-                if best is None or r.wall_time_s < best.wall_time_s:
-                    best = r
-            s = best.summary()
-            print(f"| {traj} {ctrl} | {name} | {s['sim_time_s']:.2f} | {best.wall_time_s:.4f} | "
+            wall, s = min(runs[name], key=lambda v: v[0])
+            print(f"| {traj} {ctrl} | {name} | {s['sim_time_s']:.2f} | {wall:.4f} | "
                   f"{s['realtime_factor']:.1f} |", flush=True)
     return 0
 
