@@ -185,7 +185,7 @@ def _quantizer_note(path, params, lc):
         return ("encoder quantization bypassed for the linearization (quantization_on = 0): a quantized q has no "
                 "derivative; in the loop it acts as measurement noise of one count")
     c = 2 * math.pi / counts
-    D = np.asarray(lc.Kcore.D, float).reshape(lc.Kcore.noutputs, -1)
+    D = lc.core()[3]
     tau = max(float(np.max(np.abs(lc.Hout @ (D @ lc.Mq[:, j])))) for j in range(lc.Mq.shape[1])) * c
     x = float(np.max(np.abs(lc.Mq))) * c if lc.Mq.shape[0] == 3 else None
     return (f"encoder quantization bypassed for the linearization (quantization_on = 0): a quantized q has no "

@@ -29,11 +29,7 @@ TOL = 1e-4
 
 def _markov_linear(lc, n):
     """(q channels, r channels) impulse responses of the linear controller: arrays (n, 4, m)."""
-    Kc = lc.Kcore
-    nc, m = Kc.nstates, Kc.ninputs
-    A = np.asarray(Kc.A, float).reshape(nc, nc)
-    B, C = np.asarray(Kc.B, float).reshape(nc, m), np.asarray(Kc.C, float).reshape(-1, nc)
-    D = np.asarray(Kc.D, float).reshape(-1, m)
+    A, B, C, D = lc.core()
     out = []
     for E, extra in ((-lc.Mq, lc.Kg), (lc.Rr, 0.0)):
         h = [lc.Hout @ D @ E + extra]

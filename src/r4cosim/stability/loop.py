@@ -62,6 +62,13 @@ class LinearController:
     notes: list = field(default_factory=list)
     e_rest: np.ndarray = None
 
+    def core(self):
+        """Kcore's (A, B, C, D) as 2-D float arrays (0 rows / columns for a core without states)."""
+        Kc = self.Kcore
+        nc, m = Kc.nstates, Kc.ninputs
+        return (np.asarray(Kc.A, float).reshape(nc, nc), np.asarray(Kc.B, float).reshape(nc, m),
+                np.asarray(Kc.C, float).reshape(-1, nc), np.asarray(Kc.D, float).reshape(-1, m))
+
 
 def pid_core(Kp, Ki, Kd, m, h=H_S, integral=True):
     """The host's discrete PID per channel as a StateSpace (dt = h), inputs e, outputs F.
@@ -306,10 +313,8 @@ def closed_loop_matrix(Phi, Gam, Cq, lc, delay=0):
     Same loop as :func:`closed_loop` (a test checks the poles agree). States: plant, controller,
     delay line (tau_{k-1} .. tau_{k-d}).
     """
-    Kc = lc.Kcore
-    n, nc, nu = Phi.shape[0], Kc.nstates, Gam.shape[1]
-    Ac, Bc, Cc, Dc = (np.asarray(M, float) for M in (Kc.A, Kc.B, Kc.C, Kc.D))
-    Ac = Ac.reshape(nc, nc); Bc = Bc.reshape(nc, -1); Cc = Cc.reshape(-1, nc)
+    n, nc, nu = Phi.shape[0], lc.Kcore.nstates, Gam.shape[1]
+    Ac, Bc, Cc, Dc = lc.core()
     # tau_k = Ck s + Dk z
     Ck = lc.Hout @ Cc
     Dk = (-lc.Hout @ Dc @ lc.Mq + lc.Kg) @ Cq

@@ -82,11 +82,8 @@ def _rest(lc, tau0):
     """The linear controller's rest: (state xc, error e, torque) with xc still and the torque as
     close to tau* as the law's H^T at the measured angles allows, at dq = 0; e as small as the law
     allows (zero with an integral; F*/Kp for a PD)."""
-    Kc = lc.Kcore
-    nc, m = Kc.nstates, Kc.ninputs
-    Ac = np.asarray(Kc.A, float).reshape(nc, nc)
-    Bc, Cc = np.asarray(Kc.B, float).reshape(nc, m), np.asarray(Kc.C, float).reshape(-1, nc)
-    Dc = np.asarray(Kc.D, float).reshape(-1, m)
+    nc = lc.Kcore.nstates
+    Ac, Bc, Cc, Dc = lc.core()
     M = np.block([[Ac - np.eye(nc), Bc], [lc.Hout @ Cc, lc.Hout @ Dc]])
     sol = np.linalg.lstsq(M, np.r_[np.zeros(nc), tau0], rcond=None)[0]
     return sol[:nc], sol[nc:], (M @ sol)[nc:]
@@ -100,7 +97,7 @@ def _integral_slots(lc):
     if not idx:
         return [], None
     if names[idx[0]].startswith("I_range["):
-        Cc = np.asarray(lc.Kcore.C, float).reshape(-1, len(names))
+        Cc = lc.core()[2]
         return idx, Cc[:, idx] / lc.gains["Ki"]
     return idx, np.eye(len(idx))
 
@@ -276,11 +273,9 @@ def rest_setup(lc, info, X, geo, controller, gains):
         # plate and reference at X*; the integral such that the first torque, with the law's error
         # there (e_rest: encoder offsets), is tau*
         X_ref = X.copy()
-        Kc = lc.Kcore
-        nc, m = Kc.nstates, Kc.ninputs
-        Cc, Dc = np.asarray(Kc.C, float).reshape(-1, nc), np.asarray(Kc.D, float).reshape(-1, m)
-        xc = np.zeros(nc)
-        for k, name in enumerate(Kc.state_labels):
+        _, _, Cc, Dc = lc.core()
+        xc = np.zeros(lc.Kcore.nstates)
+        for k, name in enumerate(lc.Kcore.state_labels):
             if name.startswith("e_prev"):          # the host's first sample takes no derivative
                 xc[k] = e_rest[int(name.split("[")[1][:-1]) - 1]
         xc[islots] = np.linalg.lstsq(lc.Hout @ Cc[:, islots], tau0 - lc.Hout @ (Cc @ xc + Dc @ e_rest),
