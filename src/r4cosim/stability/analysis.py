@@ -7,11 +7,10 @@ import math
 import numpy as np
 import scipy.optimize
 
-from r4cosim.controllers import make_controller, GainError
 from r4cosim.controllers.kinematics import inverse_kinematics, jacobian_into
 from r4cosim.host.errors import ConfigError
-from r4cosim.stability.common import (H_S, HOME, auto_method, check_rest_point, param_value, parse_params,
-                                      read_description, resolve)
+from r4cosim.stability.common import (H_S, HOME, auto_method, check_rest_point, controller_of, param_value,
+                                      parse_params, read_description, resolve)
 from r4cosim.stability.hidden import TOL as PBH_TOL, hidden_modes
 from r4cosim.stability.linearize import discretize, linearize_plant
 from r4cosim.stability.loop import closed_loop, controller_model, delay_margin_samples, loop_transfers
@@ -233,10 +232,7 @@ def analyze(controller="pid", plant="simplified", at=HOME, params=None, gains=No
     """
     if not isinstance(delay, int) or delay < 0 or delay > 100:
         raise ConfigError(f"--delay must be a whole number of samples from 0 to 100, got {delay}")
-    try:
-        ctrl = make_controller(controller, **(gains or {}))
-    except GainError as e:
-        raise ConfigError(str(e)) from None
+    ctrl = controller_of(controller, gains)
     geo = ctrl.geometry
     X = check_rest_point(at, geo)
     path = resolve(plant)

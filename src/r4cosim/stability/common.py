@@ -18,6 +18,15 @@ HOME = (0.0, 0.0, -0.55)
 NONSMOOTH_SWITCH = "quantization_on"
 
 
+def controller_of(controller, gains=None):
+    """The host's controller ``controller`` (a name) with the user's gains; ConfigError for bad gains."""
+    from r4cosim.controllers import make_controller, GainError
+    try:
+        return make_controller(controller, **(gains or {}))
+    except GainError as e:
+        raise ConfigError(str(e)) from None
+
+
 def resolve(plant):
     """FMU path of a built-in plant name or a path (PlantError with the fix otherwise)."""
     from r4cosim.host.plant import resolve_plant

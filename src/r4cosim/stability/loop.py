@@ -27,14 +27,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import control
 
-from r4cosim.controllers import make_controller, GainError
 from r4cosim.controllers.adaptive import DualSpaceAdaptive
 from r4cosim.controllers.joint_pid import JointPID
 from r4cosim.controllers.kinematics import forward_kinematics, inverse_kinematics, jacobian_into
 from r4cosim.controllers.open_loop import ZeroTorque
 from r4cosim.controllers.pid import CartesianPID
 from r4cosim.host.errors import ConfigError
-from r4cosim.stability.common import H_S, HOME
+from r4cosim.stability.common import H_S, HOME, controller_of
 from r4cosim.stability.linearize import fk_jacobian
 
 __all__ = ["LinearController", "pid_core", "controller_model", "delay_block", "closed_loop", "loop_transfers",
@@ -121,10 +120,7 @@ def controller_model(controller="pid", gains=None, X=HOME, q0=None, tau0=None, g
     -------
     LinearController
     """
-    try:
-        ctrl = make_controller(controller, **(gains or {}))
-    except GainError as e:
-        raise ConfigError(str(e)) from None
+    ctrl = controller_of(controller, gains)
     geo = ctrl.geometry if geo is None else np.asarray(geo, float)
     X = np.asarray(X, float)
     q0 = inverse_kinematics(X, geo) if q0 is None else np.asarray(q0, float)

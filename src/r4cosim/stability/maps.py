@@ -25,10 +25,9 @@ import time
 
 import numpy as np
 
-from r4cosim.controllers import make_controller, GainError
 from r4cosim.controllers.kinematics import check_pose
 from r4cosim.host.errors import ConfigError
-from r4cosim.stability.common import auto_method, jsonable, resolve
+from r4cosim.stability.common import auto_method, controller_of, jsonable, resolve
 from r4cosim.stability.hidden import TOL, hidden_modes, without
 from r4cosim.stability.linearize import discretize, linearize_plant, me_system
 from r4cosim.stability.loop import closed_loop, closed_loop_matrix, controller_model, loop_transfers, spectral_radius
@@ -88,10 +87,7 @@ def stability_map(controller="pid", plant="simplified", params=None, gains=None,
         ``verified``, ``files``, ``elapsed_s``.
     """
     t0 = time.perf_counter()
-    try:
-        ctrl = make_controller(controller, **(gains or {}))
-    except GainError as e:
-        raise ConfigError(str(e)) from None
+    ctrl = controller_of(controller, gains)
     geo = ctrl.geometry
     path = resolve(plant)
     if method == "auto":
