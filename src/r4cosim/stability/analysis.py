@@ -7,7 +7,7 @@ import math
 import numpy as np
 import scipy.optimize
 
-from r4cosim.controllers.kinematics import inverse_kinematics, jacobian_into
+from r4cosim.controllers.kinematics import jacobian
 from r4cosim.host.errors import ConfigError
 from r4cosim.stability.common import (H_S, HOME, auto_method, check_rest_point, controller_of, param_value,
                                       parse_params, read_description, resolve)
@@ -247,7 +247,7 @@ def analyze(controller="pid", plant="simplified", at=HOME, params=None, gains=No
     notes = list(lc.notes) + list(info.get("notes", []))
     if info.get("quantizer_bypassed"):
         notes.append(_quantizer_note(path, params, lc))
-    Jm_model = np.empty((4, 3)); jacobian_into(X, inverse_kinematics(X, geo), geo, Jm_model)
+    Jm_model = jacobian(X, geo)
     iq = [list(Pd.output_labels).index(f"q[{i}]") for i in range(1, 5)]
     iX = [k for k, n in enumerate(P.state_labels) if n in ("x[1]", "x[2]", "x[3]")]
     dev = None

@@ -54,7 +54,7 @@ def check_controller(controller, gains, X, lc, info, n=N_LAGS):
     torque held: :func:`r4cosim.stability.verify.rest_setup`). ``info``: the plant's operating
     point (``q0``, ``tau0``). Returns a dict (``agrees``, ``max_rel_difference``, ``worst``...)."""
     from r4cosim.controllers import make_controller
-    from r4cosim.controllers.kinematics import inverse_kinematics, jacobian_into
+    from r4cosim.controllers.kinematics import jacobian
     X = np.asarray(X, float)
     geo = make_controller(controller, **(gains or {})).geometry
     X_ref, _, law, rest, _ = rest_setup(lc, info, X, geo, controller, gains)
@@ -65,7 +65,7 @@ def check_controller(controller, gains, X, lc, info, n=N_LAGS):
     if lc.kind == "joint-pid":
         # the model keeps the integral on range(Jm) only (a rigid plate moves q there): impulses
         # along Jm's columns
-        Jm = np.empty((4, 3)); jacobian_into(X, inverse_kinematics(X, geo), geo, Jm)
+        Jm = jacobian(X, geo)
         dirs_q = [Jm[:, i] / np.linalg.norm(Jm[:, i]) for i in range(3)]
     else:
         dirs_q = list(np.eye(4))

@@ -29,7 +29,7 @@ import control
 
 from r4cosim.controllers.adaptive import DualSpaceAdaptive
 from r4cosim.controllers.joint_pid import JointPID
-from r4cosim.controllers.kinematics import forward_kinematics, inverse_kinematics, jacobian_into
+from r4cosim.controllers.kinematics import forward_kinematics, inverse_kinematics, jacobian, jacobian_into
 from r4cosim.controllers.open_loop import ZeroTorque
 from r4cosim.controllers.pid import CartesianPID
 from r4cosim.host.errors import ConfigError
@@ -126,7 +126,7 @@ def controller_model(controller="pid", gains=None, X=HOME, q0=None, tau0=None, g
     q0 = inverse_kinematics(X, geo) if q0 is None else np.asarray(q0, float)
     tau0 = np.zeros(4) if tau0 is None else np.asarray(tau0, float)
     H, Jm, Xm = _H_of_q(q0, geo, X)
-    Jd = np.empty((4, 3)); jacobian_into(X, inverse_kinematics(X, geo), geo, Jd)   # dqd/dXd at Xd*
+    Jd = jacobian(X, geo)   # dqd/dXd at Xd*
     g = dict(ctrl.gains)
     notes = []
     Kg = np.zeros((4, 4))

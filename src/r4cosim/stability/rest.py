@@ -14,7 +14,7 @@ point of one communication step (:mod:`r4cosim.stability.plant_cs`). Both use :f
 
 import numpy as np
 
-from r4cosim.controllers.kinematics import inverse_kinematics, jacobian_into
+from r4cosim.controllers.kinematics import jacobian
 from r4cosim.host.errors import PlantError
 
 __all__ = ["torque_basis", "newton", "position_indices", "POSITION_STATES"]
@@ -24,9 +24,7 @@ POSITION_STATES = ("x[1]", "x[2]", "x[3]")
 
 def torque_basis(X, geo):
     """T = H^T (4 x 3): tau* = T F* for a Cartesian force F* (N), H = pinv(Jm(X)) of the model."""
-    Jm = np.empty((4, 3))
-    jacobian_into(np.asarray(X, float), inverse_kinematics(X, geo), geo, Jm)
-    return np.linalg.pinv(Jm).T
+    return np.linalg.pinv(jacobian(X, geo)).T
 
 
 def position_indices(state_names, fmu_name="the plant FMU"):
