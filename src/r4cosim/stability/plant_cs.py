@@ -25,7 +25,6 @@ The model is the FMU's own discrete step (its integrator included), dt = 1e-4 s.
 
 import numpy as np
 
-from r4cosim.controllers.kinematics import forward_kinematics, jacobian_into
 from r4cosim.host.errors import ConfigError, PlantError
 from r4cosim.stability.common import H_S, HOME, linearization_params
 from r4cosim.stability.rest import POSITION_STATES, newton
@@ -113,11 +112,11 @@ class CSPlant:
                               "may be wrong: prefer --method me")
 
     def _z_from_q_w(self):
+        from r4cosim.stability.loop import _H_of_q
         q = np.array(self.p.get_reals([f"q[{i}]" for i in range(1, 5)]))
         w = np.array(self.p.get_reals([f"w[{i}]" for i in range(1, 5)]))
-        X = forward_kinematics(q, HOME, self.geo)
-        Jm = np.empty((4, 3)); jacobian_into(X, q, self.geo, Jm)
-        return np.r_[X, np.linalg.pinv(Jm) @ w]
+        H, _, X = _H_of_q(q, self.geo, HOME)     # the controller's FK(q) and H(q)
+        return np.r_[X, H @ w]
 
     # ------------------------------------------------------------------ stepping from saved states
     def save(self):
