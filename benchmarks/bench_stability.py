@@ -12,11 +12,7 @@ from r4cosim import stability as st
 
 
 def main(argv):
-    plants = ["simplified"]
-    from r4cosim.fmu.build import MODELS
-    if "R4HighFidelity" in MODELS:
-        plants.append("highfidelity")
-    for plant in plants:
+    for plant in ("simplified", "highfidelity"):
         for c in ("pid", "ff", "adaptive", "joint-pid"):
             t = time.perf_counter()
             r = st.analyze(c, plant, theorem=False)

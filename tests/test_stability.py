@@ -335,9 +335,6 @@ def test_cs_only_fmu_uses_the_cs_route(fmu, tmp_path):
 
 
 def test_highfidelity_plant_with_gravity():
-    from r4cosim.fmu.build import MODELS
-    if "R4HighFidelity" not in MODELS:
-        pytest.skip("no R4HighFidelity model in this version")
     r = st.analyze("pid", "highfidelity", st.HOME, theorem=False)
     assert r["stable"]
     tau0 = np.array(r["plant"]["static_torque_Nm"])

@@ -19,12 +19,6 @@ SWITCHES = ("gravity_on", "rod_forearms", "friction_on", "geometry_errors_on", "
 FINE = {"h_internal": 1e-6}
 
 
-def _hf():
-    from r4cosim.fmu.build import MODELS
-    if "R4HighFidelity" not in MODELS:
-        pytest.skip("no R4HighFidelity model in this version")
-
-
 def _alone(effect):
     return {**{s: int(s == effect) for s in SWITCHES}, **FINE}
 
@@ -53,8 +47,6 @@ CASES = [("simplified", {}), ("simplified-fmi3", {}), ("highfidelity", FINE), ("
 @pytest.mark.parametrize("controller", ["pid", "adaptive"])
 def test_me_and_cs_give_the_same_poles(plant, params, controller):
     """Every pole the verdict uses, drive states included, to 1e-6; the same static torque."""
-    if plant.startswith("highfidelity"):
-        _hf()
     me, ime, Pme = _loop(plant, "me", params, controller)
     cs, ics, Pcs = _loop(plant, "cs", params, controller)
     assert _paired(me["poles"], cs["poles"]) < 1e-6
@@ -71,7 +63,6 @@ def test_cs_step_is_the_fmus_rk4_at_default_step():
     """At the default internal step (1e-4 s, 1.09 times the drive's time constant) the routes differ by the
     FMU's integrator only: each discrete CS pole is RK4's amplification of an ME eigenvalue,
     R(lambda h) = 1 + lambda h + ... + (lambda h)^4 / 24, and the verdict agrees."""
-    _hf()
     Pme, ime = st.linearize_plant("highfidelity", st.HOME, method="me", return_info=True)
     Pcs = st.linearize_plant("highfidelity", st.HOME, method="cs")
     lam = np.linalg.eigvals(Pme.A) * st.H_S
@@ -114,7 +105,6 @@ def test_hidden_modes_of_a_constructed_system():
 def test_drive_off_sets_its_poles_aside():
     """drive_on = 0: the drive states' derivative is zero whatever happens, four poles at exactly
     z = 1 that no input reaches and no output sees; they do not make the loop 'unstable'."""
-    _hf()
     r = st.analyze("pid", "highfidelity", params=["drive_on=0"], theorem=False, margins=False)
     assert r["stable"] and r["spectral_radius"] < 1
     aside = r["poles_set_aside"]

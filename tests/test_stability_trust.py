@@ -11,12 +11,6 @@ from r4cosim.stability import hidden
 from r4cosim.stability.analysis import analyze_linear
 
 
-def _hf():
-    from r4cosim.fmu.build import MODELS
-    if "R4HighFidelity" not in MODELS:
-        pytest.skip("no R4HighFidelity model in this version")
-
-
 # ------------------------------------------------------------------ hidden modes (W3)
 
 def test_a_hidden_unstable_mode_decides_the_verdict():
@@ -66,7 +60,6 @@ def test_weak_integral_is_not_set_aside(method):
 def test_hidden_drive_mode_margins_are_reported():
     """The drive's internal-torque mode of the high-fidelity plant: set aside on both routes, with
     its PBH margin far below the weakest kept pole's."""
-    _hf()
     for m in ("me", "cs"):
         r = st.analyze("pid", "highfidelity", method=m, theorem=False, margins=False, cross_check=False)
         (a,) = r["poles_set_aside"]
@@ -94,8 +87,6 @@ def test_verify_refutes_a_relabelled_verdict(plant):
     """The paper's PID is stable; relabelled 'unstable, rho 1.01' the co-simulation must refute
     it on both plants (it once agreed on highfidelity: a gravity sag from a start off the rest
     point grew like any verdict's transient)."""
-    if plant == "highfidelity":
-        _hf()
     from r4cosim.stability.verify import verify
     res, P, Pd, lc, info, path = _linear(plant)
     assert res["stable"]
@@ -128,7 +119,6 @@ def test_verify_resolves_the_paper_pids_slow_pole():
 def test_verify_from_rest_on_highfidelity(controller):
     """All effects on (friction, quantizer, gravity, encoder offsets): the probes start from the
     rest (the host's controller holds tau*, checked), and the co-simulation agrees."""
-    _hf()
     r = st.analyze(controller, "highfidelity", theorem=False, margins=False, cross_check=False, verify=True)
     v = r["verification"]
     assert v["rest"]["host_holds_the_rest"] and v["agrees"] is True, v
@@ -150,8 +140,6 @@ def test_linear_controller_matches_the_host_step(plant, controller):
     controller's impulse response, lag by lag. On highfidelity the encoders read other angles at
     rest than the model's IK, so ec = H(q) (qd - q) moves with H too: a term the model once left
     out (6e-4 of the lag-0 gain)."""
-    if plant == "highfidelity":
-        _hf()
     from r4cosim.stability.controller_check import check_controller
     P, info = st.linearize_plant(plant, st.HOME, return_info=True)
     lc = st.controller_model(controller, None, st.HOME, q0=info["q0"], tau0=info["tau0"])
@@ -198,7 +186,6 @@ def test_disturbance_beyond_eq1():
     """On the simplified plant (eq. 1 itself) the residual of eq. 19 along a run is the integration
     error, far below eq. 25's term; on the high-fidelity plant with gravity alone, held at home, it
     is the static force F* that holds the plate (from the linearization's own static solve)."""
-    _hf()
     from r4cosim.host.run import run
     from r4cosim.host import trajectories as trj
     from r4cosim.host.trajectories import Trajectory
