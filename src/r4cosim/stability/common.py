@@ -1,7 +1,6 @@
 """What every part of ``r4 stability`` shares: the loop period, the rest point, argument checks,
 the plant's FMI version and interfaces, the encoder quantizer switch."""
 
-import math
 import re
 import zipfile
 
@@ -17,6 +16,15 @@ HOME = (0.0, 0.0, -0.55)
 #: of it are multiples of one count over the step); the co-simulation of --verify keeps it (except
 #: to measure an unstable loop's growth)
 NONSMOOTH_SWITCH = "quantization_on"
+
+
+def controller_of(controller, gains=None):
+    """The host's controller ``controller`` (a name) with the user's gains; ConfigError for bad gains."""
+    from r4cosim.controllers import make_controller, GainError
+    try:
+        return make_controller(controller, **(gains or {}))
+    except GainError as e:
+        raise ConfigError(str(e)) from None
 
 
 def resolve(plant):
@@ -65,6 +73,21 @@ def read_description(path):
     return _read_description(path)[0]
 
 
+def param_value(path, params, name, default=None):
+    """A plant parameter's value (float): the user's (``params``: dict or 'NAME=VALUE' list), else
+    the FMU's start value, else ``default`` (no such parameter, or no start value)."""
+    pv = parse_params(params)
+    if name in pv:
+        v = pv[name]
+    else:
+        var = next((v for v in read_description(path).modelVariables if v.name == name), None)
+        v = None if var is None else var.start
+    if v is None:
+        return default
+    s = str(v).strip().lower()
+    return 1.0 if s in ("true", "yes") else 0.0 if s in ("false", "no") else float(v)
+
+
 def provides_directional_derivatives(md, path):
     """Model Exchange with directional derivatives? fmpy reads the FMI 2 attribute
     (providesDirectionalDerivative) but not FMI 3's (providesDirectionalDerivatives)."""
@@ -81,10 +104,6 @@ def provides_directional_derivatives(md, path):
 def auto_method(path):
     """``me`` when the FMU has Model Exchange with directional derivatives, else ``cs``."""
     return "me" if provides_directional_derivatives(read_description(path), path) else "cs"
-
-
-def finite_or_none(v):
-    return float(v) if v is not None and math.isfinite(v) else None
 
 
 def jsonable(o):

@@ -27,14 +27,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import control
 
-from r4cosim.controllers import make_controller, GainError
 from r4cosim.controllers.adaptive import DualSpaceAdaptive
 from r4cosim.controllers.joint_pid import JointPID
-from r4cosim.controllers.kinematics import forward_kinematics, inverse_kinematics, jacobian_into
+from r4cosim.controllers.kinematics import forward_kinematics, inverse_kinematics, jacobian, jacobian_into
 from r4cosim.controllers.open_loop import ZeroTorque
 from r4cosim.controllers.pid import CartesianPID
 from r4cosim.host.errors import ConfigError
-from r4cosim.stability.common import H_S, HOME
+from r4cosim.stability.common import H_S, HOME, controller_of
 from r4cosim.stability.linearize import fk_jacobian
 
 __all__ = ["LinearController", "pid_core", "controller_model", "delay_block", "closed_loop", "loop_transfers",
@@ -61,6 +60,13 @@ class LinearController:
     gains: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
     e_rest: np.ndarray = None
+
+    def core(self):
+        """Kcore's (A, B, C, D) as 2-D float arrays (0 rows / columns for a core without states)."""
+        Kc = self.Kcore
+        nc, m = Kc.nstates, Kc.ninputs
+        return (np.asarray(Kc.A, float).reshape(nc, nc), np.asarray(Kc.B, float).reshape(nc, m),
+                np.asarray(Kc.C, float).reshape(-1, nc), np.asarray(Kc.D, float).reshape(-1, m))
 
 
 def pid_core(Kp, Ki, Kd, m, h=H_S, integral=True):
@@ -114,16 +120,13 @@ def controller_model(controller="pid", gains=None, X=HOME, q0=None, tau0=None, g
     -------
     LinearController
     """
-    try:
-        ctrl = make_controller(controller, **(gains or {}))
-    except GainError as e:
-        raise ConfigError(str(e)) from None
+    ctrl = controller_of(controller, gains)
     geo = ctrl.geometry if geo is None else np.asarray(geo, float)
     X = np.asarray(X, float)
     q0 = inverse_kinematics(X, geo) if q0 is None else np.asarray(q0, float)
     tau0 = np.zeros(4) if tau0 is None else np.asarray(tau0, float)
     H, Jm, Xm = _H_of_q(q0, geo, X)
-    Jd = np.empty((4, 3)); jacobian_into(X, inverse_kinematics(X, geo), geo, Jd)   # dqd/dXd at Xd*
+    Jd = jacobian(X, geo)   # dqd/dXd at Xd*
     g = dict(ctrl.gains)
     notes = []
     Kg = np.zeros((4, 4))
@@ -306,10 +309,8 @@ def closed_loop_matrix(Phi, Gam, Cq, lc, delay=0):
     Same loop as :func:`closed_loop` (a test checks the poles agree). States: plant, controller,
     delay line (tau_{k-1} .. tau_{k-d}).
     """
-    Kc = lc.Kcore
-    n, nc, nu = Phi.shape[0], Kc.nstates, Gam.shape[1]
-    Ac, Bc, Cc, Dc = (np.asarray(M, float) for M in (Kc.A, Kc.B, Kc.C, Kc.D))
-    Ac = Ac.reshape(nc, nc); Bc = Bc.reshape(nc, -1); Cc = Cc.reshape(-1, nc)
+    n, nc, nu = Phi.shape[0], lc.Kcore.nstates, Gam.shape[1]
+    Ac, Bc, Cc, Dc = lc.core()
     # tau_k = Ck s + Dk z
     Ck = lc.Hout @ Cc
     Dk = (-lc.Hout @ Dc @ lc.Mq + lc.Kg) @ Cq

@@ -46,7 +46,7 @@ import math
 
 import numpy as np
 
-from r4cosim.stability.common import H_S, NONSMOOTH_SWITCH, parse_params
+from r4cosim.stability.common import H_S, NONSMOOTH_SWITCH, param_value, parse_params
 
 __all__ = ["verify", "rest_setup", "PERTURBATION_M", "RAMP_S", "N_MAX"]
 
@@ -82,11 +82,8 @@ def _rest(lc, tau0):
     """The linear controller's rest: (state xc, error e, torque) with xc still and the torque as
     close to tau* as the law's H^T at the measured angles allows, at dq = 0; e as small as the law
     allows (zero with an integral; F*/Kp for a PD)."""
-    Kc = lc.Kcore
-    nc, m = Kc.nstates, Kc.ninputs
-    Ac = np.asarray(Kc.A, float).reshape(nc, nc)
-    Bc, Cc = np.asarray(Kc.B, float).reshape(nc, m), np.asarray(Kc.C, float).reshape(-1, nc)
-    Dc = np.asarray(Kc.D, float).reshape(-1, m)
+    nc = lc.Kcore.nstates
+    Ac, Bc, Cc, Dc = lc.core()
     M = np.block([[Ac - np.eye(nc), Bc], [lc.Hout @ Cc, lc.Hout @ Dc]])
     sol = np.linalg.lstsq(M, np.r_[np.zeros(nc), tau0], rcond=None)[0]
     return sol[:nc], sol[nc:], (M @ sol)[nc:]
@@ -100,7 +97,7 @@ def _integral_slots(lc):
     if not idx:
         return [], None
     if names[idx[0]].startswith("I_range["):
-        Cc = np.asarray(lc.Kcore.C, float).reshape(-1, len(names))
+        Cc = lc.core()[2]
         return idx, Cc[:, idx] / lc.gains["Ki"]
     return idx, np.eye(len(idx))
 
@@ -125,14 +122,37 @@ def _preloaded(controller, gains, I_host):
     return Preloaded(**(gains or {}))
 
 
+def _still(Xd, name="verify"):
+    """The reference positions Xd (n, 3) as a Trajectory at rest (zero velocity and acceleration)."""
+    from r4cosim.host.trajectories import Trajectory
+    t = np.arange(Xd.shape[0]) * H_S
+    z = np.zeros_like(Xd)
+    return Trajectory(name, t, Xd, z, z.copy(), (0.0, t[-1]))
+
+
+def host_torques(ctrl, geo, X, q0, Xd, dq=None, k_dq=0):
+    """The host controller's step (``Controller.step``) from a reset at X over the still reference
+    positions Xd (n, 3), measuring q0 at every sample (q0 + dq at sample ``k_dq``): (commanded
+    torques (n, 4), status). A nonzero status ends the torques at that sample."""
+    ctrl.reset(H_S, geo, X)
+    ref = np.ascontiguousarray(ctrl.reference(_still(np.atleast_2d(Xd))))
+    tau, sig = np.zeros(4), np.zeros(max(1, len(ctrl.signal_names)))
+    out = np.empty((ref.shape[0], 4))
+    for k in range(ref.shape[0]):
+        q = np.array(q0, float)
+        if dq is not None and k == k_dq:
+            q = q + dq
+        st = ctrl.step(k, k * H_S, q, ref[k], tau, sig)
+        out[k] = tau
+        if st:
+            return out[:k + 1], st
+    return out, 0
+
+
 def _rest_torque(ctrl, geo, X, q0, Xd):
     """The host controller's first torque at the rest measurement q0 with the reference at Xd."""
-    ctrl.reset(H_S, geo, X)
-    rows = ctrl.reference_rows(np.atleast_2d(Xd), np.zeros((1, 3)), np.zeros((1, 3)))
-    ref = np.ascontiguousarray(np.hstack([rows, rows])[0])
-    tau, sig = np.zeros(4), np.zeros(max(1, len(ctrl.signal_names)))
-    status = ctrl.step(0, 0.0, np.asarray(q0, float), ref, tau, sig)
-    return tau, status
+    taus, status = host_torques(ctrl, geo, X, q0, Xd)
+    return taus[0], status
 
 
 # ----------------------------------------------------------------- the linear prediction
@@ -196,11 +216,7 @@ def _growth(idx, dev):
 
 def _run(controller_obj, path, pv, Xd, gains, payload_kg, delay):
     from r4cosim.host.run import run
-    from r4cosim.host.trajectories import Trajectory
-    n = Xd.shape[0]
-    t = np.arange(n) * H_S
-    z = np.zeros_like(Xd)
-    traj = Trajectory("verify", t, Xd, z, z.copy(), (0.0, t[-1]))
+    traj = _still(Xd)
     p = dict(pv)
     for i in range(3):      # the plate starts at the reference (run() would pre-position it otherwise)
         p[f"x_start[{i + 1}]"] = float(Xd[0, i])
@@ -257,11 +273,9 @@ def rest_setup(lc, info, X, geo, controller, gains):
         # plate and reference at X*; the integral such that the first torque, with the law's error
         # there (e_rest: encoder offsets), is tau*
         X_ref = X.copy()
-        Kc = lc.Kcore
-        nc, m = Kc.nstates, Kc.ninputs
-        Cc, Dc = np.asarray(Kc.C, float).reshape(-1, nc), np.asarray(Kc.D, float).reshape(-1, m)
-        xc = np.zeros(nc)
-        for k, name in enumerate(Kc.state_labels):
+        _, _, Cc, Dc = lc.core()
+        xc = np.zeros(lc.Kcore.nstates)
+        for k, name in enumerate(lc.Kcore.state_labels):
             if name.startswith("e_prev"):          # the host's first sample takes no derivative
                 xc[k] = e_rest[int(name.split("[")[1][:-1]) - 1]
         xc[islots] = np.linalg.lstsq(lc.Hout @ Cc[:, islots], tau0 - lc.Hout @ (Cc @ xc + Dc @ e_rest),
@@ -515,18 +529,11 @@ def _fmt(v, f="{:.3g}"):
 
 
 def _has_quantizer(path, pv):
-    from r4cosim.stability.common import read_description
-    names = {v.name: v for v in read_description(path).modelVariables}
-    if NONSMOOTH_SWITCH not in names:
-        return False
-    v = pv.get(NONSMOOTH_SWITCH, names[NONSMOOTH_SWITCH].start)
-    return str(v).strip() not in ("0", "0.0", "false", "False")
+    return param_value(path, pv, NONSMOOTH_SWITCH, 0.0) != 0.0
 
 
 def _count_m(path, pv, lc):
-    from r4cosim.stability.common import read_description
-    names = {v.name: v for v in read_description(path).modelVariables}
-    counts = float(pv.get("counts_per_rev", names["counts_per_rev"].start)) if "counts_per_rev" in names else None
+    counts = param_value(path, pv, "counts_per_rev")
     if not counts:
         return 0.0
     dx_dq = lc.Mq if lc.Mq.shape[0] == 3 else np.linalg.pinv(lc.Rr)     # m per rad of one encoder
