@@ -1,7 +1,8 @@
 """Loading a plant FMU: the contract check, parameters and the FMI entry points of the loop.
 
 This module is the host's only FMI glue. fmpy does the unzipping, the XML parsing and the
-instantiation (``read_model_description``, ``extract``, ``FMU2Slave``); what we add is the
+instantiation (``read_model_description``, ``extract``, ``FMU2Slave``, and ``FMU2Model`` for the
+Model Exchange instance that ``r4 stability`` linearizes); what we add is the
 plant contract (README, The plant contract), a logger that keeps the FMU's messages so that an
 error can be reported with the FMU's own words, and plain ctypes prototypes of the four
 functions the 10 kHz loop calls (pointers as ``void*`` so that compiled and Python code can
@@ -54,6 +55,16 @@ GROUPS = {"w": 4, "x": 3, "v": 3, "a": 3, "tau_applied": 4, "x_start": 3}
 
 def _is_fmi3(md):
     return str(md.fmiVersion).startswith("3.")
+
+
+#: the FMI interfaces Plant.open can instantiate: co-simulation (the loop) and Model Exchange
+#: (the linearization of ``r4 stability``)
+INTERFACES = ("cs", "me")
+
+
+def _interface(md, interface):
+    """The model description's co-simulation or Model Exchange element (None when absent)."""
+    return md.modelExchange if interface == "me" else md.coSimulation
 
 
 def _record(log, status, category, message):
@@ -198,14 +209,14 @@ def _extract(path):
     return d
 
 
-def _extracted(path):
+def _extracted(path, interface="cs"):
     """(model description, member names, unzipped folder) of an FMU, unzipped once per process."""
     st = os.stat(path)
     key = (os.path.abspath(path), st.st_mtime_ns, st.st_size)
     hit = _EXTRACTED.get(key)
     if hit is None:
         md, names = _read_description(path)
-        if check_contract(md, path):
+        if check_contract(md, path, interface):
             return md, names, None           # refused by the caller; nothing to keep
         hit = _EXTRACTED[key] = (md, names, _extract(path))
     return hit
@@ -264,15 +275,17 @@ def _fmi_version(path):
 _IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 
 
-def check_contract(md, path="<fmu>"):
-    """Problems (list of str) that keep the host from stepping this model description."""
+def check_contract(md, path="<fmu>", interface="cs"):
+    """Problems (list of str) that keep the host from stepping this model description (``interface``
+    "cs"), or from instantiating it for Model Exchange ("me")."""
     problems = []
     if md.fmiVersion not in ("2.0",) and not str(md.fmiVersion).startswith("3."):
         problems.append(f"FMI version {md.fmiVersion} (needs 2.0 or 3.0)")
-    if md.coSimulation is None:
-        problems.append("no co-simulation interface (Model Exchange only; needs FMI co-simulation)")
+    if _interface(md, interface) is None:
+        problems.append("no Model Exchange interface (co-simulation only)" if interface == "me" else
+                        "no co-simulation interface (Model Exchange only; needs FMI co-simulation)")
     else:
-        mi = md.coSimulation.modelIdentifier
+        mi = _interface(md, interface).modelIdentifier
         if not isinstance(mi, str) or not _IDENTIFIER.fullmatch(mi):
             # it names the library file: a separator or '..' would load a library outside the FMU
             problems.append(f"modelIdentifier {mi!r} is not a plain C identifier (letters, digits and '_', "
@@ -312,17 +325,18 @@ def check_contract(md, path="<fmu>"):
     return problems
 
 
-def prepare(path):
-    """Check an FMU file and unzip it (once per process), without loading its binary.
+def prepare(path, interface="cs"):
+    """Check an FMU file and unzip it (once per process), without loading its binary (the one of
+    ``interface``: "cs" co-simulation, "me" Model Exchange).
 
     Returns (model description, member names, unzipped folder). Raises PlantError or
     ContractError naming the problem. Everything here reads files only: what can run the FMU's
     code (its library) is left to :meth:`Plant.open`, which an isolated run calls in a child."""
-    md, names, unzipdir = _extracted(path)
-    problems = check_contract(md, path)
+    md, names, unzipdir = _extracted(path, interface)
+    problems = check_contract(md, path, interface)
     if problems:
         raise ContractError(f"plant FMU '{path}' does not meet the R4 plant contract: " + "; ".join(problems))
-    mi = md.coSimulation.modelIdentifier
+    mi = _interface(md, interface).modelIdentifier
     plat = "binaries/x86_64-linux/" if _is_fmi3(md) else "binaries/linux64/"
     if not any(n.startswith(plat + mi + ".so") for n in names):
         have = sorted({n.split("/")[1] for n in names if n.startswith("binaries/") and n.count("/") >= 2})
@@ -458,11 +472,14 @@ class Plant:
     """One instantiated plant FMU, ready for the loop.
 
     Use :meth:`open` to load by path; :meth:`close` frees it (also on garbage collection).
+    ``interface="me"`` opens a Model Exchange instance instead (``slave`` is then fmpy's
+    FMU2Model / FMU3Model), for the linearization: same checks, logger, parameters and errors.
     """
     path: str
     md: object = None
     unzipdir: str = None
     slave: object = None
+    interface: str = "cs"
     vr: dict = field(default_factory=dict)
     optional: set = field(default_factory=set)
     parameters: dict = field(default_factory=dict)
@@ -472,12 +489,15 @@ class Plant:
 
     # ------------------------------------------------------------------ loading
     @classmethod
-    def open(cls, path, instance_name="r4"):
+    def open(cls, path, instance_name="r4", interface="cs"):
         if not isinstance(instance_name, str):
             raise ConfigError(f"Plant.open: instance_name must be a string, got {type(instance_name).__name__}")
+        if interface not in INTERFACES:
+            raise ConfigError(f"Plant.open: interface must be 'cs' (co-simulation) or 'me' (Model Exchange), "
+                              f"got {interface!r}")
         path = resolve_plant(path) if not isinstance(path, str) or not os.path.isfile(path) else path
-        md, names, unzipdir = prepare(path)
-        self = cls(path=path, md=md)
+        md, names, unzipdir = prepare(path, interface)
+        self = cls(path=path, md=md, interface=interface)
         self.unzipdir = unzipdir
         self.vr = {v.name: v.valueReference for v in md.modelVariables}
         self.optional = {n for n in OPTIONAL if n in self.vr}
@@ -497,7 +517,8 @@ class Plant:
     def _load_slave(self, cls, instance_name):
         try:
             self.slave = cls(guid=self.md.guid, unzipDirectory=self.unzipdir,
-                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=instance_name)
+                             modelIdentifier=_interface(self.md, self.interface).modelIdentifier,
+                             instanceName=instance_name)
         except Exception as e:
             raise PlantError(f"plant FMU '{self.path}': its binary fails to load: {e}") from None
 
@@ -518,22 +539,27 @@ class Plant:
         return _is_fmi3(self.md)
 
     def _instantiate3(self, instance_name):
-        from fmpy.fmi3 import FMU3Slave
+        from fmpy.fmi3 import FMU3Model, FMU3Slave
         log = self.log
 
         def logger(env, status, category, message):
             _record(log, status, category, message)
 
-        self._load_slave(FMU3Slave, instance_name)
+        me = self.interface == "me"
+        self._load_slave(FMU3Model if me else FMU3Slave, instance_name)
         try:
-            self.slave.instantiate(visible=False, loggingOn=False, eventModeUsed=False, earlyReturnAllowed=False,
-                                   logMessage=logger)   # fmpy keeps the callback alive
+            # fmpy keeps the callback alive
+            if me:
+                self.slave.instantiate(visible=False, loggingOn=False, logMessage=logger)
+            else:
+                self.slave.instantiate(visible=False, loggingOn=False, eventModeUsed=False, earlyReturnAllowed=False,
+                                       logMessage=logger)
         except Exception:
-            raise PlantError(f"plant FMU '{self.path}': fmi3InstantiateCoSimulation failed"
-                             f"{self.last_message(': ')}") from None
+            raise PlantError(f"plant FMU '{self.path}': fmi3Instantiate{'ModelExchange' if me else 'CoSimulation'} "
+                             f"failed{self.last_message(': ')}") from None
 
     def _instantiate(self, instance_name):
-        from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, \
+        from fmpy.fmi2 import FMU2Model, FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, \
             fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
         from fmpy import calloc, free
         if self.fmi3:
@@ -559,7 +585,7 @@ class Plant:
         except Exception:  # formatting of variadic messages is a nicety, not a requirement
             pass
         self._callbacks = cb
-        self._load_slave(FMU2Slave, instance_name)
+        self._load_slave(FMU2Model if self.interface == "me" else FMU2Slave, instance_name)
         try:
             self.slave.instantiate(callbacks=cb, loggingOn=False)
         except Exception:  # fmpy's exception says only the status; the FMU's log says why
@@ -616,7 +642,9 @@ class Plant:
         return status
 
     def initialize(self, start_time=0.0):
-        """Set up the experiment at ``start_time`` (s) and run the initialization mode.
+        """Set up the experiment at ``start_time`` (s) and run the initialization mode; a Model
+        Exchange instance then goes through event mode (discrete states updated until the FMU
+        needs no more) into continuous-time mode.
 
         The FMI calls go straight to the library so that every returned status is checked
         against the standard's values (fmpy lets a negative status pass as OK)."""
@@ -634,9 +662,42 @@ class Plant:
                       (c, 0, 0.0, start_time, 0, 0.0)),
                      ("fmi2EnterInitializationMode", [_vp], (c,)),
                      ("fmi2ExitInitializationMode", [_vp], (c,)))
+        doing = " failed to initialize" + (" (Model Exchange)" if self.interface == "me" else "")
         for name, argtypes, args in calls:
-            self._call(name, argtypes, args, " failed to initialize")
+            self._call(name, argtypes, args, doing)
+        if self.interface == "me":
+            self._event_iteration(c, doing)
+            self._call("fmi3EnterContinuousTimeMode" if self.fmi3 else "fmi2EnterContinuousTimeMode", [_vp], (c,),
+                       doing)
         self.initialized = True
+
+    #: event iterations after initialization before an FMU that keeps asking for more is refused
+    MAX_EVENT_ITERATIONS = 100
+
+    def _event_iteration(self, c, doing):
+        """fmi2NewDiscreteStates / fmi3UpdateDiscreteStates until the FMU needs no more."""
+        if self.fmi3:
+            # discreteStatesNeedUpdate, terminateSimulation, nominals/values of states changed, nextEventTimeDefined
+            flags = [ctypes.c_bool() for _ in range(5)]
+            name = "fmi3UpdateDiscreteStates"
+            argtypes = [_vp] + [ctypes.POINTER(ctypes.c_bool)] * 5 + [ctypes.POINTER(_dbl)]
+            args = (c, *map(ctypes.byref, flags), ctypes.byref(_dbl()))
+            state = lambda: (flags[0].value, flags[1].value)   # noqa: E731
+        else:
+            from fmpy.fmi2 import fmi2EventInfo
+            info = fmi2EventInfo()
+            name, argtypes, args = "fmi2NewDiscreteStates", [_vp, ctypes.POINTER(fmi2EventInfo)], (c, ctypes.byref(info))
+            state = lambda: (info.newDiscreteStatesNeeded, info.terminateSimulation)   # noqa: E731
+        for _ in range(self.MAX_EVENT_ITERATIONS):
+            self._call(name, argtypes, args, doing)
+            more, stop = state()
+            if stop:
+                raise PlantError(f"plant FMU '{os.path.basename(self.path)}'{doing}: {name} asked to terminate the "
+                                 f"simulation{self.last_message(': ')}")
+            if not more:
+                return
+        raise PlantError(f"plant FMU '{os.path.basename(self.path)}'{doing}: {name} still asks for new discrete "
+                         f"states after {self.MAX_EVENT_ITERATIONS} iterations")
 
     def reset(self):
         """fmi2Reset / fmi3Reset: the instance as just instantiated (parameters at their start
@@ -694,6 +755,9 @@ class Plant:
         FMI 3.0: fmi3SetFloat64, fmi3GetFloat64, fmi3DoStep, fmi3GetInt32 with their standard
         signatures (the loop's helpers tell the versions apart by the number of arguments).
         """
+        if self.interface == "me":
+            raise PlantError(f"plant '{os.path.basename(self.path)}' is open for Model Exchange: the loop steps a "
+                             "co-simulation instance (Plant.open(path))")
         dll = self._live().dll
         fns = []
         for name, restype, argtypes in LOOP_PROTOTYPES[self.fmi3]:
