@@ -225,3 +225,52 @@ def test_cs_route_without_declared_states(tmp_path):
     assert "outputs x, v" in r["plant"]["state_source"]
     assert any("invisible" in n for n in r["notes"])
     assert _paired(r["poles"], me["poles"]) < 1e-6
+
+
+# ------------------------------------------------------------------ the ME route's FMI glue is the host's
+
+def _one_error_line(capsys, args):
+    from r4cosim.cli import main
+    assert main(args) != 0
+    out, err = capsys.readouterr()
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("r4: error:"), (out, err)
+    assert "[ERROR]" not in out + err          # the FMU's log goes to the host's logger, not to stdout
+    return lines[0]
+
+
+@pytest.mark.parametrize("plant", ["simplified", "simplified-fmi3"])
+def test_me_route_parameter_error_carries_the_fmus_message(capsys, plant):
+    """A parameter the FMU refuses at initialization: the ME route's one line says why, in the
+    FMU's words (it once said only 'failed to initialize (Model Exchange)')."""
+    line = _one_error_line(capsys, ["stability", "--plant", plant, "--controller", "pid", "--method", "me",
+                                    "--param", "l_arm=-1"])
+    assert "failed to initialize (Model Exchange)" in line and "ExitInitializationMode returned" in line
+    assert "parameter l_arm = -1 is invalid: it must be finite and > 0" in line
+
+
+@pytest.mark.parametrize("value", [2 ** 32 + 1, 2 ** 31, 0.9])
+def test_me_route_refuses_an_integer_outside_int32_as_the_cs_route(capsys, value):
+    """The ME route once wrapped stops_on = 2**32 + 1 through ctypes to 1 (linearize_plant answered
+    for stops on; only the CLI's CS cross-check refused it later) and passed 2**31 to the FMU as
+    -2**31; both routes now refuse every such value with the host's one message."""
+    msg = f"plant parameter 'stops_on' needs a whole number from -2147483648 to 2147483647 (an FMI Integer), got '{value}'"
+    with pytest.raises(ConfigError) as e:
+        st.linearize_plant("highfidelity", st.HOME, {"stops_on": value}, "me")
+    assert str(e.value) == msg
+    lines = {m: _one_error_line(capsys, ["stability", "--plant", "highfidelity", "--controller", "pid",
+                                         "--method", m, "--param", f"stops_on={value}"]) for m in ("me", "cs")}
+    assert lines["me"] == lines["cs"] == f"r4: error: {msg}"
+
+
+def test_me_route_checks_the_library_path_like_the_host(tmp_path):
+    """The Model Exchange library goes through the host's checks: a modelIdentifier that names a
+    file outside the FMU is refused before anything is loaded."""
+    import re
+    from conftest import rewrite_fmu
+    from r4cosim.host.errors import ContractError
+    from r4cosim.host.plant import resolve_plant
+    bad = rewrite_fmu(resolve_plant("simplified"), tmp_path / "me_outside.fmu",
+                      edit_xml=lambda x: re.sub(r'(<ModelExchange\b[^>]*?modelIdentifier=")[^"]*"', r'\1../../evil"', x))
+    with pytest.raises(ContractError, match=r"modelIdentifier '\.\./\.\./evil' is not a plain C identifier"):
+        st.linearize_plant(bad, st.HOME, method="me")
